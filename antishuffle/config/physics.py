@@ -1,0 +1,79 @@
+"""Schemas of config/vehicle.toml and config/roads.toml."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+from pydantic import BaseModel, ConfigDict, Field
+
+from antishuffle.config.loader import ConfigError, load_model
+from antishuffle.physics import MagicFormula, VehicleParams
+
+Positive = Field(gt=0.0)
+NonNegative = Field(ge=0.0)
+
+
+class _Strict(BaseModel):
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+
+class VehicleConfig(_Strict):
+    """config/vehicle.toml: Table II of the paper plus the values of plant-spec.md."""
+
+    mass_kg: float = Positive
+    drag_coefficient: float = NonNegative
+    frontal_area_m2: float = NonNegative
+    air_density_kg_m3: float = NonNegative
+    rolling_coeff: float = NonNegative
+    rolling_coeff_per_speed: float = NonNegative
+    engine_inertia_kg_m2: float = Positive
+    wheel_inertia_kg_m2: float = Positive
+    shaft_stiffness_nm_rad: float = Positive
+    shaft_damping_nm_s_rad: float = NonNegative
+    gear_ratio: float = Positive
+    wheel_radius_m: float = Positive
+    engine_friction_nm_s_rad: float = NonNegative
+    wheel_friction_nm_s_rad: float = NonNegative
+    gravity_m_s2: float = Positive
+
+    def params(self) -> VehicleParams:
+        return VehicleParams(**self.model_dump())
+
+
+class RoadEntry(_Strict):
+    name: str = Field(min_length=1, description="human-readable name, e.g. 'dry asphalt'")
+    b: float = Positive
+    c: float = Positive
+    d: float = Positive
+    e: float = Field(le=1.0)
+
+
+class RoadsConfig(_Strict):
+    """config/roads.toml: ``[roads.<id>]`` tables of magic-formula coefficients."""
+
+    roads: dict[str, RoadEntry] = Field(min_length=1)
+
+
+@dataclass(frozen=True, slots=True)
+class Road:
+    """A road surface: an id used in config and results (``dry``), a display name, a tyre curve."""
+
+    road_id: str
+    name: str
+    tyre: MagicFormula
+
+
+def load_vehicle(path: Path | str) -> VehicleParams:
+    return load_model(VehicleConfig, path).params()
+
+
+def load_roads(path: Path | str) -> dict[str, Road]:
+    cfg = load_model(RoadsConfig, path)
+    roads = {}
+    for road_id, entry in cfg.roads.items():
+        tyre = MagicFormula(b=entry.b, c=entry.c, d=entry.d, e=entry.e)
+        if tyre.slope(0.0) <= 0.0:
+            raise ConfigError(path, f"roads.{road_id}", "the tyre curve must rise at zero slip (b*c*d > 0)")
+        roads[road_id] = Road(road_id=road_id, name=entry.name, tyre=tyre)
+    return roads

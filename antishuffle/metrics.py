@@ -1,0 +1,98 @@
+"""The metrics of plant-spec.md, per road segment, from a closed-loop trace.
+
+Window per segment: [tip-in, tip-in + 1.8 s], the tip-in being the first rising demand step
+inside the segment.  Names are exactly those of plant-spec.md.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from scipy.signal import butter, sosfiltfilt
+
+from antishuffle.closed_loop import Trace
+from ecu.regimes import Regime, classify
+
+WINDOW_S = 1.8
+RINGING_FROM_S = 0.5
+OVERSHOOT_SPAN_S = 1.0
+SETTLED_SPAN_S = 0.1          # the settled acceleration: mean over the window's last 0.1 s
+SHUFFLE_BAND_HZ = (1.0, 10.0)
+
+METRIC_NAMES = ("shuffle_rms", "residual_rms", "overshoot", "speed_err_rms", "wheel_err_rms",
+                "t90", "slope_mae", "switch_ok")
+
+
+def shuffle_band(accel_m_s2: np.ndarray, dt_s: float) -> np.ndarray:
+    """Zero-phase 1-10 Hz band-pass (2nd-order Butterworth, forward-backward)."""
+    sos = butter(2, SHUFFLE_BAND_HZ, btype="bandpass", fs=1.0 / dt_s, output="sos")
+    return sosfiltfilt(sos, accel_m_s2)
+
+
+def _rms(x: np.ndarray) -> float:
+    return float(np.sqrt(np.mean(np.square(x)))) if x.size else math.nan
+
+
+def segment_bounds(trace: Trace) -> list[tuple[str, float, float]]:
+    """(key, start_s, end_s) of each contiguous road segment; a road met again gets '-2', ...."""
+    idx = trace.road_index
+    changes = np.flatnonzero(np.diff(idx)) + 1
+    starts = np.concatenate([[0], changes])
+    ends = np.concatenate([changes, [idx.size]])
+    seen: dict[str, int] = {}
+    out = []
+    for a, b in zip(starts, ends):
+        road = trace.road_ids[idx[a]]
+        seen[road] = seen.get(road, 0) + 1
+        key = road if seen[road] == 1 else f"{road}-{seen[road]}"
+        end_s = trace.t_s[b] if b < idx.size else trace.t_s[-1] + (trace.t_s[1] - trace.t_s[0])
+        out.append((key, float(trace.t_s[a]), float(end_s)))
+    return out
+
+
+def _correct_regime(road: str, true_slope: np.ndarray, trace: Trace,
+                    regimes: tuple[Regime, ...]) -> np.ndarray:
+    """Index of the weight set designed for ``road``; for a road no set is designed for, the
+    Table I row its true slope falls in, sample by sample."""
+    for regime in regimes:
+        if regime.road_model == road:
+            return np.full(true_slope.shape, trace.regime_names.index(regime.name))
+    return np.array([trace.regime_names.index(classify(s, regimes)) for s in true_slope], dtype=int)
+
+
+def compute_metrics(trace: Trace, regimes: tuple[Regime, ...]) -> dict[str, dict[str, float | None]]:
+    """Metrics per segment key; ``regimes`` are the ECU's Table I rows (for ``switch_ok``)."""
+    dt = float(trace.t_s[1] - trace.t_s[0])
+    band = shuffle_band(trace.accel_m_s2, dt)
+    t = trace.t_s
+    results: dict[str, dict[str, float | None]] = {}
+    for key, start, end in segment_bounds(trace):
+        road = key if key in trace.road_ids else key.rsplit("-", 1)[0]
+        m: dict[str, float | None] = {name: math.nan for name in METRIC_NAMES}
+        tips = [tip for tip in trace.tip_ins_s if start <= tip < end]
+        if tips:
+            tip = tips[0]
+            win = (t >= tip) & (t < tip + WINDOW_S)
+            ring = (t >= tip + RINGING_FROM_S) & (t < tip + WINDOW_S)
+            first = (t >= tip) & (t < tip + OVERSHOOT_SPAN_S)
+            settled = (t >= tip + WINDOW_S - SETTLED_SPAN_S) & (t < tip + WINDOW_S)
+            m["shuffle_rms"] = _rms(band[win])
+            m["residual_rms"] = _rms(band[ring])
+            m["overshoot"] = float(np.max(trace.accel_m_s2[first]) - np.mean(trace.accel_m_s2[settled]))
+            m["speed_err_rms"] = _rms(trace.vehicle_speed_m_s[win] - trace.ref_vehicle_speed_m_s[win])
+            m["wheel_err_rms"] = _rms(trace.wheel_speed_rad_s[win] - trace.ref_wheel_speed_rad_s[win])
+            v = trace.vehicle_speed_m_s[win]
+            v_ref = trace.ref_vehicle_speed_m_s[win]
+            gain = v_ref[-1] - v_ref[0]
+            reached = np.flatnonzero(v - v[0] >= 0.9 * gain)
+            m["t90"] = float(t[win][reached[0]] - tip) if reached.size else math.nan
+        ecu_seg = (trace.ecu_t_s >= start) & (trace.ecu_t_s < end)
+        est = trace.ecu_slope_estimate[ecu_seg]
+        ok = np.isfinite(est)
+        m["slope_mae"] = float(np.mean(np.abs(est[ok] - trace.ecu_true_slope[ecu_seg][ok]))) if ok.any() else math.nan
+        correct = _correct_regime(road, trace.ecu_true_slope[ecu_seg], trace, regimes)
+        m["switch_ok"] = float(np.mean(trace.ecu_regime_index[ecu_seg] == correct)) if ecu_seg.any() else math.nan
+        results[key] = {name: (None if value is None or not math.isfinite(value) else value)
+                        for name, value in m.items()}
+    return results

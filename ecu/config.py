@@ -1,0 +1,229 @@
+"""Schema of config/ecu.toml and the runtime settings built from it.
+
+Validated once, at load; the 20 ms step then only reads plain numbers and arrays.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
+
+from antishuffle.config.loader import ConfigError, read_toml, validate_model
+from antishuffle.config.physics import Road, load_roads, load_vehicle
+from antishuffle.physics import VehicleParams
+from ecu import DT_ECU_S
+from ecu.regimes import NO_COMPENSATION, Regime
+
+OUTPUT_NAMES = ("engine_speed_at_wheel", "wheel_speed", "twist_rate")  # rows of C (eq. 1)
+
+
+class _Strict(BaseModel):
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+
+def _weight_matrix(value: list, name: str) -> np.ndarray:
+    """A 3x3 weight given as its diagonal [a, b, c] or as a full nested list."""
+    arr = np.asarray(value, dtype=float)
+    if arr.shape == (3,):
+        arr = np.diag(arr)
+    if arr.shape != (3, 3):
+        raise ValueError(f"{name} must be a diagonal [a, b, c] or a 3x3 matrix, got shape {arr.shape}")
+    if not np.all(np.isfinite(arr)):
+        raise ValueError(f"{name} has a non-finite entry")
+    if not np.allclose(arr, arr.T):
+        raise ValueError(f"{name} must be symmetric")
+    if np.linalg.eigvalsh(arr).min() < -1e-12:
+        raise ValueError(f"{name} must be positive semidefinite")
+    return arr
+
+
+class RegimeEntry(_Strict):
+    name: str = Field(min_length=1)
+    road_model: str = Field(min_length=1)
+    min_slope: float = Field(gt=0.0)
+    F: list = Field(description="terminal weight on the 3 outputs of eq. 1")
+    Q: list = Field(description="stage weight on the 3 outputs of eq. 1")
+    R: float = Field(description="weight on the compensation torque [1/Nm^2]")
+
+    @field_validator("F", "Q")
+    @classmethod
+    def _psd(cls, value: list, info) -> list:
+        _weight_matrix(value, info.field_name)
+        return value
+
+    @field_validator("R")
+    @classmethod
+    def _positive_definite(cls, value: float) -> float:
+        if not value > 0.0:
+            raise ValueError(f"R must be positive definite (R > 0), got {value}")
+        return value
+
+    @field_validator("name")
+    @classmethod
+    def _not_reserved(cls, value: str) -> str:
+        if value == NO_COMPENSATION:
+            raise ValueError(f"'{NO_COMPENSATION}' is reserved for the band below the lowest regime")
+        return value
+
+
+class ControllerSection(_Strict):
+    period_s: float = Field(DT_ECU_S, gt=0.0, le=0.1)
+    horizon_steps: int = Field(ge=1, le=500)
+    vehicle_file: str = "vehicle.toml"
+    roads_file: str = "roads.toml"
+
+
+class ReferenceSection(_Strict):
+    speed_anchor_time_constant_s: float = Field(ge=0.0)
+    substeps: int = Field(2, ge=1, le=100)
+
+
+class StateSigmas(_Strict):
+    engine_speed_rad_s: float = Field(gt=0.0)
+    wheel_speed_rad_s: float = Field(gt=0.0)
+    shaft_twist_rad: float = Field(gt=0.0)
+    vehicle_speed_m_s: float = Field(gt=0.0)
+
+    def variances(self) -> np.ndarray:
+        return np.diag(np.square([self.engine_speed_rad_s, self.wheel_speed_rad_s,
+                                  self.shaft_twist_rad, self.vehicle_speed_m_s]))
+
+
+class MeasurementSigmas(_Strict):
+    engine_speed_rad_s: float = Field(gt=0.0)
+    wheel_speed_rad_s: float = Field(gt=0.0, description="mean of the driven wheels")
+    vehicle_speed_m_s: float = Field(gt=0.0, description="from the non-driven wheels")
+
+    def variances(self) -> np.ndarray:
+        return np.diag(np.square([self.engine_speed_rad_s, self.wheel_speed_rad_s,
+                                  self.vehicle_speed_m_s]))
+
+
+class KalmanSection(_Strict):
+    measurement_sigma: MeasurementSigmas
+    process_sigma: StateSigmas
+    initial_sigma: StateSigmas
+
+
+class FrictionSection(_Strict):
+    filter_time_constant_s: float = Field(gt=0.0)
+
+
+class RlsSection(_Strict):
+    forgetting: float = Field(gt=0.0, le=1.0)
+    initial_slope: float = Field(gt=0.0)
+    initial_covariance: float = Field(gt=0.0)
+    max_covariance: float = Field(gt=0.0)
+    min_slip: float = Field(ge=0.0, lt=1.0, description="no update below this slip (no information)")
+    min_wheel_speed_rad_s: float = Field(ge=0.0)
+    slope_bounds: tuple[float, float]
+
+    @model_validator(mode="after")
+    def _ordered(self) -> "RlsSection":
+        low, high = self.slope_bounds
+        if not 0.0 <= low < high:
+            raise ValueError(f"slope_bounds must be 0 <= low < high, got {self.slope_bounds}")
+        if self.max_covariance < self.initial_covariance:
+            raise ValueError("max_covariance must be at least initial_covariance")
+        return self
+
+
+class SwitchSection(_Strict):
+    hysteresis: float = Field(ge=0.0, lt=0.5, description="relative to each threshold")
+    dwell_s: float = Field(ge=0.0)
+
+
+class EnvelopeSection(_Strict):
+    max_abs_nm: float = Field(gt=0.0)
+    max_rate_nm_s: float = Field(gt=0.0)
+
+
+class EcuConfig(_Strict):
+    controller: ControllerSection
+    reference: ReferenceSection
+    kalman: KalmanSection
+    friction_estimator: FrictionSection
+    rls: RlsSection
+    switch: SwitchSection
+    envelope: EnvelopeSection
+    regimes: list[RegimeEntry] = Field(min_length=1)
+
+    @model_validator(mode="after")
+    def _distinct_regimes(self) -> "EcuConfig":
+        names = [r.name for r in self.regimes]
+        if len(set(names)) != len(names):
+            raise ValueError(f"regime names must be distinct, got {names}")
+        slopes = [r.min_slope for r in self.regimes]
+        if len(set(slopes)) != len(slopes):
+            raise ValueError(f"regime thresholds must be distinct, got {slopes}")
+        return self
+
+
+@dataclass(frozen=True)
+class EcuSettings:
+    """Everything the control step needs, as plain numbers and arrays."""
+
+    source: Path
+    params: VehicleParams
+    roads: dict[str, Road]
+    period_s: float
+    horizon_steps: int
+    regimes: tuple[Regime, ...]        # sorted by falling min_slope
+    speed_anchor_time_constant_s: float
+    reference_substeps: int
+    measurement_cov: np.ndarray       # V, 3x3: engine speed, wheel speed, vehicle speed
+    process_cov: np.ndarray           # W, 4x4 per period
+    initial_cov: np.ndarray           # S0, 4x4
+    friction_filter_time_constant_s: float
+    rls: RlsSection
+    switch: SwitchSection
+    envelope: EnvelopeSection
+
+    def regime(self, name: str) -> Regime:
+        for regime in self.regimes:
+            if regime.name == name:
+                return regime
+        raise KeyError(name)
+
+
+def load_ecu_settings(path: Path | str) -> EcuSettings:
+    """Load config/ecu.toml (and the vehicle and roads files it names, relative to it)."""
+    path = Path(path)
+    cfg = validate_model(EcuConfig, read_toml(path), path)
+    base = path.parent
+    params = load_vehicle(base / cfg.controller.vehicle_file)
+    roads = load_roads(base / cfg.controller.roads_file)
+    regimes = []
+    for index, entry in enumerate(cfg.regimes):
+        if entry.road_model not in roads:
+            raise ConfigError(path, f"regimes[{index}].road_model",
+                              f"unknown road '{entry.road_model}' (known: {', '.join(sorted(roads))})")
+        regimes.append(Regime(
+            name=entry.name,
+            road_model=entry.road_model,
+            min_slope=entry.min_slope,
+            terminal_weight=_weight_matrix(entry.F, "F"),
+            output_weight=_weight_matrix(entry.Q, "Q"),
+            input_weight=np.array([[entry.R]]),
+        ))
+    regimes.sort(key=lambda r: -r.min_slope)
+    return EcuSettings(
+        source=path,
+        params=params,
+        roads=roads,
+        period_s=cfg.controller.period_s,
+        horizon_steps=cfg.controller.horizon_steps,
+        regimes=tuple(regimes),
+        speed_anchor_time_constant_s=cfg.reference.speed_anchor_time_constant_s,
+        reference_substeps=cfg.reference.substeps,
+        measurement_cov=cfg.kalman.measurement_sigma.variances(),
+        process_cov=cfg.kalman.process_sigma.variances(),
+        initial_cov=cfg.kalman.initial_sigma.variances(),
+        friction_filter_time_constant_s=cfg.friction_estimator.filter_time_constant_s,
+        rls=cfg.rls,
+        switch=cfg.switch,
+        envelope=cfg.envelope,
+    )

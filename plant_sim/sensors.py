@@ -1,0 +1,44 @@
+"""Engine and wheel-speed sensors as the plant puts them on the bus (plant-spec.md)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from antishuffle.physics import VehicleParams
+from antishuffle.physics.driveline import DrivelineState
+
+
+@dataclass(frozen=True, slots=True)
+class SensorReadings:
+    engine_speed_rad_s: float
+    wheel_speed_fl_rad_s: float   # front axle: the driven wheels
+    wheel_speed_fr_rad_s: float
+    wheel_speed_rl_rad_s: float   # rear axle: non-driven, they read v / r
+    wheel_speed_rr_rad_s: float
+
+    @property
+    def driven_wheel_speed_rad_s(self) -> float:
+        return 0.5 * (self.wheel_speed_fl_rad_s + self.wheel_speed_fr_rad_s)
+
+    def vehicle_speed_m_s(self, wheel_radius_m: float) -> float:
+        """Vehicle speed from the non-driven wheels (which do not slip)."""
+        return 0.5 * wheel_radius_m * (self.wheel_speed_rl_rad_s + self.wheel_speed_rr_rad_s)
+
+
+class SensorModel:
+    """Gaussian white noise with a seed: every run with the same seed reads the same noise."""
+
+    def __init__(self, params: VehicleParams, engine_sigma_rad_s: float, wheel_sigma_rad_s: float,
+                 seed: int, enabled: bool = True) -> None:
+        self._r = params.wheel_radius_m
+        self._sigmas = np.array([engine_sigma_rad_s] + [wheel_sigma_rad_s] * 4) * float(enabled)
+        self._rng = np.random.default_rng(seed)
+
+    def read(self, state: DrivelineState) -> SensorReadings:
+        noise = self._rng.standard_normal(5) * self._sigmas
+        w = state.wheel_speed_rad_s
+        rolling = state.vehicle_speed_m_s / self._r
+        return SensorReadings(state.engine_speed_rad_s + noise[0], w + noise[1], w + noise[2],
+                              rolling + noise[3], rolling + noise[4])
