@@ -1,0 +1,58 @@
+"""The shared bus layer: the DBC contract, E2E protection, encoding/decoding, receive
+monitoring and bus opening, used by both the ECU and the plant simulator.
+
+    dbc.py         locate and load the DBC (strict); the README's frame/signal table
+    e2e.py         AUTOSAR E2E profile table and protect/check through ``autosar-e2e``
+    codec.py       ``MessageCodec``: encode by name (counter and CRC filled), decode to
+                   a ``DecodeResult`` with a ``FrameStatus`` (never raises)
+    monitor.py     ``ReceiveMonitor``: validity, timeouts, counters, error counts
+    interfaces.py  ``open_bus(cfg)`` for socketcan, udp_multicast and virtual
+    enums.py       ``AscMode``, ``RoadClass``, ``FaultFlag`` mirrors of the DBC
+"""
+
+from antishuffle.bus.codec import (
+    CodecError,
+    DecodeResult,
+    EncodedFrame,
+    FrameStatus,
+    MessageCodec,
+    SignalRange,
+    SignalRangeError,
+    SignalSetError,
+    UnknownMessageError,
+)
+from antishuffle.bus.dbc import find_dbc_path, load_database, markdown_table
+from antishuffle.bus.enums import AscMode, FaultFlag, RoadClass
+from antishuffle.bus.interfaces import (
+    BusConfigError,
+    NamespaceError,
+    exact_id_filters,
+    open_bus,
+    require_loopback_only_namespace,
+)
+from antishuffle.bus.monitor import MessageStatus, ReceiveMonitor
+
+__all__ = [
+    "AscMode",
+    "BusConfigError",
+    "CodecError",
+    "DecodeResult",
+    "EncodedFrame",
+    "FaultFlag",
+    "FrameStatus",
+    "MessageCodec",
+    "MessageStatus",
+    "NamespaceError",
+    "ReceiveMonitor",
+    "RoadClass",
+    "SignalRange",
+    "SignalRangeError",
+    "SignalSetError",
+    "UnknownMessageError",
+    "exact_id_filters",
+    "find_dbc_path",
+    "load_database",
+    "markdown_table",
+    "open_bus",
+    "require_loopback_only_namespace",
+]

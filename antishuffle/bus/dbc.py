@@ -1,0 +1,128 @@
+"""Locate and load the bus contract (``antishuffle.dbc``) and describe it.
+
+The DBC is the single source of frame ids, layouts, scaling, ranges, cycle times and
+E2E parameters. It is always loaded with ``strict=True`` (overlapping signals or
+signals that do not fit their frame are errors). Nothing here caches the database:
+each service loads it once at start-up and passes it on.
+"""
+
+from __future__ import annotations
+
+import os
+from collections.abc import Iterable
+from pathlib import Path
+from typing import Any
+
+import cantools
+from cantools.database.can import Database, Message
+
+DBC_FILE_NAME = "antishuffle.dbc"
+
+
+def dbc_search_paths() -> tuple[Path, ...]:
+    """Where ``load_database()`` looks for the DBC, in order.
+
+    1. the package data of an installed wheel: ``antishuffle/_data/dbc/``;
+    2. the repository of a source checkout: ``<repo>/dbc/``.
+    """
+    here = Path(__file__).resolve()
+    package_data = here.parents[1] / "_data" / "dbc" / DBC_FILE_NAME
+    repository = here.parents[2] / "dbc" / DBC_FILE_NAME
+    return (package_data, repository)
+
+
+def find_dbc_path() -> Path:
+    """The first existing path of ``dbc_search_paths()``; ``FileNotFoundError`` if none."""
+    candidates = dbc_search_paths()
+    for candidate in candidates:
+        if candidate.is_file():
+            return candidate
+    tried = ", ".join(str(candidate) for candidate in candidates)
+    raise FileNotFoundError(f"{DBC_FILE_NAME} not found; tried: {tried}")
+
+
+def load_database(path: str | os.PathLike[str] | None = None) -> Database:
+    """Load the DBC strictly: ``path`` if given, else the file ``find_dbc_path()`` finds."""
+    dbc_path = Path(path) if path is not None else find_dbc_path()
+    database = cantools.database.load_file(dbc_path, database_format="dbc", strict=True)
+    if not isinstance(database, Database):
+        raise TypeError(f"{dbc_path} is not a CAN database")
+    return database
+
+
+def message_attribute(database: Database, message: Message, name: str) -> Any:
+    """The value of the message attribute ``name`` (a ``BA_ ... BO_`` line), falling back
+    to the attribute's default (``BA_DEF_DEF_``); ENUM values are returned by name.
+    ``KeyError`` if the DBC does not define the attribute."""
+    definition = database.dbc.attribute_definitions[name]
+    attribute = message.dbc.attributes.get(name) if message.dbc is not None else None
+    value = attribute.value if attribute is not None else definition.default_value
+    if definition.type_name == "ENUM" and isinstance(value, int):
+        return definition.choices[value]
+    return value
+
+
+def messages_sent_by(database: Database, node: str) -> list[Message]:
+    """The messages whose sender is ``node``, in frame-id order."""
+    return sorted(
+        (message for message in database.messages if node in message.senders),
+        key=lambda message: message.frame_id,
+    )
+
+
+def messages_received_by(database: Database, node: str) -> list[Message]:
+    """The messages with at least one signal received by ``node``, in frame-id order."""
+    return sorted(
+        (message for message in database.messages if node in message.receivers),
+        key=lambda message: message.frame_id,
+    )
+
+
+def _number(value: float | None) -> str:
+    return "" if value is None else f"{value:g}"
+
+
+def _row(cells: Iterable[object]) -> str:
+    return "| " + " | ".join(str(cell) for cell in cells) + " |"
+
+
+def markdown_table(database: Database) -> str:
+    """A Markdown table of every frame and signal, for the README.
+
+    One row per signal, in frame-id order; the frame columns are filled on the first
+    row of each frame only. Start bits follow the DBC (Intel) numbering.
+    """
+    header = (
+        "id", "message", "sender", "receivers", "cycle [ms]", "DLC", "E2E",
+        "signal", "start bit", "length", "signed", "scale", "offset", "min", "max", "unit",
+    )
+    lines = [_row(header), _row("---" for _ in header)]
+    for message in sorted(database.messages, key=lambda message: message.frame_id):
+        e2e_profile = message_attribute(database, message, "E2EProfile")
+        e2e = "" if e2e_profile == "NONE" else (
+            f"{e2e_profile} 0x{message_attribute(database, message, 'E2EDataID'):04X}"
+        )
+        frame_cells = (
+            f"0x{message.frame_id:03X}",
+            message.name,
+            ", ".join(message.senders),
+            ", ".join(sorted(message.receivers)),
+            "" if message.cycle_time is None else message.cycle_time,
+            message.length,
+            e2e,
+        )
+        for index, signal in enumerate(sorted(message.signals, key=lambda signal: signal.start)):
+            cells = frame_cells if index == 0 else ("",) * len(frame_cells)
+            lines.append(_row((
+                *cells,
+                signal.name,
+                signal.start,
+                signal.length,
+                "yes" if signal.is_signed else "no",
+                _number(signal.scale),
+                _number(signal.offset),
+                _number(signal.minimum),
+                _number(signal.maximum),
+                signal.unit or "",
+            )))
+    return "\n".join(lines) + "\n"

@@ -1,0 +1,217 @@
+"""The DBC itself: it loads in cantools (strict) and canmatrix, and says what the
+product needs (cycle times, senders, E2E, resolutions, priorities, enumerations)."""
+
+from __future__ import annotations
+
+import re
+import subprocess
+import sys
+from pathlib import Path
+
+import cantools
+import canmatrix.formats
+import pytest
+
+from antishuffle.bus import dbc
+from antishuffle.bus.e2e import COUNTER_SIGNAL, CRC_SIGNAL, e2e_table
+from antishuffle.bus.enums import TIMEOUT_FAULT_BY_MESSAGE, AscMode, FaultFlag, RoadClass
+
+NODES = {"EMS", "ESC", "ASC"}
+MESSAGES = {
+    # name: (sender, cycle time ms)
+    "EMS_EngineData": ("EMS", 20),
+    "ESC_WheelSpeedRear": ("ESC", 20),
+    "ESC_WheelSpeedFront": ("ESC", 20),
+    "ASC_TorqueComp": ("ASC", 20),
+    "ASC_Status": ("ASC", 100),
+}
+
+
+def test_loads_strict_in_cantools_from_the_repository_path():
+    path = dbc.find_dbc_path()
+    assert path == Path(__file__).resolve().parents[2] / "dbc" / "antishuffle.dbc"
+    database = cantools.database.load_file(path, strict=True)
+    assert {message.name for message in database.messages} == set(MESSAGES)
+    assert {node.name for node in database.nodes} == NODES
+
+
+def test_package_data_is_searched_before_the_repository():
+    package_data, repository = dbc.dbc_search_paths()
+    package_dir = Path(dbc.__file__).resolve().parents[1]
+    assert package_data == package_dir / "_data" / "dbc" / "antishuffle.dbc"
+    assert repository == package_dir.parent / "dbc" / "antishuffle.dbc"
+
+
+def test_find_dbc_path_takes_the_first_existing_file(tmp_path, monkeypatch):
+    missing, present = tmp_path / "a" / "x.dbc", tmp_path / "x.dbc"
+    present.write_text("")
+    monkeypatch.setattr(dbc, "dbc_search_paths", lambda: (missing, present))
+    assert dbc.find_dbc_path() == present
+    monkeypatch.setattr(dbc, "dbc_search_paths", lambda: (missing,))
+    with pytest.raises(FileNotFoundError, match="tried"):
+        dbc.find_dbc_path()
+
+
+def test_loads_in_canmatrix_with_the_same_frames():
+    matrix = canmatrix.formats.loadp_flat(str(dbc.find_dbc_path()))
+    database = dbc.load_database()
+    assert {frame.name for frame in matrix.frames} == set(MESSAGES)
+    for frame in matrix.frames:
+        message = database.get_message_by_name(frame.name)
+        assert frame.arbitration_id.id == message.frame_id
+        assert frame.size == message.length
+        assert frame.cycle_time == message.cycle_time
+        assert frame.transmitters == message.senders
+        assert {signal.name for signal in frame.signals} == {s.name for s in message.signals}
+        assert frame.attributes["E2EProfile"] == "P01"
+
+
+def test_cantools_dump_shows_every_message():
+    result = subprocess.run(
+        [sys.executable, "-m", "cantools", "dump", str(dbc.find_dbc_path())],
+        capture_output=True, text=True, timeout=60, check=True,
+    )
+    for name in MESSAGES:
+        assert f"Name:           {name}" in result.stdout
+
+
+def test_every_message_is_classic_cyclic_and_e2e_protected(database):
+    table = e2e_table(database)
+    for message in database.messages:
+        sender, cycle_ms = MESSAGES[message.name]
+        assert message.senders == [sender]
+        assert message.receivers and message.receivers <= NODES - {sender}
+        assert message.cycle_time == cycle_ms
+        assert message.length == 8 and not message.is_extended_frame and not message.is_fd
+        assert message.comment
+        names = {signal.name for signal in message.signals}
+        assert {CRC_SIGNAL, COUNTER_SIGNAL} <= names
+        assert table[message.name].profile == "P01"
+        for signal in message.signals:
+            assert signal.comment, f"{message.name}.{signal.name} has no comment"
+    data_ids = [config.data_id for config in table.values()]
+    assert len(set(data_ids)) == len(data_ids) and all(data_ids)
+
+
+def test_data_ids_are_the_documented_ones(database):
+    documented = {
+        "EMS_EngineData": 0x0A01,
+        "ESC_WheelSpeedRear": 0x0A02,
+        "ESC_WheelSpeedFront": 0x0A03,
+        "ASC_TorqueComp": 0x0A04,
+        "ASC_Status": 0x0A05,
+    }
+    assert {name: config.data_id for name, config in e2e_table(database).items()} == documented
+    for name, data_id in documented.items():
+        assert f"data ID 0x{data_id:04X}" in database.get_message_by_name(name).comment
+
+
+def test_priorities_inputs_above_status_and_rear_before_front(database):
+    frame_id = {message.name: message.frame_id for message in database.messages}
+    for name in ("EMS_EngineData", "ESC_WheelSpeedRear", "ESC_WheelSpeedFront"):
+        assert frame_id[name] < frame_id["ASC_Status"]
+    # rear is sent first in a cycle; its lower id keeps that order under arbitration
+    assert frame_id["ESC_WheelSpeedRear"] < frame_id["ESC_WheelSpeedFront"]
+
+
+def test_resolution_and_range_requirements(database):
+    def signal(message_name, signal_name):
+        return database.get_message_by_name(message_name).get_signal_by_name(signal_name)
+
+    engine = signal("EMS_EngineData", "EngineSpeed")
+    assert engine.unit == "rpm" and engine.scale < 1 and engine.minimum == 0
+    assert engine.maximum >= 8000
+    for name in ("DriverDemandTorque", "ActualTorque"):
+        torque = signal("EMS_EngineData", name)
+        assert torque.unit == "Nm" and torque.is_signed and torque.scale <= 0.1
+        assert torque.minimum <= -200 and torque.maximum >= 600
+    for message_name, wheels in (("ESC_WheelSpeedFront", ("FL", "FR")),
+                                 ("ESC_WheelSpeedRear", ("RL", "RR"))):
+        for wheel in wheels:
+            speed = signal(message_name, f"WheelSpeed{wheel}")
+            assert speed.unit == "rad/s" and speed.scale <= 0.005 and speed.maximum >= 300
+    comp = signal("ASC_TorqueComp", "TorqueComp")
+    assert comp.unit == "Nm" and comp.scale <= 0.05
+    assert comp.minimum <= -300 and comp.maximum >= 300
+    slope = signal("ASC_Status", "SlopeEstimate")
+    assert slope.scale == 0.01 and slope.minimum == 0 and slope.maximum >= 80
+    assert signal("ASC_Status", "FaultFlags").length == 16
+
+
+def test_every_range_fits_in_its_raw_bits(database):
+    for message in database.messages:
+        for signal in message.signals:
+            if signal.is_signed:
+                raw_low, raw_high = -(1 << (signal.length - 1)), (1 << (signal.length - 1)) - 1
+            else:
+                raw_low, raw_high = 0, (1 << signal.length) - 1
+            raw_min = (signal.minimum - signal.offset) / signal.scale
+            raw_max = (signal.maximum - signal.offset) / signal.scale
+            assert raw_low <= raw_min <= raw_max <= raw_high, f"{message.name}.{signal.name}"
+            for raw_choice in (signal.choices or {}):
+                assert raw_min <= raw_choice <= raw_max, f"{message.name}.{signal.name}"
+
+
+@pytest.mark.parametrize(("message_name", "signal_name", "enum_class"), [
+    ("ASC_TorqueComp", "Mode", AscMode),
+    ("ASC_Status", "RoadClass", RoadClass),
+])
+def test_python_enums_mirror_the_value_tables(database, message_name, signal_name, enum_class):
+    signal = database.get_message_by_name(message_name).get_signal_by_name(signal_name)
+    assert {raw: str(name) for raw, name in signal.choices.items()} == {
+        member.value: member.name for member in enum_class}
+    assert signal.maximum == max(enum_class)
+
+
+def test_fault_flags_mirror_the_dbc_comment(database):
+    comment = database.get_message_by_name("ASC_Status").get_signal_by_name("FaultFlags").comment
+    documented = {int(bit): name for bit, name in re.findall(r"^bit (\d+) (\w+):", comment, re.M)}
+    assert documented == {member.value.bit_length() - 1: member.name for member in FaultFlag}
+    for message_name, flag in TIMEOUT_FAULT_BY_MESSAGE.items():
+        assert database.get_message_by_name(message_name)
+        assert message_name in comment.splitlines()[flag.value.bit_length()]
+
+
+def test_markdown_table_has_a_row_per_signal(database):
+    table = dbc.markdown_table(database)
+    lines = table.strip().splitlines()
+    assert lines[0].startswith("| id | message | sender | receivers | cycle [ms] | DLC |")
+    n_signals = sum(len(message.signals) for message in database.messages)
+    assert len(lines) == 2 + n_signals
+    assert "| 0x111 | ESC_WheelSpeedFront | ESC | ASC | 20 | 8 | P01 0x0A03 | CRC |" in table
+    assert all(line.count("|") == lines[0].count("|") for line in lines)
+
+
+def test_node_message_lookups(database):
+    assert [m.name for m in dbc.messages_received_by(database, "ASC")] == [
+        "EMS_EngineData", "ESC_WheelSpeedRear", "ESC_WheelSpeedFront"]
+    assert [m.name for m in dbc.messages_sent_by(database, "ASC")] == [
+        "ASC_TorqueComp", "ASC_Status"]
+    assert [m.name for m in dbc.messages_received_by(database, "EMS")] == [
+        "ASC_TorqueComp", "ASC_Status"]
+
+
+def _variant(tmp_path, old, new):
+    text = dbc.find_dbc_path().read_text()
+    assert old in text
+    path = tmp_path / "variant.dbc"
+    path.write_text(text.replace(old, new, 1))
+    return path
+
+
+def test_load_database_is_strict(tmp_path):
+    overlapping = _variant(tmp_path, "SG_ EngineSpeed : 16|16@1+", "SG_ EngineSpeed : 28|16@1+")
+    with pytest.raises(cantools.database.UnsupportedDatabaseFormatError, match="overlap"):
+        dbc.load_database(overlapping)
+
+
+def test_the_codec_refuses_a_layout_the_e2e_library_cannot_protect(tmp_path):
+    from antishuffle.bus.codec import MessageCodec
+
+    moved = _variant(tmp_path, "SG_ AliveCounter : 8|4@1+ (1,0) [0|14]",
+                     "SG_ AliveCounter : 12|4@1+ (1,0) [0|14]")
+    with pytest.raises(ValueError, match="AliveCounter must be unsigned"):
+        MessageCodec(dbc.load_database(moved))
+    unprotected = _variant(tmp_path, 'BA_ "E2EProfile" BO_ 768 1;', "")
+    with pytest.raises(ValueError, match="ASC_Status has no E2E profile"):
+        MessageCodec(dbc.load_database(unprotected))
