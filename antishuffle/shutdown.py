@@ -1,0 +1,64 @@
+"""Signals become a stop flag; the loop ends by itself and cleans up in ``finally``.
+
+The service pattern (the ECU service and ``antishuffle telemetry`` follow it)::
+
+    with stop_on_signals() as stop:                 # SIGTERM / SIGINT -> stop.set()
+        session = open_session(config_path)
+        try:
+            with TelemetryPublisher(session) as telemetry:
+                while not stop.is_set():
+                    ...                             # one step, publish, sleep to the deadline
+        finally:
+            session.close()                         # runs on a signal, an error, or normal end
+
+A handler that only sets a flag never interrupts the loop half-way (no half-written log
+line, no frame sent twice); the loop must wait with a timeout (``stop.wait(dt)``,
+``queue.get(timeout=...)``) so that it notices the flag within one period.
+"""
+
+from __future__ import annotations
+
+import logging
+import signal
+import threading
+from collections.abc import Iterator
+from contextlib import contextmanager
+
+log = logging.getLogger(__name__)
+
+DEFAULT_STOP_SIGNALS = (signal.SIGTERM, signal.SIGINT)
+
+
+class StopFlag(threading.Event):
+    """A ``threading.Event`` that also remembers which signal set it (``None`` if none did)."""
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.signal: signal.Signals | None = None
+
+
+@contextmanager
+def stop_on_signals(signals: tuple[signal.Signals, ...] = DEFAULT_STOP_SIGNALS) -> Iterator[StopFlag]:
+    """Set the yielded flag on any of ``signals``; restore the previous handlers on exit.
+
+    Signal handlers can only be installed from the main thread; elsewhere the flag is
+    returned without handlers (and a debug message), so library code can still use it.
+    """
+    stop = StopFlag()
+
+    def handler(signum: int, _frame: object) -> None:
+        stop.signal = signal.Signals(signum)
+        stop.set()
+
+    previous: dict[signal.Signals, object] = {}
+    if threading.current_thread() is threading.main_thread():
+        for sig in signals:
+            previous[sig] = signal.signal(sig, handler)
+    else:
+        log.debug("stop_on_signals outside the main thread: no handlers installed")
+    try:
+        yield stop
+    finally:
+        for sig, old in previous.items():
+            # None: the old handler was not installed from Python; the default is the best guess.
+            signal.signal(sig, old if old is not None else signal.SIG_DFL)

@@ -1,0 +1,46 @@
+"""Telemetry over Eclipse Zenoh, loopback only.
+
+    schema.py      the contract: keys, payload fields (name, type, unit), validate_sample,
+                   render_markdown (no Zenoh import)
+    session.py     open_session(path, overrides=...): scouting forced off, endpoints must be loopback
+    publisher.py   TelemetryPublisher (DROP, express, never waits) and NullPublisher
+    subscriber.py  subscribe, SampleQueue, JsonLinesRecorder, SamplePrinter, receive_loop
+    cli.py         `antishuffle telemetry`: add_arguments(parser), run(args), main(argv)
+
+Configurations live in config/zenoh/.  Names are imported lazily, so ``import
+antishuffle.telemetry`` does not pay for ``import zenoh`` (~0.6 s) until Zenoh is needed.
+"""
+
+from __future__ import annotations
+
+import importlib
+from typing import Any
+
+_EXPORTS = {
+    "SCHEMA_VERSION": "schema",
+    "STREAMS": "schema",
+    "validate_sample": "schema",
+    "render_markdown": "schema",
+    "TelemetryConfigError": "session",
+    "TelemetryConnectError": "session",
+    "TelemetrySession": "session",
+    "load_config": "session",
+    "open_session": "session",
+    "shipped_config": "session",
+    "NullPublisher": "publisher",
+    "TelemetryPublisher": "publisher",
+    "JsonLinesRecorder": "subscriber",
+    "SamplePrinter": "subscriber",
+    "SampleQueue": "subscriber",
+    "receive_loop": "subscriber",
+    "subscribe": "subscriber",
+}
+
+__all__ = sorted(_EXPORTS)
+
+
+def __getattr__(name: str) -> Any:
+    module = _EXPORTS.get(name)
+    if module is None:
+        raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+    return getattr(importlib.import_module(f"{__name__}.{module}"), name)
