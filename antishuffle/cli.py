@@ -10,7 +10,10 @@ from antishuffle.config.loader import ConfigError
 
 
 def build_parser() -> argparse.ArgumentParser:
-    from antishuffle import simulate
+    from antishuffle import demo, simulate
+    from antishuffle.telemetry import cli as telemetry_cli
+    from ecu import main as ecu_main
+    from plant_sim import main as plant_main
 
     parser = argparse.ArgumentParser(prog="antishuffle", description=__doc__)
     parser.add_argument("--version", action="version", version=f"antishuffle {__version__}")
@@ -21,6 +24,24 @@ def build_parser() -> argparse.ArgumentParser:
                                    "zero-order hold) and print the metrics per road segment.")
     simulate.add_arguments(p)
     p.set_defaults(handler=simulate.run)
+
+    p = sub.add_parser("demo", help="both services over a CAN bus, the paper scenario for every controller",
+                       description=demo.__doc__)
+    demo.add_arguments(p)
+    p.set_defaults(handler=demo.run)
+
+    p = sub.add_parser("ecu", help="run the anti-shuffle ECU process on a bus", description=ecu_main.__doc__)
+    ecu_main.add_arguments(p)
+    p.set_defaults(handler=ecu_main.run)
+
+    p = sub.add_parser("plant", help="run the plant simulator process on a bus", description=plant_main.__doc__)
+    plant_main.add_arguments(p)
+    p.set_defaults(handler=plant_main.run)
+
+    p = sub.add_parser("telemetry", help="subscribe to the Zenoh telemetry; print or record it",
+                       description=telemetry_cli.__doc__)
+    telemetry_cli.add_arguments(p)
+    p.set_defaults(handler=telemetry_cli.run)
     return parser
 
 

@@ -11,7 +11,7 @@ import math
 import numpy as np
 from scipy.signal import butter, sosfiltfilt
 
-from antishuffle.closed_loop import Trace
+from antishuffle.trace import Trace
 from ecu.regimes import Regime, classify
 
 WINDOW_S = 1.8

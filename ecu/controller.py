@@ -112,11 +112,11 @@ class AntiShuffleController:
         self._initialized = True
 
     # -- the 20 ms step ---------------------------------------------------------------------
-    def step(self, inputs: EcuInputs, inputs_valid: bool = True) -> EcuOutput:
-        """One control period.  With ``inputs_valid`` False (stale or invalid frames) the
-        compensation ramps to zero within the rate limit and the estimator re-initializes
-        once valid inputs return."""
-        if not inputs_valid or not _finite(inputs):
+    def step(self, inputs: EcuInputs | None, inputs_valid: bool = True) -> EcuOutput:
+        """One control period.  With no inputs, ``inputs_valid`` False (stale or invalid
+        frames) or a non-finite input, the compensation ramps to zero within the rate limit
+        and the estimator re-initializes once valid inputs return."""
+        if inputs is None or not inputs_valid or not _finite(inputs):
             self._initialized = False
             return self._safe_output(numeric_fault=False)
         try:

@@ -16,6 +16,7 @@ from dataclasses import dataclass
 import numpy as np
 
 NO_COMPENSATION = "none"
+_TIME_ROUND_OFF_S = 1e-9
 
 
 @dataclass(frozen=True, slots=True)
@@ -65,6 +66,8 @@ def next_regime(state: SwitchState, slope: float, dt_s: float, regimes: tuple[Re
         return SwitchState(active=state.active)
     target = classify(slope, regimes)
     held_for = state.candidate_for_s + dt_s if target == state.candidate else dt_s
-    if held_for >= dwell_s:
+    # held_for sums dt_s period by period; allow for the round-off of that sum (ten 0.02 s
+    # periods add up to 0.19999999999999998 s), else a dwell of k periods would take k + 1.
+    if held_for >= dwell_s - _TIME_ROUND_OFF_S:
         return SwitchState(active=target)
     return SwitchState(active=state.active, candidate=target, candidate_for_s=held_for)

@@ -63,10 +63,11 @@ def first_move(
     ctqc = ctq @ c
     k = c.T @ f @ c
     g = None if reference is None else c.T @ f @ reference[n_steps]
+    single_input = b.shape[1] == 1  # S is 1x1: divide instead of calling a solver 2N times
     for step in range(n_steps - 1, -1, -1):
         btk = b.T @ k
         s = r + btk @ b
-        l_fb = solve(s, btk @ a, assume_a="pos")
+        l_fb = btk @ a / s[0, 0] if single_input else solve(s, btk @ a, assume_a="pos")
         if step == 0:
             feedforward = np.zeros(b.shape[1]) if g is None else solve(s, b.T @ g, assume_a="pos")
         closed = a - b @ l_fb

@@ -48,7 +48,11 @@ class Plant:
         t = self.time_s
         self.road_index = sc.schedule.index_at(t, self.distance_m)
         tyre = sc.roads[self.road_id].tyre
-        demand = (sc.demand.torque_nm(t), sc.demand.torque_nm(t + 0.5 * h), sc.demand.torque_nm(t + h))
+        # The torque over [t, t + h]: a demand step at exactly t + h belongs to the next step,
+        # so the end sample is the left limit (else RK4's k4 sees the new torque a step early).
+        t_end = (self.step_index + 1) * h
+        demand = (sc.demand.torque_nm(t), sc.demand.torque_nm(t + 0.5 * h),
+                  sc.demand.torque_nm(t_end, left_limit=True))
         engine = tuple(d + compensation_nm for d in demand)
         v_before = self.state.vehicle_speed_m_s
         self.state = rk4_step(self.state, engine, tyre, sc.params, h, derivative)

@@ -107,10 +107,12 @@ class DemandProfile:
     initial_nm: float
     events: tuple[DemandEvent, ...]
 
-    def torque_nm(self, t_s: float) -> float:
+    def torque_nm(self, t_s: float, *, left_limit: bool = False) -> float:
+        """u0(t_s); with ``left_limit`` the limit from the left, i.e. a step at exactly t_s has
+        not happened yet (what an integration step that *ends* at t_s must use)."""
         level = self.initial_nm
         for event in self.events:
-            if t_s < event.at_s:
+            if t_s < event.at_s or (left_limit and t_s == event.at_s):
                 return level
             end = event.at_s + event.duration_s
             if t_s < end:

@@ -1,0 +1,71 @@
+"""Both services in one process over a real python-can bus: the demo and the in-process tests.
+
+The ECU service runs in a thread, the plant service in the caller's thread; they share no
+object but the bus channel, exactly as the two processes would.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import threading
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from antishuffle.closed_loop import regime_names_of
+from antishuffle.service_support import enter_bus, enter_frame_log
+from antishuffle.telemetry.publisher import NullPublisher, TelemetrySink
+from antishuffle.trace import Trace
+from ecu.config import EcuSettings
+from ecu.service import EcuRunStats, EcuService
+from ecu.service_config import TaskSection
+from plant_sim.scenario import Scenario
+from plant_sim.service import PlantRunStats, PlantService
+from plant_sim.service_config import ActuatorSection, PacingSection
+
+
+@dataclass
+class BusRun:
+    trace: Trace
+    plant: PlantRunStats
+    ecu: EcuRunStats
+
+
+def run_over_bus(scenario: Scenario, settings: EcuSettings, controller: str, bus_cfg: dict[str, Any], *,
+                 pacing: str = "lockstep", log_path: Path | None = None, seed: int | None = None,
+                 noise: bool | None = None, ecu_telemetry: TelemetrySink | None = None,
+                 plant_telemetry: TelemetrySink | None = None, progress=None) -> BusRun:
+    lockstep = pacing == "lockstep"
+    task = TaskSection(trigger="frame", time_base="frames" if lockstep else "monotonic")
+    stop_ecu = threading.Event()
+    stop_plant = threading.Event()
+    failure: list[BaseException] = []
+    with contextlib.ExitStack() as stack:
+        ecu_bus = enter_bus(stack, bus_cfg)
+        plant_bus = enter_bus(stack, bus_cfg)
+        frame_log = enter_frame_log(stack, log_path)
+        ecu = EcuService(settings=settings, task=task, mode=controller, bus=ecu_bus,
+                         telemetry=ecu_telemetry or NullPublisher())
+        plant = PlantService(scenario=scenario, pacing=PacingSection(mode=pacing), actuator=ActuatorSection(),
+                             bus=plant_bus, telemetry=plant_telemetry or NullPublisher(),
+                             regime_names=regime_names_of(settings), period_s=settings.period_s,
+                             seed=seed, noise=noise, frame_log=frame_log)
+
+        def ecu_thread() -> None:
+            try:
+                ecu.run(stop_ecu)
+            except BaseException as exc:  # noqa: BLE001 - handed to the caller below
+                failure.append(exc)
+                stop_plant.set()
+
+        thread = threading.Thread(target=ecu_thread, name="ecu", daemon=True)
+        thread.start()
+        try:
+            trace = plant.run(stop_plant, progress=progress)
+        finally:
+            stop_ecu.set()
+            thread.join(timeout=5.0)
+    if failure:
+        raise RuntimeError("the ECU service failed") from failure[0]
+    trace.controller = controller
+    return BusRun(trace=trace, plant=plant.stats, ecu=ecu.stats)

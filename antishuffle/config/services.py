@@ -1,0 +1,36 @@
+"""Config sections both services share: the bus and the telemetry."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any, Literal
+
+from pydantic import BaseModel, ConfigDict, Field
+
+
+class _Strict(BaseModel):
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+
+class BusSection(_Strict):
+    """``[bus]``: passed to ``antishuffle.bus.open_bus`` (python-can's own keys)."""
+
+    interface: Literal["socketcan", "udp_multicast", "virtual"]
+    channel: str = Field(min_length=1)
+    port: int | None = Field(None, ge=1, le=65535, description="udp_multicast only")
+
+    def as_mapping(self) -> dict[str, Any]:
+        cfg: dict[str, Any] = {"interface": self.interface, "channel": self.channel}
+        if self.port is not None:
+            cfg["port"] = self.port
+        return cfg
+
+
+class TelemetrySection(_Strict):
+    """``[telemetry]``: Zenoh publishing; off unless enabled."""
+
+    enabled: bool = False
+    zenoh_config: str = Field("zenoh/peer-connect.json5", description="relative to the config file")
+
+    def config_path(self, base: Path) -> Path:
+        return (base / self.zenoh_config).resolve()

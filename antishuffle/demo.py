@@ -1,0 +1,74 @@
+"""``antishuffle demo``: both services over a CAN bus, the paper scenario for every controller.
+
+Default: python-can's in-process ``virtual`` bus, lockstep pacing, one process: needs no
+kernel module and no network.  Writes per controller the bus log, the metrics and the figures.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+from tqdm import tqdm
+
+from antishuffle.bus_loop import run_over_bus
+from antishuffle.metrics import compute_metrics
+from antishuffle.report import format_table, run_result, write_json
+from antishuffle.resources import config_file
+from antishuffle.simulate import write_figures
+from ecu.config import load_ecu_settings
+from ecu.controller import available_modes
+from plant_sim.scenario import load_scenario
+
+DEFAULT_CHANNELS = {"virtual": "antishuffle-demo", "udp_multicast": "239.74.163.2", "socketcan": "vcan0"}
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--out", type=Path, default=Path("demo-out"), help="output directory (default: ./demo-out)")
+    parser.add_argument("--scenario", default="paper")
+    parser.add_argument("--controller", default="all", help="none, flqt-<regime>, alqt or all (default: all)")
+    parser.add_argument("--interface", choices=tuple(DEFAULT_CHANNELS), default="virtual",
+                        help="bus: virtual (default, in-process), udp_multicast (only in a loopback-only "
+                             "network namespace), socketcan")
+    parser.add_argument("--channel", default=None, help="bus channel (default per interface)")
+    parser.add_argument("--pacing", choices=("lockstep", "realtime"), default="lockstep")
+    parser.add_argument("--seed", type=int, default=None)
+    parser.add_argument("--no-noise", action="store_true")
+    parser.add_argument("--no-plots", action="store_true")
+
+
+def run(args: argparse.Namespace) -> int:
+    settings = load_ecu_settings(config_file("ecu.toml"))
+    scenario = load_scenario(args.scenario)
+    modes = available_modes(settings)
+    controllers = modes if args.controller == "all" else [args.controller]
+    if any(c not in modes for c in controllers):
+        print(f"error: unknown controller '{args.controller}' (known: {', '.join(modes)}, all)", file=sys.stderr)
+        return 2
+    bus_cfg = {"interface": args.interface, "channel": args.channel or DEFAULT_CHANNELS[args.interface]}
+    args.out.mkdir(parents=True, exist_ok=True)
+    runs, results, ok = [], [], True
+    for controller in controllers:
+        log_path = args.out / f"bus-{controller}.blf"
+        with tqdm(total=scenario.duration_s, desc=f"{controller} over {args.interface}", unit="sim-s",
+                  file=sys.stderr, leave=False, bar_format="{desc}: {percentage:3.0f}% |{bar}| {n:.1f}/{total:.1f} sim-s",
+                  disable=None) as bar:
+            run = run_over_bus(scenario, settings, controller, bus_cfg, pacing=args.pacing, log_path=log_path,
+                               seed=args.seed, noise=False if args.no_noise else None,
+                               progress=lambda t: bar.update(t - bar.n))
+        result = run_result(controller, scenario.name, compute_metrics(run.trace, settings.regimes))
+        write_json(args.out / f"metrics-{controller}.json", result)
+        lat = run.ecu.summary()["rx_tx_latency_us"]
+        print(f"{controller}: {run.plant.cycles} cycles, {run.plant.answered} answered, "
+              f"{run.plant.fallback_cycles} on demand alone; ECU RX->TX p50 {lat['p50']:.0f} us, "
+              f"p99 {lat['p99']:.0f} us; log {log_path}", flush=True)
+        ok &= run.plant.unanswered == 0
+        runs.append((run.trace, result))
+        results.append(result)
+    print(f"scenario {scenario.name} over the bus ({args.interface}, {args.pacing}): {scenario.description}")
+    print(format_table(results))
+    if not args.no_plots:
+        for path in write_figures(runs, scenario, settings, args.out):
+            print(f"figure {path}")
+    return 0 if ok else 1

@@ -1,0 +1,113 @@
+"""A closed-loop run as arrays: what the plant did (every plant step) and what the ECU said
+(every ECU period).  Filled by the offline loop and by the plant service alike, so that the
+metrics and figures of a bus run and of an offline run are computed by the same code."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from antishuffle.physics.driveline import slip_ratio
+from plant_sim.plant import Plant
+
+_PLANT_COLUMNS = ("t_s", "engine_speed_rad_s", "wheel_speed_rad_s", "shaft_twist_rad", "vehicle_speed_m_s",
+                  "accel_m_s2", "engine_torque_nm", "demand_torque_nm", "true_slope",
+                  "ref_wheel_speed_rad_s", "ref_vehicle_speed_m_s")
+_ECU_COLUMNS = ("ecu_t_s", "ecu_compensation_nm", "ecu_slope_estimate", "ecu_true_slope")
+
+
+@dataclass
+class Trace:
+    """Arrays at the plant step (``t_s`` ...) and at the ECU period (``ecu_*``)."""
+
+    scenario: str
+    controller: str
+    road_ids: tuple[str, ...]
+    regime_names: tuple[str, ...]     # index 0 is "none"
+    tip_ins_s: list[float]
+    t_s: np.ndarray
+    engine_speed_rad_s: np.ndarray
+    wheel_speed_rad_s: np.ndarray
+    shaft_twist_rad: np.ndarray
+    vehicle_speed_m_s: np.ndarray
+    accel_m_s2: np.ndarray
+    engine_torque_nm: np.ndarray
+    demand_torque_nm: np.ndarray
+    true_slope: np.ndarray
+    ref_wheel_speed_rad_s: np.ndarray
+    ref_vehicle_speed_m_s: np.ndarray
+    road_index: np.ndarray
+    ecu_t_s: np.ndarray
+    ecu_compensation_nm: np.ndarray
+    ecu_slope_estimate: np.ndarray
+    ecu_true_slope: np.ndarray
+    ecu_regime_index: np.ndarray
+    ecu_road_index: np.ndarray
+
+
+class TraceRecorder:
+    """Preallocated columns for a run of ``n_periods`` ECU periods of ``per_period`` plant steps."""
+
+    def __init__(self, plant: Plant, regime_names: tuple[str, ...], n_periods: int, per_period: int) -> None:
+        self._plant = plant
+        self._regime_names = regime_names
+        n = n_periods * per_period
+        self._plant_cols = {name: np.full(n, np.nan) for name in _PLANT_COLUMNS}
+        self._road_index = np.zeros(n, dtype=np.int32)
+        self._ecu_cols = {name: np.full(n_periods, np.nan) for name in _ECU_COLUMNS}
+        self._ecu_regime = np.zeros(n_periods, dtype=np.int32)
+        self._ecu_road = np.zeros(n_periods, dtype=np.int32)
+        self._row = 0
+        self._period = 0
+
+    def ecu_sample(self, compensation_nm: float, slope_estimate: float, regime: str) -> None:
+        """What the ECU said for the period that starts now."""
+        plant = self._plant
+        p = plant.scenario.params
+        state = plant.state
+        k = self._period
+        cols = self._ecu_cols
+        cols["ecu_t_s"][k] = plant.time_s
+        cols["ecu_compensation_nm"][k] = compensation_nm
+        cols["ecu_slope_estimate"][k] = slope_estimate
+        cols["ecu_true_slope"][k] = plant.scenario.roads[plant.road_id].tyre.slope(
+            slip_ratio(state.wheel_speed_rad_s, state.vehicle_speed_m_s, p.wheel_radius_m))
+        self._ecu_regime[k] = self._regime_names.index(regime) if regime in self._regime_names else 0
+        self._ecu_road[k] = plant.road_index
+        self._period += 1
+
+    def plant_row(self, compensation_nm: float) -> None:
+        """The plant's state now, with the compensation it is about to apply."""
+        plant = self._plant
+        sc = plant.scenario
+        state = plant.state
+        t = plant.time_s
+        row = self._row
+        cols = self._plant_cols
+        demand = sc.demand.torque_nm(t)
+        cols["t_s"][row] = t
+        cols["engine_speed_rad_s"][row] = state.engine_speed_rad_s
+        cols["wheel_speed_rad_s"][row] = state.wheel_speed_rad_s
+        cols["shaft_twist_rad"][row] = state.shaft_twist_rad
+        cols["vehicle_speed_m_s"][row] = state.vehicle_speed_m_s
+        cols["accel_m_s2"][row] = plant.acceleration_m_s2()
+        cols["engine_torque_nm"][row] = demand + compensation_nm
+        cols["demand_torque_nm"][row] = demand
+        cols["true_slope"][row] = sc.roads[plant.road_id].tyre.slope(
+            slip_ratio(state.wheel_speed_rad_s, state.vehicle_speed_m_s, sc.params.wheel_radius_m))
+        cols["ref_wheel_speed_rad_s"][row] = plant.reference.wheel_speed_rad_s
+        cols["ref_vehicle_speed_m_s"][row] = plant.reference.vehicle_speed_m_s
+        self._road_index[row] = plant.road_index
+        self._row += 1
+
+    def finish(self, controller: str) -> Trace:
+        sc = self._plant.scenario
+        rows, periods = self._row, self._period
+        return Trace(
+            scenario=sc.name, controller=controller, road_ids=sc.schedule.road_ids,
+            regime_names=self._regime_names, tip_ins_s=sc.demand.tip_ins_s(),
+            road_index=self._road_index[:rows], ecu_regime_index=self._ecu_regime[:periods],
+            ecu_road_index=self._ecu_road[:periods],
+            **{k: v[:rows] for k, v in self._plant_cols.items()},
+            **{k: v[:periods] for k, v in self._ecu_cols.items()})

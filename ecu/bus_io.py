@@ -1,0 +1,108 @@
+"""The ECU's side of the bus contract: input frames -> ``EcuInputs``, outputs -> frames.
+
+Decoding only through the DBC (``antishuffle.bus``); values are used only while their
+message is valid (received in time, CRC and counter good, DLC and ranges right).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+from cantools.database.can import Database
+
+from antishuffle.bus import AscMode, FaultFlag, MessageCodec, ReceiveMonitor, RoadClass
+from antishuffle.bus.codec import EncodedFrame
+from antishuffle.physics import VehicleParams
+from ecu.controller import EcuInputs
+
+ENGINE_MESSAGE = "EMS_EngineData"
+FRONT_WHEELS_MESSAGE = "ESC_WheelSpeedFront"   # the driven wheels; the 50 Hz task's trigger
+REAR_WHEELS_MESSAGE = "ESC_WheelSpeedRear"
+INPUT_MESSAGES = (ENGINE_MESSAGE, FRONT_WHEELS_MESSAGE, REAR_WHEELS_MESSAGE)
+COMPENSATION_MESSAGE = "ASC_TorqueComp"
+STATUS_MESSAGE = "ASC_Status"
+
+RPM_TO_RAD_S = 2.0 * math.pi / 60.0
+
+ROAD_CLASS_BY_REGIME = {"dry": RoadClass.DRY_ASPHALT, "wet": RoadClass.WET_ASPHALT,
+                        "cobble": RoadClass.COBBLE, "none": RoadClass.NONE_LOW_MU}
+REGIME_BY_ROAD_CLASS = {int(v): k for k, v in ROAD_CLASS_BY_REGIME.items()}
+
+
+@dataclass(frozen=True, slots=True)
+class InputSnapshot:
+    inputs: EcuInputs | None        # None unless every input message is valid
+    invalid_messages: tuple[str, ...]
+
+
+class InputStage:
+    """Receive monitor over the three input messages, and their conversion to SI units."""
+
+    def __init__(self, database: Database, params: VehicleParams, timeout_cycles: float) -> None:
+        self.monitor = ReceiveMonitor(database, INPUT_MESSAGES, timeout_cycles=timeout_cycles)
+        self._r = params.wheel_radius_m
+        self.trigger_id = database.get_message_by_name(FRONT_WHEELS_MESSAGE).frame_id
+
+    def feed(self, frame_id: int, data: bytes, timestamp_ns: int, dlc: int, is_extended_id: bool) -> bool:
+        """Take one frame; True when it is an accepted trigger frame."""
+        result = self.monitor.update(frame_id, data, timestamp_ns, dlc=dlc, is_extended_id=is_extended_id)
+        return result.ok and frame_id == self.trigger_id and not is_extended_id
+
+    def snapshot(self, now_ns: int) -> InputSnapshot:
+        invalid = self.monitor.check_timeouts(now_ns)
+        if invalid:
+            return InputSnapshot(None, invalid)
+        engine = self.monitor.values(ENGINE_MESSAGE)
+        front = self.monitor.values(FRONT_WHEELS_MESSAGE)
+        rear = self.monitor.values(REAR_WHEELS_MESSAGE)
+        inputs = EcuInputs(
+            engine_speed_rad_s=engine["EngineSpeed"] * RPM_TO_RAD_S,
+            wheel_speed_rad_s=0.5 * (front["WheelSpeedFL"] + front["WheelSpeedFR"]),
+            vehicle_speed_m_s=0.5 * self._r * (rear["WheelSpeedRL"] + rear["WheelSpeedRR"]),
+            demand_torque_nm=engine["DriverDemandTorque"],
+        )
+        return InputSnapshot(inputs, ())
+
+
+class InputGate:
+    """After any invalid cycle, inputs must stay valid for ``recovery_s`` before control resumes."""
+
+    def __init__(self, recovery_s: float) -> None:
+        self._recovery_s = recovery_s
+        self._valid_for_s = 0.0
+        self._ever_invalid = False
+
+    def update(self, valid: bool, dt_s: float) -> bool:
+        if not valid:
+            self._valid_for_s = 0.0
+            self._ever_invalid = True
+            return False
+        self._valid_for_s += dt_s
+        return not self._ever_invalid or self._valid_for_s >= self._recovery_s - 1e-9
+
+
+class OutputStage:
+    """Encodes ASC_TorqueComp every cycle and ASC_Status at its DBC cycle time."""
+
+    def __init__(self, database: Database, period_s: float) -> None:
+        self.codec = MessageCodec(database)
+        status_cycle_ms = database.get_message_by_name(STATUS_MESSAGE).cycle_time
+        self.status_every = max(1, round(status_cycle_ms / 1000.0 / period_s))
+        self._slope_range = self.codec.signal_range(STATUS_MESSAGE, "SlopeEstimate")
+        self._torque_range = self.codec.signal_range(COMPENSATION_MESSAGE, "TorqueComp")
+
+    def compensation(self, torque_nm: float, mode: AscMode, active: bool) -> EncodedFrame:
+        torque = min(max(torque_nm, self._torque_range.minimum), self._torque_range.maximum)
+        return self.codec.encode(COMPENSATION_MESSAGE, {"TorqueComp": torque, "Mode": int(mode),
+                                                        "Active": int(active)})
+
+    def status(self, regime: str, slope_estimate: float, faults: FaultFlag, overruns: int) -> EncodedFrame:
+        slope = slope_estimate if math.isfinite(slope_estimate) else 0.0
+        slope = min(max(slope, self._slope_range.minimum), self._slope_range.maximum)
+        return self.codec.encode(STATUS_MESSAGE, {
+            "RoadClass": int(ROAD_CLASS_BY_REGIME.get(regime, RoadClass.UNKNOWN)),
+            "SlopeEstimate": slope,
+            "FaultFlags": int(faults) & 0xFFFF,
+            "OverrunCount": min(overruns, 255),
+        })

@@ -1,0 +1,58 @@
+"""``antishuffle ecu`` / ``python -m ecu``: run the ECU process on a bus."""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import json
+import sys
+from pathlib import Path
+
+from antishuffle.resources import config_file
+from antishuffle.service_support import add_bus_arguments, bus_mapping, enter_bus, enter_frame_log, enter_telemetry
+from antishuffle.shutdown import stop_on_signals
+from ecu.config import load_ecu_settings
+from ecu.controller import available_modes
+from ecu.realtime import apply_realtime_priority
+from ecu.service import EcuService
+from ecu.service_config import load_ecu_service_config
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--config", type=Path, default=None,
+                        help="service config (default: config/services/ecu-virtual.toml)")
+    parser.add_argument("--controller", help="none, flqt-<regime>, alqt (overrides the config)")
+    parser.add_argument("--time-base", choices=("monotonic", "frames"), help="override [task] time_base")
+    parser.add_argument("--listen-only", action="store_true",
+                        help="shadow mode: compute and publish, transmit nothing")
+    parser.add_argument("--max-cycles", type=int, default=None, help="stop after this many cycles")
+    parser.add_argument("--stats-json", type=Path, metavar="FILE", help="write cycle statistics on exit")
+    add_bus_arguments(parser)
+
+
+def run(args: argparse.Namespace) -> int:
+    path = args.config or config_file("services", "ecu-virtual.toml")
+    cfg = load_ecu_service_config(path)
+    settings = load_ecu_settings(path.parent / cfg.ecu_config)
+    mode = args.controller or cfg.controller
+    if mode not in available_modes(settings):
+        print(f"error: unknown controller '{mode}' (known: {', '.join(available_modes(settings))})", file=sys.stderr)
+        return 2
+    task = cfg.task if not args.time_base else cfg.task.model_copy(update={"time_base": args.time_base})
+    print(apply_realtime_priority(task.realtime_priority), flush=True)
+    with stop_on_signals() as stop, contextlib.ExitStack() as stack:
+        bus_cfg = bus_mapping(cfg.bus, args)
+        bus = enter_bus(stack, bus_cfg)
+        frame_log = enter_frame_log(stack, args.log)
+        telemetry = enter_telemetry(stack, cfg.telemetry, path.parent, args)
+        service = EcuService(settings=settings, task=task, mode=mode, bus=bus, telemetry=telemetry,
+                             listen_only=args.listen_only, frame_log=frame_log)
+        print(f"ecu: controller {mode} on {bus_cfg['interface']}:{bus_cfg['channel']}, trigger {task.trigger}, "
+              f"time base {task.time_base}{', listen-only' if args.listen_only else ''}; ready", flush=True)
+        stats = service.run(stop, max_cycles=args.max_cycles)
+    summary = stats.summary()
+    print(f"ecu: stopped after {summary['cycles']} cycles ({summary['overruns']} overruns)", flush=True)
+    if args.stats_json:
+        args.stats_json.parent.mkdir(parents=True, exist_ok=True)
+        args.stats_json.write_text(json.dumps(summary, indent=2) + "\n")
+    return 0

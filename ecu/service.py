@@ -1,0 +1,230 @@
+"""The ECU process: a 50 Hz task over the bus, thin around ``AntiShuffleController``.
+
+    wait for the trigger frame (or the deadline / own timer)
+    -> inputs.snapshot()   decode + validity only
+    -> controller.step()   numerics only
+    -> outputs             ASC_TorqueComp every cycle, ASC_Status at its cycle time, telemetry
+    -> measure             compute time, RX->TX latency, overruns
+
+Time bases: ``monotonic`` (wall clock; realtime with a deadline) or ``frames`` (one period
+per trigger frame: lockstep with a simulator that runs faster or slower than real time).
+On stop (SIGINT/SIGTERM set the stop flag) the cycle in progress finishes and one last
+ASC_TorqueComp with compensation 0 and Mode OFF is sent.
+"""
+
+from __future__ import annotations
+
+import logging
+import threading
+import time
+from dataclasses import dataclass, field
+
+import can
+import numpy as np
+
+from antishuffle.bus import AscMode, FaultFlag, load_database
+from antishuffle.telemetry.publisher import TelemetrySink
+from ecu.bus_io import INPUT_MESSAGES, InputGate, InputStage, OutputStage
+from ecu.config import EcuSettings
+from ecu.controller import MODE_NONE, AntiShuffleController, EcuOutput
+from ecu.service_config import TaskSection
+
+log = logging.getLogger(__name__)
+
+POLL_S = 0.05  # longest blocking receive: the stop flag is seen within this
+
+
+@dataclass
+class EcuRunStats:
+    nominal_period_s: float = 0.02
+    cycles: int = 0
+    timer_cycles: int = 0           # cycles run on the deadline/timer without a trigger frame
+    overruns: int = 0
+    tx_errors: int = 0
+    safe_cycles: int = 0            # cycles with the compensation in its safe state
+    compute_us: list[float] = field(default_factory=list)
+    rx_tx_latency_us: list[float] = field(default_factory=list)
+    cycle_start_s: list[float] = field(default_factory=list)
+
+    def summary(self) -> dict:
+        def pct(values: list[float]) -> dict:
+            if not values:
+                return {"p50": None, "p99": None, "max": None}
+            arr = np.asarray(values)
+            return {"p50": float(np.percentile(arr, 50)), "p99": float(np.percentile(arr, 99)),
+                    "max": float(arr.max())}
+        periods_ms = np.diff(np.asarray(self.cycle_start_s)) * 1e3
+        jitter_ms = np.abs(periods_ms - self.nominal_period_s * 1e3)
+        return {"cycles": self.cycles, "timer_cycles": self.timer_cycles, "overruns": self.overruns,
+                "tx_errors": self.tx_errors, "safe_cycles": self.safe_cycles,
+                "compute_us": pct(self.compute_us), "rx_tx_latency_us": pct(self.rx_tx_latency_us),
+                "period_ms": pct(list(periods_ms)), "period_jitter_ms": pct(list(jitter_ms))}
+
+
+class EcuService:
+    def __init__(self, *, settings: EcuSettings, task: TaskSection, mode: str, bus: can.BusABC,
+                 telemetry: TelemetrySink, listen_only: bool = False,
+                 frame_log: can.Listener | None = None) -> None:
+        database = load_database()
+        self.settings = settings
+        self.task = task
+        self.mode = mode
+        self.listen_only = listen_only
+        self._bus = bus
+        self._telemetry = telemetry
+        self._frame_log = frame_log
+        self._period_ns = round(settings.period_s * 1e9)
+        self.inputs = InputStage(database, settings.params, task.input_timeout_cycles)
+        self.outputs = OutputStage(database, settings.period_s)
+        self.controller = AntiShuffleController(settings, mode)
+        self._gate = InputGate(task.recovery_s)
+        self._pending_faults = FaultFlag(0)
+        self._last_status_faults = FaultFlag(0)
+        self.stats = EcuRunStats(nominal_period_s=settings.period_s)
+        self._t0_ns = time.monotonic_ns()
+
+    # -- the loop --------------------------------------------------------------------------
+    def run(self, stop: threading.Event, max_cycles: int | None = None) -> EcuRunStats:
+        frames_time = self.task.time_base == "frames"
+        margin_ns = round(self.task.deadline_margin_s * 1e9)
+        next_deadline_ns = time.monotonic_ns() + self._period_ns + (margin_ns if self.task.trigger == "frame" else 0)
+        try:
+            while not stop.is_set() and (max_cycles is None or self.stats.cycles < max_cycles):
+                if frames_time:
+                    timeout_s = POLL_S
+                else:
+                    timeout_s = min(POLL_S, max(0.0, (next_deadline_ns - time.monotonic_ns()) / 1e9))
+                msg = self._bus.recv(timeout=timeout_s)
+                rx_ns = time.monotonic_ns()
+                if msg is not None:
+                    if self._frame_log is not None:
+                        self._frame_log.on_message_received(msg)
+                    if msg.is_error_frame or msg.is_remote_frame:
+                        continue
+                    stamp = self._virtual_now_ns() if frames_time else rx_ns
+                    triggered = self.inputs.feed(msg.arbitration_id, bytes(msg.data), stamp, msg.dlc,
+                                                 msg.is_extended_id)
+                    if triggered and self.task.trigger == "frame":
+                        self._cycle(monitor_now_ns=stamp, trigger_rx_ns=rx_ns)
+                        next_deadline_ns = rx_ns + self._period_ns + margin_ns
+                        continue
+                if frames_time:
+                    continue
+                now_ns = time.monotonic_ns()
+                if now_ns >= next_deadline_ns:
+                    self.stats.timer_cycles += self.task.trigger == "frame"
+                    self._cycle(monitor_now_ns=now_ns, trigger_rx_ns=None)
+                    # a timer schedule keeps its phase; a frame-trigger deadline restarts
+                    next_deadline_ns += self._period_ns
+                    if next_deadline_ns < now_ns:
+                        next_deadline_ns = now_ns + self._period_ns
+        finally:
+            self._send_final_frame()
+        return self.stats
+
+    def _virtual_now_ns(self) -> int:
+        """``frames`` time base: frames belong to the cycle that comes next."""
+        return (self.stats.cycles + 1) * self._period_ns
+
+    # -- one cycle -------------------------------------------------------------------------
+    def _cycle(self, monitor_now_ns: int, trigger_rx_ns: int | None) -> None:
+        start_ns = time.monotonic_ns()
+        snapshot = self.inputs.snapshot(monitor_now_ns)
+        usable = self._gate.update(snapshot.inputs is not None, self.settings.period_s)
+        out = self.controller.step(snapshot.inputs, inputs_valid=usable)
+        mode, active = self._mode(out, usable)
+        faults = self.inputs.monitor.take_fault_flags()
+        if out.numeric_fault:
+            faults |= FaultFlag.NUMERIC_FAULT
+        if mode in (AscMode.SAFE, AscMode.RAMP_OUT):
+            self.stats.safe_cycles += 1
+        frame = self.outputs.compensation(out.compensation_nm, mode, active)
+        if not self.listen_only:
+            faults |= self._send(frame)
+        tx_ns = time.monotonic_ns()
+        compute_ns = tx_ns - start_ns
+        if compute_ns > self._period_ns:
+            self.stats.overruns += 1
+            faults |= FaultFlag.OVERRUN
+        self._pending_faults |= faults
+        stats = self.stats
+        stats.cycles += 1
+        stats.compute_us.append(compute_ns / 1e3)
+        stats.cycle_start_s.append(start_ns / 1e9)
+        latency_us = None
+        if trigger_rx_ns is not None:
+            latency_us = (tx_ns - trigger_rx_ns) / 1e3
+            stats.rx_tx_latency_us.append(latency_us)
+        if stats.cycles % self.outputs.status_every == 0:
+            self._last_status_faults = self._pending_faults
+            status = self.outputs.status(out.regime, out.slope_estimate, self._pending_faults, stats.overruns)
+            if not self.listen_only:
+                self._send(status)
+            self._telemetry.publish_status(self._t_s(), self._status_fields(out))
+            self._pending_faults = FaultFlag(0)
+        self._telemetry.publish_telemetry(self._t_s(), self._telemetry_fields(
+            snapshot, out, mode, active, faults, compute_ns / 1e3, latency_us))
+
+    def _mode(self, out: EcuOutput, usable: bool) -> tuple[AscMode, bool]:
+        moving = out.compensation_nm != 0.0
+        if self.mode == MODE_NONE:
+            return AscMode.OFF, False
+        if self.listen_only:
+            return AscMode.PASSIVE, False
+        if not usable or out.numeric_fault:
+            return (AscMode.RAMP_OUT, True) if moving else (AscMode.SAFE, False)
+        return AscMode.ACTIVE, out.active or moving
+
+    def _send(self, frame) -> FaultFlag:
+        try:
+            self._bus.send(frame.to_can_message(), timeout=0.0)
+        except can.CanError as exc:
+            # A full transmit queue drops this frame: never block the 20 ms task on it.
+            self.stats.tx_errors += 1
+            log.warning("transmit of %s failed: %s", frame.message_name, exc)
+            return FaultFlag.TX_ERROR
+        return FaultFlag(0)
+
+    def _send_final_frame(self) -> None:
+        if self.listen_only:
+            return
+        try:
+            self._bus.send(self.outputs.compensation(0.0, AscMode.OFF, False).to_can_message(), timeout=0.1)
+        except can.CanError as exc:
+            log.warning("final ASC_TorqueComp not sent: %s", exc)
+
+    # -- telemetry -------------------------------------------------------------------------
+    def _t_s(self) -> float:
+        if self.task.time_base == "frames":
+            return self.stats.cycles * self.settings.period_s
+        return (time.monotonic_ns() - self._t0_ns) / 1e9
+
+    def _telemetry_fields(self, snapshot, out: EcuOutput, mode: AscMode, active: bool, faults: FaultFlag,
+                          compute_us: float, latency_us: float | None) -> dict:
+        inp = snapshot.inputs
+        nan = float("nan")
+        x = out.estimated_state
+        return {
+            "engine_speed_rad_s": inp.engine_speed_rad_s if inp else nan,
+            "wheel_speed_rad_s": inp.wheel_speed_rad_s if inp else nan,
+            "vehicle_speed_m_s": inp.vehicle_speed_m_s if inp else nan,
+            "demand_torque_nm": inp.demand_torque_nm if inp else nan,
+            "est_engine_speed_rad_s": x[0], "est_wheel_speed_rad_s": x[1],
+            "est_shaft_twist_rad": x[2], "est_vehicle_speed_m_s": x[3],
+            "slope_estimate": out.slope_estimate,
+            "road_class": out.regime, "regime": out.regime,
+            "compensation_nm": out.compensation_nm, "active": active, "mode": mode.name,
+            "compute_time_us": compute_us,
+            "rx_tx_latency_us": nan if latency_us is None else latency_us,
+            "fault_flags": int(faults), "faults": [f.name for f in FaultFlag if f in faults],
+            "invalid_inputs": list(snapshot.invalid_messages),
+        }
+
+    def _status_fields(self, out: EcuOutput) -> dict:
+        faults = self._last_status_faults
+        return {"road_class": out.regime, "slope_estimate": out.slope_estimate,
+                "fault_flags": int(faults), "faults": [f.name for f in FaultFlag if f in faults],
+                "overrun_count": self.stats.overruns, "cycles": self.stats.cycles}
+
+
+__all__ = ["EcuRunStats", "EcuService", "INPUT_MESSAGES"]

@@ -1,0 +1,65 @@
+"""``antishuffle plant`` / ``python -m plant_sim``: run the plant simulator on a bus."""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import json
+import sys
+from pathlib import Path
+
+from antishuffle.closed_loop import regime_names_of
+from antishuffle.metrics import compute_metrics
+from antishuffle.report import format_table, run_result, write_json
+from antishuffle.resources import config_file
+from antishuffle.service_support import add_bus_arguments, bus_mapping, enter_bus, enter_frame_log, enter_telemetry
+from antishuffle.shutdown import stop_on_signals
+from ecu.config import load_ecu_settings
+from plant_sim.scenario import load_scenario
+from plant_sim.service import PlantService
+from plant_sim.service_config import load_plant_service_config
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--config", type=Path, default=None,
+                        help="service config (default: config/services/plant-virtual.toml)")
+    parser.add_argument("--scenario", help="scenario name or path (overrides the config)")
+    parser.add_argument("--pacing", choices=("realtime", "lockstep"), help="override [pacing] mode")
+    parser.add_argument("--seed", type=int, default=None)
+    parser.add_argument("--no-noise", action="store_true")
+    parser.add_argument("--label", default="bus", help="controller name written into the metrics JSON")
+    parser.add_argument("--ecu-config", type=Path, default=None,
+                        help="the ECU's Table I rows, for switch_ok (default: config/ecu.toml)")
+    parser.add_argument("--json", type=Path, metavar="FILE", help="write the metrics JSON (schema of simulate --json)")
+    parser.add_argument("--stats-json", type=Path, metavar="FILE", help="write bus statistics on exit")
+    add_bus_arguments(parser)
+
+
+def run(args: argparse.Namespace) -> int:
+    path = args.config or config_file("services", "plant-virtual.toml")
+    cfg = load_plant_service_config(path)
+    scenario = load_scenario(args.scenario or cfg.scenario)
+    settings = load_ecu_settings(args.ecu_config or config_file("ecu.toml"))
+    pacing = cfg.pacing if not args.pacing else cfg.pacing.model_copy(update={"mode": args.pacing})
+    with stop_on_signals() as stop, contextlib.ExitStack() as stack:
+        bus_cfg = bus_mapping(cfg.bus, args)
+        bus = enter_bus(stack, bus_cfg)
+        frame_log = enter_frame_log(stack, args.log)
+        telemetry = enter_telemetry(stack, cfg.telemetry, path.parent, args)
+        service = PlantService(scenario=scenario, pacing=pacing, actuator=cfg.actuator, bus=bus,
+                               telemetry=telemetry, regime_names=regime_names_of(settings),
+                               period_s=settings.period_s, seed=args.seed,
+                               noise=False if args.no_noise else None, frame_log=frame_log)
+        print(f"plant: scenario {scenario.name} on {bus_cfg['interface']}:{bus_cfg['channel']}, {pacing.mode}", flush=True)
+        trace = service.run(stop)
+    result = run_result(args.label, scenario.name, compute_metrics(trace, settings.regimes))
+    print(format_table([result]))
+    stats = service.stats.summary()
+    print(f"plant: {stats['cycles']} cycles, {stats['answered']} answered, {stats['unanswered']} unanswered, "
+          f"{stats['fallback_cycles']} on demand torque alone", flush=True)
+    if args.json:
+        write_json(args.json, result)
+    if args.stats_json:
+        args.stats_json.parent.mkdir(parents=True, exist_ok=True)
+        args.stats_json.write_text(json.dumps(stats, indent=2) + "\n")
+    return 0 if stats["cycles"] == round(scenario.duration_s / settings.period_s) else 1

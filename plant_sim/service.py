@@ -1,0 +1,207 @@
+"""The plant process: the rest of the car on the bus.
+
+Every 20 ms it reads its sensors, sends the ESC and engine frames, and integrates the plant
+over the period with the compensation the ECU answered (zero-order hold, optional actuator
+delay).  When the ECU's frame is missing, stale or fails E2E, the engine applies the
+demand torque alone and the cycle is counted as a fallback.
+
+Pacing: ``lockstep`` waits (bounded) for the ECU's answer to each cycle and runs as fast as
+the two processes can; frames are logged with the simulated time as their timestamps.
+``realtime`` sends on the wall clock; the compensation takes effect inside the period at
+the moment it was received (plus the actuator delay), and logged frames keep the bus's
+receive timestamps.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import threading
+import time
+from dataclasses import dataclass, field
+
+import can
+
+from antishuffle.bus import MessageCodec, load_database
+from antishuffle.closed_loop import periods_of, sensor_model
+from antishuffle.physics.driveline import slip_ratio
+from antishuffle.ratekeeper import Ratekeeper
+from antishuffle.telemetry.publisher import TelemetrySink
+from antishuffle.trace import Trace, TraceRecorder
+from ecu.bus_io import REGIME_BY_ROAD_CLASS
+from plant_sim.bus_io import EcuFrames, sensor_frames
+from plant_sim.plant import Plant
+from plant_sim.scenario import Scenario
+from plant_sim.service_config import ActuatorSection, PacingSection
+
+log = logging.getLogger(__name__)
+
+
+@dataclass
+class PlantRunStats:
+    cycles: int = 0
+    answered: int = 0              # cycles whose ASC_TorqueComp arrived in time
+    unanswered: int = 0            # lockstep: no answer within answer_timeout_s
+    fallback_cycles: int = 0       # demand torque alone: the ECU's frame missing, stale or bad
+    frames_sent: int = 0
+    frames_received: int = 0
+    rejected_frames: dict = field(default_factory=dict)
+    answer_latency_us: list[float] = field(default_factory=list)
+    late_cycles: int = 0           # realtime: the plant's own work overran its period
+
+    def summary(self) -> dict:
+        return {k: v for k, v in self.__dict__.items() if k != "answer_latency_us"}
+
+
+class PlantService:
+    def __init__(self, *, scenario: Scenario, pacing: PacingSection, actuator: ActuatorSection,
+                 bus: can.BusABC, telemetry: TelemetrySink, regime_names: tuple[str, ...],
+                 period_s: float, seed: int | None = None, noise: bool | None = None,
+                 frame_log: can.Listener | None = None) -> None:
+        database = load_database()
+        self.scenario = scenario
+        self.pacing = pacing
+        self.actuator = actuator
+        self._bus = bus
+        self._telemetry = telemetry
+        self._frame_log = frame_log
+        self._codec = MessageCodec(database)
+        self._ecu = EcuFrames(database, actuator.ecu_timeout_cycles)
+        self.plant = Plant(scenario)
+        self._sensors = sensor_model(scenario, seed, noise)
+        self._period_s = period_s
+        self._n_periods, self._per_period = periods_of(scenario, period_s)
+        self._recorder = TraceRecorder(self.plant, regime_names, self._n_periods, self._per_period)
+        self._applied_nm = 0.0
+        self.stats = PlantRunStats()
+
+    # -- the loop --------------------------------------------------------------------------
+    def run(self, stop: threading.Event, progress=None) -> Trace:
+        lockstep = self.pacing.mode == "lockstep"
+        rate = None if lockstep else Ratekeeper(self._period_s)
+        for k in range(self._n_periods):
+            if stop.is_set():
+                break
+            sim_ns = round(self.plant.time_s * 1e9)
+            sent_ns = self._send_cycle(sim_ns if lockstep else None)
+            if lockstep:
+                timeout = self.pacing.start_timeout_s if k == 0 else self.pacing.answer_timeout_s
+                arrival_s = self._await_answer(sent_ns, timeout, stamp_ns=sim_ns)
+                command = self._ecu.command(sim_ns)
+            else:
+                # Wait for the answer at most until half the period is left: the plant must
+                # integrate the period and be ready to send on time at the next deadline.
+                arrival_s = self._receive_realtime(rate, sent_ns, until_s=0.5 * self._period_s)
+                command = self._ecu.command(time.monotonic_ns())
+            self.stats.fallback_cycles += not command.valid
+            new_nm = command.compensation_nm
+            status = self._ecu.status()
+            regime = REGIME_BY_ROAD_CLASS.get(int(status["RoadClass"]), "none") if status else "none"
+            slope = float(status["SlopeEstimate"]) if status else math.nan
+            self._recorder.ecu_sample(new_nm, slope, regime)
+            switch_at_s = (0.0 if arrival_s is None else arrival_s) + self.actuator.delay_s
+            self._advance_period(new_nm, switch_at_s)
+            self._publish_truth(new_nm)
+            if rate is not None:
+                self._drain_realtime(rate)
+            self.stats.cycles += 1
+            if progress is not None:
+                progress(self.plant.time_s)
+        return self._recorder.finish(controller="bus")
+
+    def _send_cycle(self, stamp_ns: int | None) -> int:
+        reading = self._sensors.read(self.plant.state)
+        demand = self.scenario.demand.torque_nm(self.plant.time_s)
+        sent_ns = time.monotonic_ns()
+        for frame in sensor_frames(self._codec, reading, demand, demand + self._applied_nm):
+            msg = frame.to_can_message()
+            self._bus.send(msg)
+            self.stats.frames_sent += 1
+            if self._frame_log is not None:
+                msg.timestamp = stamp_ns / 1e9 if stamp_ns is not None else time.time()
+                self._frame_log.on_message_received(msg)
+        return sent_ns
+
+    def _take(self, msg: can.Message, stamp_ns: int, sim_stamp_ns: int | None) -> bool:
+        self.stats.frames_received += 1
+        if self._frame_log is not None:
+            if sim_stamp_ns is not None:
+                msg = can.Message(timestamp=sim_stamp_ns / 1e9, arbitration_id=msg.arbitration_id,
+                                  data=msg.data, dlc=msg.dlc, is_extended_id=msg.is_extended_id,
+                                  is_error_frame=msg.is_error_frame, is_remote_frame=msg.is_remote_frame,
+                                  channel=msg.channel)
+            self._frame_log.on_message_received(msg)
+        if msg.is_error_frame or msg.is_remote_frame:
+            return False
+        accepted = self._ecu.feed(msg.arbitration_id, bytes(msg.data), stamp_ns, msg.dlc, msg.is_extended_id)
+        last = self._ecu.monitor.status("ASC_TorqueComp").last_status
+        if msg.arbitration_id == self._ecu.compensation_id and not accepted and last is not None:
+            self.stats.rejected_frames[last.name] = self.stats.rejected_frames.get(last.name, 0) + 1
+        return accepted
+
+    def _await_answer(self, sent_ns: int, timeout_s: float, stamp_ns: int) -> float | None:
+        """Lockstep: frames until the ECU's ASC_TorqueComp for this cycle (or the timeout).
+        Returns the answer's offset into the period in simulated time: 0 (no transport delay)."""
+        deadline = time.monotonic() + timeout_s
+        while (remaining := deadline - time.monotonic()) > 0.0:
+            msg = self._bus.recv(timeout=remaining)
+            if msg is None:
+                break
+            if self._take(msg, stamp_ns, stamp_ns):
+                self.stats.answered += 1
+                self.stats.answer_latency_us.append((time.monotonic_ns() - sent_ns) / 1e3)
+                return 0.0
+        self.stats.unanswered += 1
+        return None
+
+    def _receive_realtime(self, rate: Ratekeeper, sent_ns: int, until_s: float) -> float | None:
+        """Realtime: frames until ``until_s`` before the period's deadline, or until the
+        first valid compensation of this period; returns when (s after sending) it
+        arrived, None if it did not."""
+        while (remaining := rate.remaining_s - until_s) > 0.0:
+            msg = self._bus.recv(timeout=remaining)
+            if msg is None:
+                continue
+            now_ns = time.monotonic_ns()
+            if self._take(msg, now_ns, None):
+                arrival_s = (now_ns - sent_ns) / 1e9
+                self.stats.answered += 1
+                self.stats.answer_latency_us.append(arrival_s * 1e6)
+                return arrival_s
+        return None
+
+    def _drain_realtime(self, rate: Ratekeeper) -> None:
+        """Realtime: keep receiving (status frames, late answers) until the deadline."""
+        self.stats.late_cycles += rate.lagging
+        while (remaining := rate.remaining_s) > 0.0:
+            msg = self._bus.recv(timeout=remaining)
+            if msg is not None:
+                self._take(msg, time.monotonic_ns(), None)
+        rate.advance()
+
+    def _advance_period(self, new_nm: float, switch_at_s: float) -> None:
+        """Integrate one ECU period: the previous compensation until ``switch_at_s`` into
+        the period, the new one after it (zero-order hold of the ECU's command)."""
+        h = self.scenario.plant_step_s
+        switch_step = min(self._per_period, math.ceil(switch_at_s / h - 1e-9))
+        for step in range(self._per_period):
+            applied = new_nm if step >= switch_step else self._applied_nm
+            self._recorder.plant_row(applied)
+            self.plant.step(applied)
+        self._applied_nm = new_nm
+
+    def _publish_truth(self, compensation_nm: float) -> None:
+        plant = self.plant
+        p = self.scenario.params
+        state = plant.state
+        slip = slip_ratio(state.wheel_speed_rad_s, state.vehicle_speed_m_s, p.wheel_radius_m)
+        tyre = self.scenario.roads[plant.road_id].tyre
+        demand = self.scenario.demand.torque_nm(plant.time_s)
+        self._telemetry.publish_truth(plant.time_s, {
+            "engine_speed_rad_s": state.engine_speed_rad_s, "wheel_speed_rad_s": state.wheel_speed_rad_s,
+            "shaft_twist_rad": state.shaft_twist_rad, "vehicle_speed_m_s": state.vehicle_speed_m_s,
+            "accel_m_s2": plant.acceleration_m_s2(), "road": plant.road_id,
+            "true_slope": tyre.slope(slip), "slip_ratio": slip,
+            "engine_torque_nm": demand + compensation_nm, "demand_torque_nm": demand,
+            "compensation_applied_nm": compensation_nm,
+        })
