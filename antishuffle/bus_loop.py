@@ -13,6 +13,7 @@ from pathlib import Path
 from typing import Any
 
 from antishuffle.closed_loop import regime_names_of
+from antishuffle.faults import FaultSpec
 from antishuffle.service_support import enter_bus, enter_frame_log
 from antishuffle.telemetry.publisher import NullPublisher, TelemetrySink
 from antishuffle.trace import Trace
@@ -34,7 +35,8 @@ class BusRun:
 def run_over_bus(scenario: Scenario, settings: EcuSettings, controller: str, bus_cfg: dict[str, Any], *,
                  pacing: str = "lockstep", log_path: Path | None = None, seed: int | None = None,
                  noise: bool | None = None, ecu_telemetry: TelemetrySink | None = None,
-                 plant_telemetry: TelemetrySink | None = None, progress=None) -> BusRun:
+                 plant_telemetry: TelemetrySink | None = None, plant_faults: list[FaultSpec] | None = None,
+                 progress=None) -> BusRun:
     lockstep = pacing == "lockstep"
     task = TaskSection(trigger="frame", time_base="frames" if lockstep else "monotonic")
     stop_ecu = threading.Event()
@@ -49,7 +51,7 @@ def run_over_bus(scenario: Scenario, settings: EcuSettings, controller: str, bus
         plant = PlantService(scenario=scenario, pacing=PacingSection(mode=pacing), actuator=ActuatorSection(),
                              bus=plant_bus, telemetry=plant_telemetry or NullPublisher(),
                              regime_names=regime_names_of(settings), period_s=settings.period_s,
-                             seed=seed, noise=noise, frame_log=frame_log)
+                             seed=seed, noise=noise, frame_log=frame_log, faults=plant_faults)
 
         def ecu_thread() -> None:
             try:

@@ -13,6 +13,7 @@ from pathlib import Path
 from tqdm import tqdm
 
 from antishuffle.bus_loop import run_over_bus
+from antishuffle.faults import parse_fault
 from antishuffle.metrics import compute_metrics
 from antishuffle.report import format_table, run_result, write_json
 from antishuffle.resources import config_file
@@ -36,6 +37,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--seed", type=int, default=None)
     parser.add_argument("--no-noise", action="store_true")
     parser.add_argument("--no-plots", action="store_true")
+    parser.add_argument("--fault", action="append", default=[], metavar="KIND:MESSAGE[:PARAM][@START-END]",
+                        help="inject a fault into the plant's frames (repeatable), e.g. drop:ESC_WheelSpeedRear@3.5-5")
 
 
 def run(args: argparse.Namespace) -> int:
@@ -56,6 +59,7 @@ def run(args: argparse.Namespace) -> int:
                   disable=None) as bar:
             run = run_over_bus(scenario, settings, controller, bus_cfg, pacing=args.pacing, log_path=log_path,
                                seed=args.seed, noise=False if args.no_noise else None,
+                               plant_faults=[parse_fault(text) for text in args.fault],
                                progress=lambda t: bar.update(t - bar.n))
         result = run_result(controller, scenario.name, compute_metrics(run.trace, settings.regimes))
         write_json(args.out / f"metrics-{controller}.json", result)

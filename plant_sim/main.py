@@ -9,6 +9,7 @@ import sys
 from pathlib import Path
 
 from antishuffle.closed_loop import regime_names_of
+from antishuffle.faults import parse_fault
 from antishuffle.metrics import compute_metrics
 from antishuffle.report import format_table, run_result, write_json
 from antishuffle.resources import config_file
@@ -32,6 +33,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="the ECU's Table I rows, for switch_ok (default: config/ecu.toml)")
     parser.add_argument("--json", type=Path, metavar="FILE", help="write the metrics JSON (schema of simulate --json)")
     parser.add_argument("--stats-json", type=Path, metavar="FILE", help="write bus statistics on exit")
+    parser.add_argument("--fault", action="append", default=[], metavar="KIND:MESSAGE[:PARAM][@START-END]",
+                        help="inject a fault into the frames this plant sends (repeatable), e.g. "
+                             "drop:ESC_WheelSpeedRear@3.5-5")
     add_bus_arguments(parser)
 
 
@@ -49,7 +53,8 @@ def run(args: argparse.Namespace) -> int:
         service = PlantService(scenario=scenario, pacing=pacing, actuator=cfg.actuator, bus=bus,
                                telemetry=telemetry, regime_names=regime_names_of(settings),
                                period_s=settings.period_s, seed=args.seed,
-                               noise=False if args.no_noise else None, frame_log=frame_log)
+                               noise=False if args.no_noise else None, frame_log=frame_log,
+                               faults=[parse_fault(text) for text in args.fault])
         print(f"plant: scenario {scenario.name} on {bus_cfg['interface']}:{bus_cfg['channel']}, {pacing.mode}", flush=True)
         trace = service.run(stop)
     result = run_result(args.label, scenario.name, compute_metrics(trace, settings.regimes))

@@ -24,6 +24,7 @@ import can
 
 from antishuffle.bus import MessageCodec, load_database
 from antishuffle.closed_loop import periods_of, sensor_model
+from antishuffle.faults import FaultInjectingBus, FaultSpec
 from antishuffle.physics.driveline import slip_ratio
 from antishuffle.ratekeeper import Ratekeeper
 from antishuffle.telemetry.publisher import TelemetrySink
@@ -57,17 +58,17 @@ class PlantService:
     def __init__(self, *, scenario: Scenario, pacing: PacingSection, actuator: ActuatorSection,
                  bus: can.BusABC, telemetry: TelemetrySink, regime_names: tuple[str, ...],
                  period_s: float, seed: int | None = None, noise: bool | None = None,
-                 frame_log: can.Listener | None = None) -> None:
+                 frame_log: can.Listener | None = None, faults: list[FaultSpec] | None = None) -> None:
         database = load_database()
         self.scenario = scenario
         self.pacing = pacing
         self.actuator = actuator
-        self._bus = bus
+        self.plant = Plant(scenario)
+        self._bus = FaultInjectingBus(bus, faults, lambda: self.plant.time_s) if faults else bus
         self._telemetry = telemetry
         self._frame_log = frame_log
         self._codec = MessageCodec(database)
         self._ecu = EcuFrames(database, actuator.ecu_timeout_cycles)
-        self.plant = Plant(scenario)
         self._sensors = sensor_model(scenario, seed, noise)
         self._period_s = period_s
         self._n_periods, self._per_period = periods_of(scenario, period_s)
@@ -115,7 +116,8 @@ class PlantService:
         sent_ns = time.monotonic_ns()
         for frame in sensor_frames(self._codec, reading, demand, demand + self._applied_nm):
             msg = frame.to_can_message()
-            self._bus.send(msg)
+            if self._bus.send(msg) is False:  # taken by an injected fault: never on the bus
+                continue
             self.stats.frames_sent += 1
             if self._frame_log is not None:
                 msg.timestamp = stamp_ns / 1e9 if stamp_ns is not None else time.time()

@@ -1,0 +1,44 @@
+"""ECU and plant as two OS processes on udp_multicast, inside a private network namespace
+whose only interface is loopback (the test refuses to run anywhere else)."""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from conftest import NETNS, assert_metrics_close, private_netns_problem
+
+_problem = private_netns_problem()
+pytestmark = pytest.mark.skipif(_problem is not None, reason=f"no private network namespace: {_problem}")
+
+
+def _run_pair(out: Path, pacing: str) -> dict:
+    proc = subprocess.run([str(NETNS), sys.executable, "-m", "antishuffle.crossprocess", "--out", str(out),
+                           "--pacing", pacing], capture_output=True, text=True, timeout=900)
+    assert proc.returncode == 0, f"cross-process run failed:\n{proc.stdout[-3000:]}\n{proc.stderr[-3000:]}"
+    artifacts = os.environ.get("ANTISHUFFLE_TEST_ARTIFACTS")
+    if artifacts:
+        shutil.copytree(out, Path(artifacts) / f"crossprocess-{pacing}", dirs_exist_ok=True)
+    return json.loads((out / "timing.json").read_text())
+
+
+@pytest.mark.parametrize("pacing", ["realtime", "lockstep"])
+def test_two_processes_on_udp_multicast(pacing, tmp_path, offline_alqt):
+    timing = _run_pair(tmp_path, pacing)
+    # every ECU cycle answered, no timeout on either side
+    assert timing["plant_cycles"] == 500
+    assert timing["plant_answered"] == 500 and timing["plant_unanswered"] == 0
+    assert timing["plant_fallback_cycles"] == 0
+    assert timing["ecu_exit_code"] == 0 and timing["plant_exit_code"] == 0
+    # measured latency and jitter are written out
+    assert timing["ecu_rx_tx_latency_us"]["p99"] is not None
+    assert timing["ecu_period_jitter_ms"]["p99"] is not None
+    metrics = json.loads((tmp_path / "metrics.json").read_text())
+    # realtime adds the measured transport delay (~1-2 ms of a 20 ms period) to quantization
+    assert_metrics_close(metrics, offline_alqt, rel=0.03 if pacing == "lockstep" else 0.10)
