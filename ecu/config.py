@@ -21,7 +21,8 @@ OUTPUT_NAMES = ("engine_speed_at_wheel", "wheel_speed", "twist_rate")  # rows of
 
 
 class _Strict(BaseModel):
-    model_config = ConfigDict(extra="forbid", frozen=True)
+    # strict: TOML values are typed, so no coercion (else `true` or "25" would pass as a number)
+    model_config = ConfigDict(extra="forbid", frozen=True, strict=True)
 
 
 def _weight_matrix(value: list, name: str) -> np.ndarray:
@@ -119,7 +120,7 @@ class RlsSection(_Strict):
     max_covariance: float = Field(gt=0.0)
     min_slip: float = Field(ge=0.0, lt=1.0, description="no update below this slip (no information)")
     min_wheel_speed_rad_s: float = Field(ge=0.0)
-    slope_bounds: tuple[float, float]
+    slope_bounds: tuple[float, float] = Field(strict=False)  # a TOML array is a list
 
     @model_validator(mode="after")
     def _ordered(self) -> "RlsSection":

@@ -21,7 +21,8 @@ from antishuffle.resources import config_file
 
 
 class _Strict(BaseModel):
-    model_config = ConfigDict(extra="forbid", frozen=True)
+    # strict: TOML values are typed, so no coercion (else `true` or "25" would pass as a number)
+    model_config = ConfigDict(extra="forbid", frozen=True, strict=True)
 
 
 class RoadSegmentEntry(_Strict):

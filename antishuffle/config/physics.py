@@ -15,7 +15,8 @@ NonNegative = Field(ge=0.0)
 
 
 class _Strict(BaseModel):
-    model_config = ConfigDict(extra="forbid", frozen=True)
+    # strict: TOML values are typed, so no coercion (else `true` or "25" would pass as a number)
+    model_config = ConfigDict(extra="forbid", frozen=True, strict=True)
 
 
 class VehicleConfig(_Strict):

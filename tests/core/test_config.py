@@ -1,0 +1,169 @@
+"""Bad configuration fails at load with a ConfigError that names the file and the key.
+
+Each case edits a copy of the shipped files in tmp_path (ecu.toml finds vehicle.toml and
+roads.toml relative to itself, a scenario finds them in ../, so the whole tree is copied).
+"""
+
+from __future__ import annotations
+
+import re
+import shutil
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from antishuffle.config.loader import ConfigError
+from antishuffle.resources import config_file
+from ecu.config import load_ecu_settings
+from plant_sim.scenario import load_scenario
+
+
+@pytest.fixture
+def config_dir(tmp_path: Path) -> Path:
+    target = tmp_path / "config"
+    (target / "scenarios").mkdir(parents=True)
+    for name in ("ecu.toml", "vehicle.toml", "roads.toml"):
+        shutil.copy(config_file(name), target / name)
+    shutil.copy(config_file("scenarios", "paper.toml"), target / "scenarios" / "paper.toml")
+    return target
+
+
+def _edit(path: Path, old: str, new: str) -> Path:
+    """Replace the one occurrence of ``old`` (a regular expression, whole line with re.M)."""
+    text = path.read_text()
+    edited, count = re.subn(old, new, text, flags=re.M)
+    assert count == 1, f"pattern {old!r} found {count} times in {path.name}"
+    path.write_text(edited)
+    return path
+
+
+def _load_error(loader, path: Path) -> ConfigError:
+    with pytest.raises(ConfigError) as info:
+        loader(path)
+    return info.value
+
+
+def _assert_names(err: ConfigError, path: Path, key: str, reason: str | None = None) -> None:
+    assert err.path == path
+    assert err.key == key
+    message = str(err)
+    assert str(path) in message and f"'{key}'" in message, message
+    if reason is not None:
+        assert re.search(reason, message, flags=re.I), message
+
+
+def test_copies_load_unchanged(config_dir):
+    """The baseline: the unedited copies load, so every failure below is the edit's."""
+    settings = load_ecu_settings(config_dir / "ecu.toml")
+    assert settings.horizon_steps == 25 and [r.name for r in settings.regimes] == ["dry", "wet", "cobble"]
+    assert load_scenario(config_dir / "scenarios" / "paper.toml").schedule.road_ids == ("dry", "wet", "cobble")
+
+
+ECU_CASES = [
+    # (id, pattern, replacement, key, reason)
+    ("missing key", r"^forgetting = .*\n", "", "rls.forgetting", "missing"),
+    ("missing regime weight", r"^R = 0\.008\n", "", "regimes[0].R", "missing"),
+    ("wrong type: string for int", r"^horizon_steps = 25 ", 'horizon_steps = "twenty-five" ',
+     "controller.horizon_steps", "integer"),
+    ("wrong type: bool for int", r"^horizon_steps = 25 ", "horizon_steps = true ",
+     "controller.horizon_steps", "integer"),
+    ("wrong type: numeric string", r"^horizon_steps = 25 ", 'horizon_steps = "25" ',
+     "controller.horizon_steps", "integer"),
+    ("wrong type: float for int", r"^substeps = 2 ", "substeps = 2.0 ", "reference.substeps", "integer"),
+    ("wrong type: bool for float", r"^R = 0\.04$", "R = true", "regimes[1].R", "number"),
+    ("wrong type: list for float", r"^max_abs_nm = 80\.0 ", "max_abs_nm = [80.0] ",
+     "envelope.max_abs_nm", "number"),
+    ("wrong type: weight entries", r"^Q = \[10\.0, 100\.0, 200\.0\]", 'Q = ["ten", 100.0, 200.0]',
+     "regimes[1].Q", None),
+    ("R = 0", r"^R = 0\.008$", "R = 0.0", "regimes[0].R", "positive definite"),
+    ("R < 0", r"^R = 0\.04$", "R = -0.04", "regimes[1].R", "positive definite"),
+    ("R = nan", r"^R = 0\.1$", "R = nan", "regimes[2].R", "positive definite"),
+    ("Q with a negative entry", r"^Q = \[25\.0, 200\.0, 50\.0\]", "Q = [25.0, -200.0, 50.0]",
+     "regimes[0].Q", "positive semidefinite"),
+    ("Q indefinite with positive diagonal", r"^Q = \[5\.0, 5\.0, 500\.0\]",
+     "Q = [[5.0, 10.0, 0.0], [10.0, 5.0, 0.0], [0.0, 0.0, 500.0]]", "regimes[2].Q", "positive semidefinite"),
+    ("Q not symmetric", r"^Q = \[5\.0, 5\.0, 500\.0\]",
+     "Q = [[5.0, 1.0, 0.0], [0.0, 5.0, 0.0], [0.0, 0.0, 500.0]]", "regimes[2].Q", "symmetric"),
+    ("F indefinite", r"^F = \[80\.0, 300\.0, 3000\.0\]", "F = [80.0, 300.0, -1.0]",
+     "regimes[1].F", "positive semidefinite"),
+    ("negative horizon", r"^horizon_steps = 25 ", "horizon_steps = -5 ", "controller.horizon_steps",
+     "greater than or equal to 1"),
+    ("zero horizon", r"^horizon_steps = 25 ", "horizon_steps = 0 ", "controller.horizon_steps", None),
+    ("unknown key", r"^horizon_steps = 25 .*$", "horizon_steps = 25\nhorizon = 30",
+     "controller.horizon", "unknown key"),
+    ("unknown key in a regime", r"^R = 0\.1$", "R = 0.1\nRr = 0.1", "regimes[2].Rr", "unknown key"),
+    ("unknown section", r"\A", "[controler]\nhorizon_steps = 5\n", "controler", "unknown key"),
+    ("unknown road in a regime", r'^road_model = "wet"$', 'road_model = "ice"', "regimes[1].road_model",
+     "unknown road 'ice'"),
+    ("forgetting above 1", r"^forgetting = 0\.85 ", "forgetting = 1.5 ", "rls.forgetting", None),
+    ("unordered slope bounds", r"^slope_bounds = .*$", "slope_bounds = [80.0, 0.5]", "rls", "slope_bounds"),
+]
+
+
+@pytest.mark.parametrize(("pattern", "replacement", "key", "reason"),
+                         [case[1:] for case in ECU_CASES], ids=[case[0] for case in ECU_CASES])
+def test_bad_ecu_config_names_file_and_key(config_dir, pattern, replacement, key, reason):
+    path = _edit(config_dir / "ecu.toml", pattern, replacement)
+    _assert_names(_load_error(load_ecu_settings, path), path, key, reason)
+
+
+def test_toml_syntax_error_names_the_file_and_line(config_dir):
+    path = _edit(config_dir / "ecu.toml", r"^dwell_s = 0\.06 ", "dwell_s = 0.06 0.07 ")
+    err = _load_error(load_ecu_settings, path)
+    assert err.path == path and err.key == ""
+    line = 1 + path.read_text().splitlines().index(next(
+        ln for ln in path.read_text().splitlines() if ln.startswith("dwell_s")))
+    assert str(path) in str(err) and "TOML syntax error" in str(err) and f"line {line}" in str(err), str(err)
+
+
+def test_error_in_the_vehicle_file_names_that_file(config_dir):
+    vehicle = _edit(config_dir / "vehicle.toml", r"^mass_kg = 1420\.0$", "mass_kg = -1420.0")
+    _assert_names(_load_error(load_ecu_settings, config_dir / "ecu.toml"), vehicle, "mass_kg", "greater than 0")
+
+
+def test_error_in_the_roads_file_names_the_road(config_dir):
+    roads = _edit(config_dir / "roads.toml", r"^b = 10\.0$", "b = 0.0")
+    _assert_names(_load_error(load_ecu_settings, config_dir / "ecu.toml"), roads, "roads.wet.b", None)
+
+
+def test_missing_referenced_file_is_named(config_dir):
+    _edit(config_dir / "ecu.toml", r'^roads_file = "roads.toml" ', 'roads_file = "surfaces.toml" ')
+    err = _load_error(load_ecu_settings, config_dir / "ecu.toml")
+    assert err.path == config_dir / "surfaces.toml" and "file not found" in str(err)
+
+
+SCENARIO_CASES = [
+    ("unknown road", r'^road = "wet"$', 'road = "ice"', "road_sequence[1].road", "unknown road 'ice'"),
+    ("missing key", r"^duration_s = 10\.0\n", "", "duration_s", "missing"),
+    ("wrong type", r"^initial_speed_m_s = 5\.0 ", 'initial_speed_m_s = "fast" ', "initial_speed_m_s", None),
+    ("wrong type: bool for float", r"^initial_torque_nm = 15\.0$", "initial_torque_nm = false",
+     "initial_torque_nm", "number"),
+    ("wrong type: string for bool", r"^enabled = true$", 'enabled = "yes"', "noise.enabled", "boolean"),
+    ("unknown key", r"^initial_torque_nm = 15\.0$", "initial_torque_nm = 15.0\ninitial_gear = 2",
+     "initial_gear", "unknown key"),
+    ("unknown event kind", r'^kind = "raised_cosine"\n(?=at_s = 2\.5)', 'kind = "sine"\n',
+     "demand.events[1].kind", None),
+]
+
+
+@pytest.mark.parametrize(("pattern", "replacement", "key", "reason"),
+                         [case[1:] for case in SCENARIO_CASES], ids=[case[0] for case in SCENARIO_CASES])
+def test_bad_scenario_names_file_and_key(config_dir, pattern, replacement, key, reason):
+    path = _edit(config_dir / "scenarios" / "paper.toml", pattern, replacement)
+    _assert_names(_load_error(load_scenario, path), path, key, reason)
+
+
+def test_scenario_syntax_error(config_dir):
+    path = _edit(config_dir / "scenarios" / "paper.toml", r"^\[demand\]$", "[demand")
+    err = _load_error(load_scenario, path)
+    assert err.path == path and "TOML syntax error" in str(err)
+
+
+def test_loaded_weights_are_the_matrices_of_table_one(config_dir):
+    """Diagonal and full-matrix forms give the same weight."""
+    _edit(config_dir / "ecu.toml", r"^Q = \[5\.0, 5\.0, 500\.0\]",
+          "Q = [[5.0, 0.0, 0.0], [0.0, 5.0, 0.0], [0.0, 0.0, 500.0]]")
+    cobble = load_ecu_settings(config_dir / "ecu.toml").regime("cobble")
+    assert np.array_equal(cobble.output_weight, np.diag([5.0, 5.0, 500.0]))
+    assert cobble.input_weight.shape == (1, 1) and cobble.input_weight[0, 0] == 0.1

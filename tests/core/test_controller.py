@@ -1,0 +1,126 @@
+"""AntiShuffleController contract: finite and enveloped outputs for any input, and the safe
+ramp to zero when the inputs are invalid or not finite."""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import pytest
+from hypothesis import given, settings as hyp_settings
+from hypothesis import strategies as st
+
+from antishuffle.physics.driveline import quasi_static_state
+from ecu.config import EnvelopeSection
+from ecu.controller import AntiShuffleController, EcuInputs, available_modes
+
+SLOW_RATE_NM_S = 500.0       # 10 Nm per period: a ramp of several periods to observe
+
+
+@pytest.fixture(scope="module")
+def slow_settings(settings):
+    """The shipped settings with a rate limit low enough that the ramp takes several periods
+    (the shipped 4000 Nm/s ramps the whole 80 Nm range in one period)."""
+    return dataclasses.replace(settings, envelope=EnvelopeSection(
+        max_abs_nm=settings.envelope.max_abs_nm, max_rate_nm_s=SLOW_RATE_NM_S))
+
+
+def _cruise_inputs(settings, torque_nm=90.0, speed_m_s=5.0, engine_offset=0.0) -> EcuInputs:
+    x = quasi_static_state(speed_m_s, torque_nm, settings.roads["dry"].tyre, settings.params)
+    return EcuInputs(x.engine_speed_rad_s + engine_offset, x.wheel_speed_rad_s, x.vehicle_speed_m_s, torque_nm)
+
+
+def _wound_up(settings, mode="alqt"):
+    """A controller commanding a large compensation: the engine runs 8 rad/s ahead of i * wheel
+    (a twist rate the feedback damps hard)."""
+    ctrl = AntiShuffleController(settings, mode)
+    ctrl.step(_cruise_inputs(settings))
+    out = None
+    for _ in range(12):
+        out = ctrl.step(_cruise_inputs(settings, engine_offset=8.0))
+    assert out.active and abs(out.compensation_nm) > 30.0, out
+    return ctrl, out.compensation_nm
+
+
+def _assert_safe_ramp(ctrl, start_nm, step_fn, settings):
+    step = settings.envelope.max_rate_nm_s * settings.period_s
+    previous = start_nm
+    periods = math.ceil(abs(start_nm) / step - 1e-9)
+    outs = [step_fn(ctrl) for _ in range(periods + 3)]
+    for k, out in enumerate(outs):
+        assert not out.active
+        assert abs(out.compensation_nm) <= abs(previous) + 1e-12          # toward zero
+        assert abs(out.compensation_nm - previous) <= step + 1e-9         # within the rate limit
+        previous = out.compensation_nm
+    assert outs[periods - 1].compensation_nm == 0.0
+    assert abs(outs[periods - 2].compensation_nm) > 0.0                  # a ramp, not a jump
+    assert all(o.compensation_nm == 0.0 for o in outs[periods - 1:])
+
+
+def test_invalid_inputs_ramp_the_compensation_to_zero(slow_settings):
+    ctrl, start = _wound_up(slow_settings)
+    _assert_safe_ramp(ctrl, start, lambda c: c.step(_cruise_inputs(slow_settings), inputs_valid=False),
+                      slow_settings)
+
+
+def test_missing_inputs_ramp_the_compensation_to_zero(slow_settings):
+    """No frame at all this period (``inputs=None``): the same safe ramp."""
+    ctrl, start = _wound_up(slow_settings)
+    _assert_safe_ramp(ctrl, start, lambda c: c.step(None), slow_settings)
+
+
+@pytest.mark.parametrize("field", ["engine_speed_rad_s", "wheel_speed_rad_s", "vehicle_speed_m_s",
+                                   "demand_torque_nm"])
+@pytest.mark.parametrize("bad", [math.nan, math.inf])
+def test_a_non_finite_input_gives_the_safe_ramp(field, bad, slow_settings):
+    ctrl, start = _wound_up(slow_settings)
+    bad_inputs = dataclasses.replace(_cruise_inputs(slow_settings), **{field: bad})
+    _assert_safe_ramp(ctrl, start, lambda c: c.step(bad_inputs), slow_settings)
+
+
+def test_recovers_after_invalid_inputs(settings):
+    ctrl, _ = _wound_up(settings)
+    for _ in range(3):
+        ctrl.step(_cruise_inputs(settings), inputs_valid=False)
+    out = ctrl.step(_cruise_inputs(settings))       # re-initialized from these measurements
+    assert out.active and not out.numeric_fault
+    assert all(math.isfinite(v) for v in out.estimated_state)
+    assert abs(out.compensation_nm) < 5.0           # estimate starts at the measurement: calm
+
+
+def test_mode_none_never_compensates(settings):
+    ctrl = AntiShuffleController(settings, "none")
+    for k in range(10):
+        out = ctrl.step(_cruise_inputs(settings, engine_offset=8.0 * (k % 2)))
+        assert out.compensation_nm == 0.0 and not out.active
+
+
+def test_unknown_mode_is_rejected(settings):
+    assert available_modes(settings) == ["none", "flqt-dry", "flqt-wet", "flqt-cobble", "alqt"]
+    with pytest.raises(ValueError, match="unknown controller mode"):
+        AntiShuffleController(settings, "lqr")
+
+
+SPEED = st.one_of(st.floats(allow_nan=True, allow_infinity=True), st.floats(-5.0, 800.0))
+INPUTS = st.builds(EcuInputs, engine_speed_rad_s=SPEED, wheel_speed_rad_s=SPEED,
+                   vehicle_speed_m_s=SPEED, demand_torque_nm=SPEED)
+
+
+# Absurd inputs (a wheel at rest, a negative speed) make the model overflow on the way to the
+# non-finite check that resets the estimator; numpy's overflow warnings are expected there.
+@pytest.mark.filterwarnings("ignore::RuntimeWarning")
+@hyp_settings(max_examples=100, deadline=None)
+@given(mode=st.sampled_from(["alqt", "flqt-dry", "flqt-cobble"]),
+       steps=st.lists(st.tuples(INPUTS, st.booleans()), min_size=1, max_size=15))
+def test_outputs_are_finite_and_enveloped_for_any_inputs(settings, mode, steps):
+    env = settings.envelope
+    ctrl = AntiShuffleController(settings, mode)
+    previous = 0.0
+    for inputs, valid in [(_cruise_inputs(settings), True), *steps]:
+        out = ctrl.step(inputs, inputs_valid=valid)
+        assert math.isfinite(out.compensation_nm)
+        assert abs(out.compensation_nm) <= env.max_abs_nm
+        assert abs(out.compensation_nm - previous) <= env.max_rate_nm_s * settings.period_s + 1e-9
+        if out.active:
+            assert all(math.isfinite(v) for v in out.estimated_state)
+        previous = out.compensation_nm
