@@ -83,6 +83,7 @@ def main(argv: list[str] | None = None) -> int:
         "ecu_timer_cycles": ecu_stats["timer_cycles"],
         "plant_cycles": plant_stats["cycles"],
         "plant_answered": plant_stats["answered"],
+        "plant_answered_late": plant_stats["answered_late"],
         "plant_unanswered": plant_stats["unanswered"],
         "plant_fallback_cycles": plant_stats["fallback_cycles"],
         "plant_late_cycles": plant_stats["late_cycles"],

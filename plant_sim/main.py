@@ -13,7 +13,8 @@ from antishuffle.faults import parse_fault
 from antishuffle.metrics import compute_metrics
 from antishuffle.report import format_table, run_result, write_json
 from antishuffle.resources import config_file
-from antishuffle.service_support import add_bus_arguments, bus_mapping, enter_bus, enter_frame_log, enter_telemetry
+from antishuffle.service_support import (add_bus_arguments, bus_mapping, enter_bus, enter_frame_log, enter_telemetry,
+                                         node_bus)
 from antishuffle.shutdown import stop_on_signals
 from ecu.config import load_ecu_settings
 from plant_sim.scenario import load_scenario
@@ -47,7 +48,7 @@ def run(args: argparse.Namespace) -> int:
     pacing = cfg.pacing if not args.pacing else cfg.pacing.model_copy(update={"mode": args.pacing})
     with stop_on_signals() as stop, contextlib.ExitStack() as stack:
         bus_cfg = bus_mapping(cfg.bus, args)
-        bus = enter_bus(stack, bus_cfg)
+        bus = node_bus(enter_bus(stack, bus_cfg), bus_cfg, "EMS,ESC")  # drop udp echoes: each frame logged once
         frame_log = enter_frame_log(stack, args.log)
         telemetry = enter_telemetry(stack, cfg.telemetry, path.parent, args)
         service = PlantService(scenario=scenario, pacing=pacing, actuator=cfg.actuator, bus=bus,
@@ -60,7 +61,7 @@ def run(args: argparse.Namespace) -> int:
     result = run_result(args.label, scenario.name, compute_metrics(trace, settings.regimes))
     print(format_table([result]))
     stats = service.stats.summary()
-    print(f"plant: {stats['cycles']} cycles, {stats['answered']} answered, {stats['unanswered']} unanswered, "
+    print(f"plant: {stats['cycles']} cycles, {stats['answered']} answered ({stats['answered_late']} late), {stats['unanswered']} unanswered, "
           f"{stats['fallback_cycles']} on demand torque alone", flush=True)
     if args.json:
         write_json(args.json, result)

@@ -41,8 +41,9 @@ log = logging.getLogger(__name__)
 @dataclass
 class PlantRunStats:
     cycles: int = 0
-    answered: int = 0              # cycles whose ASC_TorqueComp arrived in time
-    unanswered: int = 0            # lockstep: no answer within answer_timeout_s
+    answered: int = 0              # cycles whose ASC_TorqueComp arrived in time to act in the period
+    answered_late: int = 0         # realtime: arrived after the integration cut-off, acts a period later
+    unanswered: int = 0            # no answer: lockstep within answer_timeout_s, realtime within the period
     fallback_cycles: int = 0       # demand torque alone: the ECU's frame missing, stale or bad
     frames_sent: int = 0
     frames_received: int = 0
@@ -104,7 +105,7 @@ class PlantService:
             self._advance_period(new_nm, switch_at_s)
             self._publish_truth(new_nm)
             if rate is not None:
-                self._drain_realtime(rate)
+                self._drain_realtime(rate, answered=arrival_s is not None)
             self.stats.cycles += 1
             if progress is not None:
                 progress(self.plant.time_s)
@@ -172,13 +173,15 @@ class PlantService:
                 return arrival_s
         return None
 
-    def _drain_realtime(self, rate: Ratekeeper) -> None:
-        """Realtime: keep receiving (status frames, late answers) until the deadline."""
+    def _drain_realtime(self, rate: Ratekeeper, answered: bool) -> None:
+        """Realtime: keep receiving (status frames, a late answer) until the deadline."""
         self.stats.late_cycles += rate.lagging
         while (remaining := rate.remaining_s) > 0.0:
             msg = self._bus.recv(timeout=remaining)
-            if msg is not None:
-                self._take(msg, time.monotonic_ns(), None)
+            if msg is not None and self._take(msg, time.monotonic_ns(), None) and not answered:
+                answered = True
+                self.stats.answered_late += 1
+        self.stats.unanswered += not answered
         rate.advance()
 
     def _advance_period(self, new_nm: float, switch_at_s: float) -> None:

@@ -33,7 +33,10 @@ def test_two_processes_on_udp_multicast(pacing, tmp_path, offline_alqt):
     timing = _run_pair(tmp_path, pacing)
     # every ECU cycle answered, no timeout on either side
     assert timing["plant_cycles"] == 500
-    assert timing["plant_answered"] == 500 and timing["plant_unanswered"] == 0
+    # realtime: an answer after the plant's mid-period cut-off still arrives within the period
+    # and acts one period later; it is counted apart, and none may be missing
+    assert timing["plant_answered"] + timing["plant_answered_late"] == 500
+    assert timing["plant_unanswered"] == 0
     assert timing["plant_fallback_cycles"] == 0
     assert timing["ecu_exit_code"] == 0 and timing["plant_exit_code"] == 0
     # measured latency and jitter are written out
