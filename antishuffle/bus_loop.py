@@ -13,7 +13,7 @@ from pathlib import Path
 from typing import Any
 
 from antishuffle.closed_loop import regime_names_of
-from antishuffle.faults import FaultSpec
+from antishuffle.faults import FaultSpec, faults_for_node
 from antishuffle.service_support import enter_bus, enter_frame_log
 from antishuffle.telemetry.publisher import NullPublisher, TelemetrySink
 from antishuffle.trace import Trace
@@ -35,8 +35,11 @@ class BusRun:
 def run_over_bus(scenario: Scenario, settings: EcuSettings, controller: str, bus_cfg: dict[str, Any], *,
                  pacing: str = "lockstep", log_path: Path | None = None, seed: int | None = None,
                  noise: bool | None = None, ecu_telemetry: TelemetrySink | None = None,
-                 plant_telemetry: TelemetrySink | None = None, plant_faults: list[FaultSpec] | None = None,
-                 progress=None) -> BusRun:
+                 plant_telemetry: TelemetrySink | None = None, faults: list[FaultSpec] | None = None,
+                 answer_timeout_s: float = 1.0, progress=None) -> BusRun:
+    """Run ``scenario`` with ``controller`` over a bus.  ``faults`` go to the node that sends
+    the message (``antishuffle.faults.faults_for_node``)."""
+    faults = faults or []
     lockstep = pacing == "lockstep"
     task = TaskSection(trigger="frame", time_base="frames" if lockstep else "monotonic")
     stop_ecu = threading.Event()
@@ -46,12 +49,15 @@ def run_over_bus(scenario: Scenario, settings: EcuSettings, controller: str, bus
         ecu_bus = enter_bus(stack, bus_cfg)
         plant_bus = enter_bus(stack, bus_cfg)
         frame_log = enter_frame_log(stack, log_path)
+        intruder = enter_bus(stack, bus_cfg) if any(f.kind == "foreign" for f in faults) else None
         ecu = EcuService(settings=settings, task=task, mode=controller, bus=ecu_bus,
-                         telemetry=ecu_telemetry or NullPublisher())
-        plant = PlantService(scenario=scenario, pacing=PacingSection(mode=pacing), actuator=ActuatorSection(),
+                         telemetry=ecu_telemetry or NullPublisher(), faults=faults_for_node(faults, "ASC"))
+        plant = PlantService(scenario=scenario, pacing=PacingSection(mode=pacing, answer_timeout_s=answer_timeout_s),
+                             actuator=ActuatorSection(),
                              bus=plant_bus, telemetry=plant_telemetry or NullPublisher(),
                              regime_names=regime_names_of(settings), period_s=settings.period_s,
-                             seed=seed, noise=noise, frame_log=frame_log, faults=plant_faults)
+                             seed=seed, noise=noise, frame_log=frame_log,
+                             faults=faults_for_node(faults, "EMS"), intruder=intruder)
 
         def ecu_thread() -> None:
             try:

@@ -43,6 +43,37 @@ def build_parser() -> argparse.ArgumentParser:
                        description=telemetry_cli.__doc__)
     telemetry_cli.add_arguments(p)
     p.set_defaults(handler=telemetry_cli.run)
+
+    from antishuffle import bench
+    p = sub.add_parser("bench", help="benchmarks: control step, bus timing, simulation speed, memory",
+                       description=bench.__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    bench.add_arguments(p)
+    p.set_defaults(handler=bench.run)
+
+    from antishuffle import calib_cli
+
+    p = sub.add_parser("calib", help="read and change a running ECU's calibration; save, load, diff files",
+                       description=calib_cli.__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    calib_cli.add_arguments(p)
+    p.set_defaults(handler=calib_cli.run)
+
+    from antishuffle import record, replay
+    from antishuffle.timing import cli as timing_cli
+
+    p = sub.add_parser("record", help="record a live bus to a log file (any python-can format)",
+                       description=record.__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    record.add_arguments(p)
+    p.set_defaults(handler=record.run)
+
+    p = sub.add_parser("replay", help="feed a log's input frames to the ECU; compare with its recorded frames",
+                       description=replay.__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    replay.add_arguments(p)
+    p.set_defaults(handler=replay.run)
+
+    p = sub.add_parser("timing", help="frame timing of a log or a live bus: periods, gaps, counters, latency",
+                       description=timing_cli.__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    timing_cli.add_arguments(p)
+    p.set_defaults(handler=timing_cli.run)
     return parser
 
 

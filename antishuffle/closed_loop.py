@@ -42,14 +42,16 @@ def sensor_model(scenario: Scenario, seed: int | None, noise: bool | None) -> Se
 
 def run_closed_loop(scenario: Scenario, settings: EcuSettings, mode: str, *,
                     seed: int | None = None, noise: bool | None = None,
-                    progress: Callable[[float], None] | None = None) -> Trace:
+                    progress: Callable[[float], None] | None = None, backend: str = "auto") -> Trace:
     """Run ``scenario`` with the controller ``mode`` and return the trace.
 
-    ``progress`` is called with the simulated time after every ECU period.
+    ``progress`` is called with the simulated time after every ECU period.  ``backend``
+    ("auto", "fast" or "reference") selects the compiled or the readable implementation of
+    both the ECU numerics and the plant (they agree to round-off: tests/core/test_kernels.py).
     """
     p = scenario.params
-    controller = AntiShuffleController(settings, mode)
-    plant = Plant(scenario)
+    controller = AntiShuffleController(settings, mode, backend=backend)
+    plant = Plant(scenario, backend=backend)
     sensors = sensor_model(scenario, seed, noise)
     n_periods, per_period = periods_of(scenario, settings.period_s)
     recorder = TraceRecorder(plant, regime_names_of(settings), n_periods, per_period)
@@ -61,9 +63,7 @@ def run_closed_loop(scenario: Scenario, settings: EcuSettings, mode: str, *,
             vehicle_speed_m_s=reading.vehicle_speed_m_s(p.wheel_radius_m),
             demand_torque_nm=scenario.demand.torque_nm(plant.time_s)))
         recorder.ecu_sample(out.compensation_nm, out.slope_estimate, out.regime)
-        for _ in range(per_period):
-            recorder.plant_row(out.compensation_nm)
-            plant.step(out.compensation_nm)
+        recorder.plant_steps(out.compensation_nm, per_period)   # plant_row + Plant.step, per_period times
         if progress is not None:
             progress(plant.time_s)
     return recorder.finish(mode)

@@ -4,13 +4,22 @@ namespace: ``scripts/in-private-netns python -m antishuffle.crossprocess ...``).
 Starts the ECU, waits for its "ready" line (never a sleep: imports are slow on some
 machines), runs the plant over the scenario, stops the ECU with SIGTERM, and writes into
 OUT: metrics.json (plant), ecu-stats.json, plant-stats.json, ecu.blf, plant.blf, and
-timing.json (RX->TX latency and period jitter).  Exits non-zero if a process failed.
+timing.json (RX->TX latency, period jitter, peak RSS of both processes).  Exits non-zero if
+a process failed.
+
+``--realtime-priority N`` runs the ECU with ``[task] realtime_priority = N`` (SCHED_FIFO) from
+a copy of its service config written to OUT; ``--plant-realtime-priority N`` starts the
+plant under ``chrt -f N`` (the plant has no such setting: in a car the ESC and engine
+modules are real-time nodes of their own, and the ECU's frame-triggered period follows them).
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import re
+import resource
+import shutil
 import signal
 import subprocess
 import sys
@@ -23,15 +32,53 @@ from antishuffle.bus import require_loopback_only_namespace
 from antishuffle.resources import config_file
 
 
-def _wait_ready(proc: subprocess.Popen, timeout_s: float) -> None:
+def _wait_ready(proc: subprocess.Popen, timeout_s: float) -> list[str]:
+    """Echo the ECU's lines until it reports ready; returns them."""
     deadline = time.monotonic() + timeout_s
+    lines = []
     for line in proc.stdout:
         sys.stdout.write(f"[ecu] {line}")
+        lines.append(line.rstrip("\n"))
         if "ready" in line:
-            return
+            return lines
         if time.monotonic() > deadline:
             break
     raise RuntimeError(f"the ECU did not report ready within {timeout_s} s (exit code {proc.poll()})")
+
+
+def realtime_service_config(source: Path, priority: int, out_dir: Path) -> Path:
+    """A copy of the service config ``source`` with ``[task] realtime_priority = priority``,
+    written to ``out_dir``; relative paths in it that exist next to ``source`` become absolute."""
+    from ecu.service_config import load_ecu_service_config
+
+    def absolute(match: re.Match) -> str:
+        value = match.group(2)
+        candidate = source.parent / value
+        return f'{match.group(1)}"{candidate.resolve()}"' if not Path(value).is_absolute() and candidate.exists() \
+            else match.group(0)
+
+    text = re.sub(r'^(\s*\w+\s*=\s*)"([^"]+)"', absolute, source.read_text(), flags=re.MULTILINE)
+    text, n = re.subn(r"^(\s*realtime_priority\s*=\s*)\d+", rf"\g<1>{priority}", text, flags=re.MULTILINE)
+    if n == 0:
+        text, n = re.subn(r"^\[task\]\s*$", f"[task]\nrealtime_priority = {priority}", text, count=1,
+                          flags=re.MULTILINE)
+    if n == 0:
+        raise ValueError(f"{source}: no [task] section to set realtime_priority in")
+    target = out_dir / f"{source.stem}-rt{priority}.toml"
+    target.write_text(text)
+    load_ecu_service_config(target)   # validated before use, as the ECU will
+    return target
+
+
+def _peak_rss_kb(pid: int) -> int | None:
+    """VmHWM of a live process (its peak resident set so far), in KiB."""
+    try:
+        for line in Path(f"/proc/{pid}/status").read_text().splitlines():
+            if line.startswith("VmHWM:"):
+                return int(line.split()[1])
+    except OSError:
+        pass
+    return None
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -43,12 +90,19 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--seed", type=int, default=None)
     parser.add_argument("--ready-timeout", type=float, default=120.0)
     parser.add_argument("--run-timeout", type=float, default=600.0)
+    parser.add_argument("--realtime-priority", type=int, default=0, metavar="N",
+                        help="ECU under SCHED_FIFO priority N (a copy of its service config); 0 = as configured")
+    parser.add_argument("--plant-realtime-priority", type=int, default=0, metavar="N",
+                        help="plant under SCHED_FIFO priority N (chrt -f N); 0 = normal scheduling")
     args = parser.parse_args(argv)
     require_loopback_only_namespace()
     out = args.out
     out.mkdir(parents=True, exist_ok=True)
     py = sys.executable
-    ecu_cmd = [py, "-m", "ecu", "--config", str(config_file("services", "ecu-udp.toml")),
+    ecu_config = config_file("services", "ecu-udp.toml")
+    if args.realtime_priority > 0:
+        ecu_config = realtime_service_config(ecu_config, args.realtime_priority, out)
+    ecu_cmd = [py, "-m", "ecu", "--config", str(ecu_config),
                "--controller", args.controller, "--log", str(out / "ecu.blf"),
                "--stats-json", str(out / "ecu-stats.json"), "--no-telemetry"]
     if args.pacing == "lockstep":
@@ -59,11 +113,20 @@ def main(argv: list[str] | None = None) -> int:
                  "--log", str(out / "plant.blf"), "--no-telemetry"]
     if args.seed is not None:
         plant_cmd += ["--seed", str(args.seed)]
+    if args.plant_realtime_priority > 0:
+        chrt = shutil.which("chrt")
+        if chrt is None:
+            raise SystemExit("--plant-realtime-priority needs chrt (util-linux)")
+        plant_cmd = [chrt, "-f", str(args.plant_realtime_priority), *plant_cmd]
     ecu = subprocess.Popen(ecu_cmd, stdout=subprocess.PIPE, text=True, bufsize=1)
+    ecu_peak_rss_kb = plant_peak_rss_kb = None
+    ecu_lines: list[str] = []
     try:
-        _wait_ready(ecu, args.ready_timeout)
+        ecu_lines = _wait_ready(ecu, args.ready_timeout)
         plant = subprocess.run(plant_cmd, timeout=args.run_timeout)
+        plant_peak_rss_kb = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss  # the only child waited for
     finally:
+        ecu_peak_rss_kb = _peak_rss_kb(ecu.pid)
         ecu.send_signal(signal.SIGTERM)
         try:
             rest, _ = ecu.communicate(timeout=30)
@@ -89,6 +152,10 @@ def main(argv: list[str] | None = None) -> int:
         "plant_late_cycles": plant_stats["late_cycles"],
         "ecu_exit_code": ecu.returncode,
         "plant_exit_code": plant.returncode,
+        "ecu_scheduling": next((line for line in ecu_lines if line.startswith("scheduling:")), None),
+        "plant_realtime_priority": args.plant_realtime_priority,
+        "ecu_peak_rss_kb": ecu_peak_rss_kb,
+        "plant_peak_rss_kb": plant_peak_rss_kb,
     }
     (out / "timing.json").write_text(json.dumps(timing, indent=2) + "\n")
     print(json.dumps(timing, indent=2))

@@ -59,7 +59,7 @@ def run(args: argparse.Namespace) -> int:
                   disable=None) as bar:
             run = run_over_bus(scenario, settings, controller, bus_cfg, pacing=args.pacing, log_path=log_path,
                                seed=args.seed, noise=False if args.no_noise else None,
-                               plant_faults=[parse_fault(text) for text in args.fault],
+                               faults=[parse_fault(text) for text in args.fault],
                                progress=lambda t: bar.update(t - bar.n))
         result = run_result(controller, scenario.name, compute_metrics(run.trace, settings.regimes))
         write_json(args.out / f"metrics-{controller}.json", result)

@@ -7,7 +7,9 @@ once, in reverse order, on every exit path (normal end, exception, SIGINT/SIGTER
 from __future__ import annotations
 
 import argparse
+import collections
 import contextlib
+import time
 from pathlib import Path
 from typing import Any
 
@@ -21,11 +23,88 @@ def add_bus_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--interface", choices=("virtual", "udp_multicast", "socketcan"),
                         help="override the config's bus interface")
     parser.add_argument("--channel", help="override the config's channel (vcan0, an IPv4 group, a virtual name)")
-    parser.add_argument("--log", type=Path, metavar="FILE",
+    parser.add_argument("--log", type=log_path_argument, metavar="FILE",
                         help="record every frame this process sees; format by extension (.blf .asc .log .trc .csv ...)")
     parser.add_argument("--telemetry", type=Path, metavar="JSON5",
                         help="publish telemetry over Zenoh with this session config (overrides [telemetry])")
     parser.add_argument("--no-telemetry", action="store_true", help="do not publish telemetry")
+
+
+def log_path_argument(text: str) -> Path:
+    """argparse ``type`` of a frame-log path: refuses, at parse time, an extension python-can
+    cannot write (and ``.mf4`` without its optional ``asammdf``)."""
+    from can.io.logger import MESSAGE_WRITERS
+
+    path = Path(text)
+    suffixes = [s.lower() for s in path.suffixes]
+    suffix = suffixes[-2] if len(suffixes) >= 2 and suffixes[-1] == ".gz" else path.suffix.lower()
+    if suffix not in MESSAGE_WRITERS:
+        raise argparse.ArgumentTypeError(
+            f"{text}: no writer for '{suffix or 'no extension'}'; use one of {', '.join(sorted(MESSAGE_WRITERS))}")
+    if suffix == ".mf4":
+        import importlib.util
+
+        if importlib.util.find_spec("asammdf") is None:
+            raise argparse.ArgumentTypeError(f"{text}: MF4 needs the optional package asammdf (python-can[mf4])")
+    return path
+
+
+class NodeBus:
+    """The bus as one node sees it, for its frame log.
+
+    A CAN controller sees the frames it sends: with ``frame_log`` each frame this node
+    sends is logged once it is sent (``is_rx`` False, stamped with the wall clock like
+    python-can's receive timestamps). ``udp_multicast`` delivers a sender's own frames back
+    to it: with ``drop_echo`` a received frame equal (id and data) to one of the last
+    ``ECHO_WINDOW`` frames this node sent is taken as that frame's echo and dropped, so a
+    log holds each frame once; a frame of another sender, even with one of this node's
+    ids, is kept. Everything else is the wrapped bus's.
+    """
+
+    ECHO_WINDOW = 64
+
+    def __init__(self, bus: can.BusABC, *, drop_echo: bool, frame_log: can.Listener | None = None) -> None:
+        self._bus = bus
+        self._drop_echo = drop_echo
+        self._frame_log = frame_log
+        self._unechoed: collections.deque[tuple[int, bytes]] = collections.deque(maxlen=self.ECHO_WINDOW)
+
+    def send(self, msg: can.Message, timeout: float | None = None) -> None:
+        self._bus.send(msg, timeout=timeout)
+        if self._drop_echo:
+            self._unechoed.append((msg.arbitration_id, bytes(msg.data)))
+        if self._frame_log is not None:
+            msg.timestamp = time.time()
+            msg.is_rx = False
+            self._frame_log.on_message_received(msg)
+
+    def _is_echo(self, msg: can.Message) -> bool:
+        key = (msg.arbitration_id, bytes(msg.data))
+        if msg.is_error_frame or key not in self._unechoed:
+            return False
+        self._unechoed.remove(key)
+        return True
+
+    def recv(self, timeout: float | None = None) -> can.Message | None:
+        if not self._drop_echo:
+            return self._bus.recv(timeout=timeout)
+        deadline = None if timeout is None else time.monotonic() + timeout
+        while True:
+            remaining = None if deadline is None else max(0.0, deadline - time.monotonic())
+            msg = self._bus.recv(timeout=remaining)
+            if msg is None or not self._is_echo(msg):
+                return msg
+            if remaining == 0.0:
+                return None
+
+    def __getattr__(self, name: str):
+        return getattr(self._bus, name)
+
+
+def node_bus(bus: can.BusABC, cfg: dict[str, Any], *, frame_log: can.Listener | None = None) -> NodeBus:
+    """``NodeBus`` over ``bus``: echoes dropped on ``udp_multicast``, sent frames logged to
+    ``frame_log`` when given."""
+    return NodeBus(bus, drop_echo=cfg.get("interface") == "udp_multicast", frame_log=frame_log)
 
 
 def bus_mapping(section: BusSection, args: argparse.Namespace) -> dict[str, Any]:

@@ -47,13 +47,17 @@ class Trace:
 
 
 class TraceRecorder:
-    """Preallocated columns for a run of ``n_periods`` ECU periods of ``per_period`` plant steps."""
+    """Preallocated columns for a run of ``n_periods`` ECU periods of ``per_period`` plant steps.
+
+    The plant columns are the rows of one block (``_PLANT_COLUMNS`` order, that of
+    antishuffle.physics._kernels.REC_*), so that a compiled plant can fill a whole period in
+    one call (``plant_steps``)."""
 
     def __init__(self, plant: Plant, regime_names: tuple[str, ...], n_periods: int, per_period: int) -> None:
         self._plant = plant
         self._regime_names = regime_names
         n = n_periods * per_period
-        self._plant_cols = {name: np.full(n, np.nan) for name in _PLANT_COLUMNS}
+        self._plant_block = np.full((len(_PLANT_COLUMNS), n), np.nan)
         self._road_index = np.zeros(n, dtype=np.int32)
         self._ecu_cols = {name: np.full(n_periods, np.nan) for name in _ECU_COLUMNS}
         self._ecu_regime = np.zeros(n_periods, dtype=np.int32)
@@ -79,27 +83,15 @@ class TraceRecorder:
 
     def plant_row(self, compensation_nm: float) -> None:
         """The plant's state now, with the compensation it is about to apply."""
-        plant = self._plant
-        sc = plant.scenario
-        state = plant.state
-        t = plant.time_s
-        row = self._row
-        cols = self._plant_cols
-        demand = sc.demand.torque_nm(t)
-        cols["t_s"][row] = t
-        cols["engine_speed_rad_s"][row] = state.engine_speed_rad_s
-        cols["wheel_speed_rad_s"][row] = state.wheel_speed_rad_s
-        cols["shaft_twist_rad"][row] = state.shaft_twist_rad
-        cols["vehicle_speed_m_s"][row] = state.vehicle_speed_m_s
-        cols["accel_m_s2"][row] = plant.acceleration_m_s2()
-        cols["engine_torque_nm"][row] = demand + compensation_nm
-        cols["demand_torque_nm"][row] = demand
-        cols["true_slope"][row] = sc.roads[plant.road_id].tyre.slope(
-            slip_ratio(state.wheel_speed_rad_s, state.vehicle_speed_m_s, sc.params.wheel_radius_m))
-        cols["ref_wheel_speed_rad_s"][row] = plant.reference.wheel_speed_rad_s
-        cols["ref_vehicle_speed_m_s"][row] = plant.reference.vehicle_speed_m_s
-        self._road_index[row] = plant.road_index
+        self._plant.record_row(compensation_nm, self._plant_block, self._road_index, self._row)
         self._row += 1
+
+    def plant_steps(self, compensation_nm: float, n_steps: int) -> None:
+        """``n_steps`` times: record the row, then step the plant (``plant_row`` +
+        ``Plant.step``, in one call of the compiled plant)."""
+        self._plant.advance(n_steps, compensation_nm, record=self._plant_block, road_record=self._road_index,
+                            row=self._row)
+        self._row += n_steps
 
     def finish(self, controller: str) -> Trace:
         sc = self._plant.scenario
@@ -109,5 +101,5 @@ class TraceRecorder:
             regime_names=self._regime_names, tip_ins_s=sc.demand.tip_ins_s(),
             road_index=self._road_index[:rows], ecu_regime_index=self._ecu_regime[:periods],
             ecu_road_index=self._ecu_road[:periods],
-            **{k: v[:rows] for k, v in self._plant_cols.items()},
+            **{k: self._plant_block[i, :rows] for i, k in enumerate(_PLANT_COLUMNS)},
             **{k: v[:periods] for k, v in self._ecu_cols.items()})

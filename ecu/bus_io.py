@@ -6,6 +6,7 @@ message is valid (received in time, CRC and counter good, DLC and ranges right).
 
 from __future__ import annotations
 
+import collections
 import math
 from dataclasses import dataclass
 
@@ -15,6 +16,7 @@ from antishuffle.bus import AscMode, FaultFlag, MessageCodec, ReceiveMonitor, Ro
 from antishuffle.bus.codec import EncodedFrame
 from antishuffle.physics import VehicleParams
 from ecu.controller import EcuInputs
+from ecu.plausibility import RPM_TO_RAD_S, PlausibilityLimits, PlausibilityMonitor
 
 ENGINE_MESSAGE = "EMS_EngineData"
 FRONT_WHEELS_MESSAGE = "ESC_WheelSpeedFront"   # the driven wheels; the 50 Hz task's trigger
@@ -23,7 +25,6 @@ INPUT_MESSAGES = (ENGINE_MESSAGE, FRONT_WHEELS_MESSAGE, REAR_WHEELS_MESSAGE)
 COMPENSATION_MESSAGE = "ASC_TorqueComp"
 STATUS_MESSAGE = "ASC_Status"
 
-RPM_TO_RAD_S = 2.0 * math.pi / 60.0
 
 ROAD_CLASS_BY_REGIME = {"dry": RoadClass.DRY_ASPHALT, "wet": RoadClass.WET_ASPHALT,
                         "cobble": RoadClass.COBBLE, "none": RoadClass.NONE_LOW_MU}
@@ -32,30 +33,74 @@ REGIME_BY_ROAD_CLASS = {int(v): k for k, v in ROAD_CLASS_BY_REGIME.items()}
 
 @dataclass(frozen=True, slots=True)
 class InputSnapshot:
-    inputs: EcuInputs | None        # None unless every input message is valid
+    inputs: EcuInputs | None        # None unless every input message is valid and plausible
     invalid_messages: tuple[str, ...]
+    plausibility_faults: FaultFlag = FaultFlag(0)   # plausibility, babble, foreign sender
 
 
 class InputStage:
-    """Receive monitor over the three input messages, and their conversion to SI units."""
+    """Receive monitor over the three input messages, plausibility checks, and the
+    conversion to SI units."""
 
-    def __init__(self, database: Database, params: VehicleParams, timeout_cycles: float) -> None:
+    def __init__(self, database: Database, params: VehicleParams, timeout_cycles: float,
+                 plausibility: PlausibilityLimits = PlausibilityLimits(),
+                 max_unknown_frames_per_cycle: int = 100) -> None:
         self.monitor = ReceiveMonitor(database, INPUT_MESSAGES, timeout_cycles=timeout_cycles)
+        self.plausibility = PlausibilityMonitor(plausibility, params.gear_ratio, params.wheel_radius_m)
         self._r = params.wheel_radius_m
         self.trigger_id = database.get_message_by_name(FRONT_WHEELS_MESSAGE).frame_id
+        self._own_ids = {m.frame_id for m in database.messages if m.senders == ["ASC"]}
+        self._sent: collections.deque[tuple[int, bytes]] = collections.deque(maxlen=16)
+        self._max_unknown = max_unknown_frames_per_cycle
+        self._unknown = 0
+        self._pending = FaultFlag(0)
+        codec = MessageCodec(database)
+        self._cycle_s = {name: (database.get_message_by_name(name).cycle_time / 1000.0,
+                                codec.e2e_config(name).counter_modulus) for name in INPUT_MESSAGES}
+        self._counters: dict[str, int] = {}
+
+    def note_sent(self, frame_id: int, data: bytes) -> None:
+        """What this ECU sent: its echo (udp_multicast loops frames back) is not foreign."""
+        self._sent.append((frame_id, bytes(data)))
 
     def feed(self, frame_id: int, data: bytes, timestamp_ns: int, dlc: int, is_extended_id: bool) -> bool:
         """Take one frame; True when it is an accepted trigger frame."""
+        if frame_id in self._own_ids and not is_extended_id:
+            if (frame_id, bytes(data)) not in self._sent:
+                self._pending |= FaultFlag.FOREIGN_SENDER
+            return False
         result = self.monitor.update(frame_id, data, timestamp_ns, dlc=dlc, is_extended_id=is_extended_id)
+        if result.ok:
+            # The sender's time between two frames is its cycle times the counter step; the
+            # arrival times are not (a loaded receiver reads frames in bursts).
+            cycle_s, modulus = self._cycle_s[result.message_name]
+            previous = self._counters.get(result.message_name)
+            elapsed_s = None if previous is None else ((result.counter - previous) % modulus) * cycle_s
+            self._counters[result.message_name] = result.counter
+            self._pending |= self.plausibility.on_frame(result.message_name, result.signals, elapsed_s)
+        elif result.message_name is None:
+            self._unknown += 1
         return result.ok and frame_id == self.trigger_id and not is_extended_id
 
     def snapshot(self, now_ns: int) -> InputSnapshot:
+        """This cycle's inputs; None (with the reasons) unless all are valid and plausible."""
         invalid = self.monitor.check_timeouts(now_ns)
+        faults, self._pending = self._pending, FaultFlag(0)
+        if self._unknown > self._max_unknown:
+            faults |= FaultFlag.BUS_BABBLE
+        self._unknown = 0
         if invalid:
-            return InputSnapshot(None, invalid)
+            self.plausibility.forget()
+            self._counters.clear()
+            return InputSnapshot(None, invalid, faults)
         engine = self.monitor.values(ENGINE_MESSAGE)
         front = self.monitor.values(FRONT_WHEELS_MESSAGE)
         rear = self.monitor.values(REAR_WHEELS_MESSAGE)
+        faults |= self.plausibility.check_cycle(
+            engine["EngineSpeed"] * RPM_TO_RAD_S, front["WheelSpeedFL"], front["WheelSpeedFR"],
+            rear["WheelSpeedRL"], rear["WheelSpeedRR"])
+        if faults:
+            return InputSnapshot(None, (), faults)
         inputs = EcuInputs(
             engine_speed_rad_s=engine["EngineSpeed"] * RPM_TO_RAD_S,
             wheel_speed_rad_s=0.5 * (front["WheelSpeedFL"] + front["WheelSpeedFR"]),

@@ -7,17 +7,27 @@
 Modes: ``none`` (no compensation; estimators still run, for telemetry), ``alqt`` (weights
 and road model follow the estimate), ``flqt-<regime>`` (one Table I set *and* its road model
 held for the whole run: a controller designed for one road).
+
+Two backends compute the numerics from the operating point on: ``reference`` (the readable
+numpy/scipy functions of linearize.py, kalman.py, rhlqt.py, operating_point.py) and ``fast``
+(the same equations compiled with numba in ecu/_kernels.py, no allocation per step).  The
+road estimate, the switch and the envelope's state are the same Python code for both.
+``auto`` picks ``fast`` when numba is installed.  They agree to round-off at every step
+(tests/core/test_kernels.py).
 """
 
 from __future__ import annotations
 
+import os
 import math
 from dataclasses import dataclass
 
 import numpy as np
 
 from antishuffle.physics import MagicFormula
-from antishuffle.physics.driveline import derivative, slip_ratio
+from antishuffle.physics import _kernels as phys_kernels
+from antishuffle.physics.driveline import RigidState, derivative, slip_ratio
+from ecu import _kernels as kernels
 from ecu.config import EcuSettings
 from ecu.envelope import TorqueEnvelope
 from ecu.friction import FrictionEstimator
@@ -36,6 +46,24 @@ FIXED_PREFIX = "flqt-"
 _MEASURED = np.array([[1.0, 0.0, 0.0, 0.0],
                       [0.0, 1.0, 0.0, 0.0],
                       [0.0, 0.0, 0.0, 1.0]])
+
+
+BACKENDS = ("auto", "fast", "reference")
+BACKEND_ENV = "ANTISHUFFLE_BACKEND"   # overrides what "auto" picks, for the whole process
+
+
+def resolve_backend(backend: str) -> str:
+    """``auto`` -> $ANTISHUFFLE_BACKEND if set, else ``fast`` with numba, else ``reference``;
+    ``fast`` without numba raises."""
+    if backend not in BACKENDS:
+        raise ValueError(f"unknown controller backend '{backend}' (known: {', '.join(BACKENDS)})")
+    if backend == "auto":
+        backend = os.environ.get(BACKEND_ENV, "") or ("fast" if kernels.AVAILABLE else "reference")
+        if backend not in BACKENDS[1:]:
+            raise ValueError(f"{BACKEND_ENV}={backend!r}: expected one of {', '.join(BACKENDS[1:])}")
+    if backend == "fast" and not kernels.AVAILABLE:
+        raise ValueError("the fast controller backend needs numba (pip install numba)")
+    return backend
 
 
 def available_modes(settings: EcuSettings) -> list[str]:
@@ -65,11 +93,12 @@ class EcuOutput:
 
 
 class AntiShuffleController:
-    def __init__(self, settings: EcuSettings, mode: str) -> None:
+    def __init__(self, settings: EcuSettings, mode: str, *, backend: str = "auto") -> None:
         if mode not in available_modes(settings):
             raise ValueError(f"unknown controller mode '{mode}' (known: {', '.join(available_modes(settings))})")
         self.settings = settings
         self.mode = mode
+        self.backend = resolve_backend(backend)
         p = settings.params
         self._dt_s = settings.period_s
         self._b = input_matrix(p)
@@ -80,7 +109,33 @@ class AntiShuffleController:
                                          settings.reference_substeps)
         fixed = mode[len(FIXED_PREFIX):] if mode.startswith(FIXED_PREFIX) else None
         self._fixed_regime: Regime | None = settings.regime(fixed) if fixed else None
+        self._regimes = {r.name: r for r in settings.regimes}
+        self._tyres = {road_id: road.tyre for road_id, road in settings.roads.items()}
+        if self.backend == "fast":
+            self._init_fast()
         self.reset()
+
+    def _init_fast(self) -> None:
+        """Constant parts of the compiled step, computed once: packed parameters, C'QC and
+        C'FC per regime, the work arrays; and the kernels compiled (or loaded from the disk
+        cache) now, before the first period."""
+        kernels.ensure_compiled()
+        phys_kernels.ensure_compiled()
+        s = self.settings
+        c = self._c_cost
+        if any(r.input_weight.shape != (1, 1) for r in s.regimes) or self._b.shape != (4, 1):
+            raise ValueError("the fast backend handles one input (the engine torque)")
+        self._ws = kernels.Workspace()
+        self._consts = kernels.pack_consts(phys_kernels.pack_params(s.params), self._b[:, 0], _MEASURED,
+                                           s.measurement_cov, s.process_cov)
+        self._cfg = np.array([s.envelope.max_abs_nm, s.envelope.max_rate_nm_s, self._dt_s,
+                              float(s.reference_substeps), s.speed_anchor_time_constant_s])
+        self._tyre_vecs = {road_id: phys_kernels.pack_tyre(tyre) for road_id, tyre in self._tyres.items()}
+        self._regime_vecs = {r.name: (kernels.pack_weights(c.T @ r.output_weight @ c, c.T @ r.terminal_weight @ c),
+                                      float(r.input_weight[0, 0]))
+                             for r in s.regimes}
+        self._no_weights = (np.zeros(32), 1.0)
+        self._state = np.zeros(kernels.STATE_SIZE)   # reference (w, v) and measurement, filled per step
 
     # -- state -----------------------------------------------------------------------------
     def reset(self) -> None:
@@ -99,14 +154,15 @@ class AntiShuffleController:
     def _regime_road(self, name: str) -> str:
         if name == NO_COMPENSATION:
             return self.settings.regimes[-1].road_model
-        return self.settings.regime(name).road_model
+        return self._regimes[name].road_model
 
     def _initialize(self, inputs: EcuInputs, road: MagicFormula) -> None:
         self._reference.reset(inputs.wheel_speed_rad_s, inputs.vehicle_speed_m_s)
         x0 = self._reference.operating_point(inputs.demand_torque_nm, road)
+        # float64, C-contiguous: the fast backend's kernel updates these two in place
         self._x_prior = np.array([inputs.engine_speed_rad_s, inputs.wheel_speed_rad_s,
-                                  x0.shaft_twist_rad, inputs.vehicle_speed_m_s])
-        self._s_prior = self.settings.initial_cov.copy()
+                                  x0.shaft_twist_rad, inputs.vehicle_speed_m_s], dtype=np.float64)
+        self._s_prior = np.array(self.settings.initial_cov, dtype=np.float64, order="C")
         self._previous_demand_nm = inputs.demand_torque_nm
         self._friction.reset()
         self._initialized = True
@@ -126,9 +182,30 @@ class AntiShuffleController:
             return self._safe_output(numeric_fault=True)
 
     def _control_step(self, inputs: EcuInputs) -> EcuOutput:
+        road, regime_name, slope_estimate, model_slope = self._estimate_and_switch(inputs)
+        controlling = self.mode != MODE_NONE and regime_name != NO_COMPENSATION
+        if self.backend == "fast":
+            x_hat, x0 = self._numerics_fast(inputs, road, regime_name, model_slope, controlling)
+        else:
+            x_hat, x0 = self._numerics_reference(inputs, road, regime_name, model_slope, controlling)
+        self._previous_demand_nm = inputs.demand_torque_nm
+        return EcuOutput(
+            compensation_nm=self._compensation_nm,
+            active=controlling,
+            regime=regime_name,
+            slope_estimate=slope_estimate,
+            secant_estimate=self._rls.slope,
+            estimated_state=x_hat,
+            operating_state=x0,
+            numeric_fault=False,
+        )
+
+    def _estimate_and_switch(self, inputs: EcuInputs) -> tuple[MagicFormula, str, float, float]:
+        """Road estimate and switch, the same for both backends: returns the road model in
+        force, the regime, the tangent slope estimate and the slope the model A uses."""
         s = self.settings
         p = s.params
-        road = s.roads[self._road_model_id].tyre
+        road = self._tyres[self._road_model_id]
         if not self._initialized:
             self._initialize(inputs, road)
 
@@ -144,7 +221,12 @@ class AntiShuffleController:
             updated = rls_update(self._rls, 1.0, sample.friction / sample.slip, s.rls.forgetting,
                                  s.rls.max_covariance)
             low, high = s.rls.slope_bounds
-            self._rls = RlsState(min(max(updated.slope, low), high), updated.covariance)
+            if not low <= updated.slope <= high:
+                # No tyre has that slope: a wrong measurement, not a road.  Start the road
+                # estimate afresh and treat the cycle as a numeric fault (safe ramp).
+                self._rls = RlsState(slope=s.rls.initial_slope, covariance=s.rls.initial_covariance)
+                raise ValueError(f"slope estimate {updated.slope:.3g} outside {s.rls.slope_bounds}")
+            self._rls = updated
 
         operating_slip = slip_ratio(*self._reference.state, p.wheel_radius_m)
         slope_estimate = _tangent_from_secant(self._rls.slope, road, operating_slip)
@@ -157,13 +239,19 @@ class AntiShuffleController:
             if self._switch.active != NO_COMPENSATION:
                 new_road_id = self._regime_road(self._switch.active)
                 if new_road_id != self._road_model_id:
-                    self._reference.rebase_road(road, s.roads[new_road_id].tyre)
+                    self._reference.rebase_road(road, self._tyres[new_road_id])
                     self._road_model_id = new_road_id
-                    road = s.roads[new_road_id].tyre
+                    road = self._tyres[new_road_id]
         regime_name = self._switch.active
         model_slope = (road.slope(operating_slip) if self._fixed_regime is not None
                        else slope_estimate)
+        return road, regime_name, slope_estimate, model_slope
 
+    def _numerics_reference(self, inputs: EcuInputs, road: MagicFormula, regime_name: str,
+                            model_slope: float, controlling: bool) -> tuple[tuple[float, ...], tuple[float, ...]]:
+        """Operating point to next prior with the readable numpy/scipy functions."""
+        s = self.settings
+        p = s.params
         # Linearize at the moving operating point (eq. 3) and discretize (eq. 5).
         u0 = inputs.demand_torque_nm
         x0_state = self._reference.operating_point(u0, road)
@@ -177,13 +265,10 @@ class AntiShuffleController:
                                            s.measurement_cov)
 
         # RHLQT first move with dr = 0 (eq. 8-11), then the envelope.
-        controlling = self.mode != MODE_NONE and regime_name != NO_COMPENSATION
         requested = 0.0
         if controlling:
-            regime = s.regime(regime_name)
-            move = first_move(ad, bd, self._c_cost, regime.output_weight, regime.input_weight,
-                              regime.terminal_weight, s.horizon_steps)
-            requested = float(-(move.feedback @ (x_hat - x0))[0] + move.feedforward_nm[0])
+            feedback = self._feedback_gain(ad, bd, self._regimes[regime_name])
+            requested = float(-(feedback @ (x_hat - x0))[0])
         if not math.isfinite(requested) or not np.all(np.isfinite(x_hat)):
             raise ValueError("non-finite estimate or command")
         self._compensation_nm = self._envelope.limit(requested, self._compensation_nm, self._dt_s)
@@ -193,18 +278,35 @@ class AntiShuffleController:
         self._x_prior, self._s_prior = time_update(
             x_hat, s_post, x0, ad, bd, gamma, drift, np.array([self._compensation_nm]), s.process_cov)
         self._reference.advance(u0, road, self._dt_s, float(x_hat[3]))
-        self._previous_demand_nm = u0
+        return tuple(float(v) for v in x_hat), tuple(float(v) for v in x0)
 
-        return EcuOutput(
-            compensation_nm=self._compensation_nm,
-            active=controlling,
-            regime=regime_name,
-            slope_estimate=slope_estimate,
-            secant_estimate=self._rls.slope,
-            estimated_state=tuple(float(v) for v in x_hat),
-            operating_state=tuple(float(v) for v in x0),
-            numeric_fault=False,
-        )
+    def _feedback_gain(self, ad: np.ndarray, bd: np.ndarray, regime: Regime) -> np.ndarray:
+        """L_FB_0 of the N-step problem (reference backend; a subclass may swap the solver)."""
+        return first_move(ad, bd, self._c_cost, regime.output_weight, regime.input_weight,
+                          regime.terminal_weight, self.settings.horizon_steps).feedback
+
+    def _numerics_fast(self, inputs: EcuInputs, road: MagicFormula, regime_name: str,
+                       model_slope: float, controlling: bool) -> tuple[tuple[float, ...], tuple[float, ...]]:
+        """The same as _numerics_reference in one call of the compiled kernel."""
+        state = self._state
+        state[0], state[1] = self._reference.state
+        state[2] = inputs.engine_speed_rad_s
+        state[3] = inputs.wheel_speed_rad_s
+        state[4] = inputs.vehicle_speed_m_s
+        weights, r = self._regime_vecs[regime_name] if controlling else self._no_weights
+        ws = self._ws
+        status = kernels.control_numerics(
+            state, self._x_prior, self._s_prior, inputs.demand_torque_nm, model_slope,
+            self._tyre_vecs[self._road_model_id],
+            self._consts, self._cfg, controlling, weights, r, self.settings.horizon_steps, self._compensation_nm,
+            ws.buf, ws.out)
+        if status != kernels.OK:
+            raise ValueError("non-finite estimate or command" if status == kernels.NON_FINITE
+                             else "innovation covariance not positive definite")
+        out = ws.out.tolist()
+        self._compensation_nm = out[kernels.OUT_COMPENSATION]
+        self._reference.state = RigidState(state[0].item(), state[1].item())
+        return tuple(out[0:4]), tuple(out[4:8])
 
     def _safe_output(self, numeric_fault: bool) -> EcuOutput:
         self._compensation_nm = self._envelope.limit(0.0, self._compensation_nm, self._dt_s)

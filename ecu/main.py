@@ -8,8 +8,10 @@ import json
 import sys
 from pathlib import Path
 
+from antishuffle.faults import parse_fault
 from antishuffle.resources import config_file
-from antishuffle.service_support import add_bus_arguments, bus_mapping, enter_bus, enter_frame_log, enter_telemetry
+from antishuffle.service_support import (add_bus_arguments, bus_mapping, enter_bus, enter_frame_log, enter_telemetry,
+                                         node_bus)
 from antishuffle.shutdown import stop_on_signals
 from ecu.config import load_ecu_settings
 from ecu.controller import available_modes
@@ -27,6 +29,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="shadow mode: compute and publish, transmit nothing")
     parser.add_argument("--max-cycles", type=int, default=None, help="stop after this many cycles")
     parser.add_argument("--stats-json", type=Path, metavar="FILE", help="write cycle statistics on exit")
+    parser.add_argument("--fault", action="append", default=[], metavar="KIND:MESSAGE[:PARAM][@START-END]",
+                        help="inject a fault into the frames this ECU sends (repeatable; times in s since "
+                             "start), e.g. drop:ASC_TorqueComp@2-3")
     add_bus_arguments(parser)
 
 
@@ -43,10 +48,20 @@ def run(args: argparse.Namespace) -> int:
     with stop_on_signals() as stop, contextlib.ExitStack() as stack:
         bus_cfg = bus_mapping(cfg.bus, args)
         bus = enter_bus(stack, bus_cfg)
+        faults = [parse_fault(text) for text in args.fault]
         frame_log = enter_frame_log(stack, args.log)
+        bus = node_bus(bus, bus_cfg, frame_log=frame_log)  # log own frames, drop udp echoes
         telemetry = enter_telemetry(stack, cfg.telemetry, path.parent, args)
+        calibration = None
+        if cfg.calibration.enabled:  # Zenoh is imported only then
+            from ecu.calibration_service import enter_calibration
+
+            calibration = enter_calibration(stack, cfg.calibration, path.parent, settings)
+            print(f"ecu: {calibration.banner}", flush=True)
         service = EcuService(settings=settings, task=task, mode=mode, bus=bus, telemetry=telemetry,
-                             listen_only=args.listen_only, frame_log=frame_log)
+                             listen_only=args.listen_only, frame_log=frame_log,
+                             plausibility=cfg.plausibility.limits(), faults=faults,
+                             calibration=calibration.exchange if calibration is not None else None)
         print(f"ecu: controller {mode} on {bus_cfg['interface']}:{bus_cfg['channel']}, trigger {task.trigger}, "
               f"time base {task.time_base}{', listen-only' if args.listen_only else ''}; ready", flush=True)
         stats = service.run(stop, max_cycles=args.max_cycles)

@@ -20,13 +20,17 @@ import time
 from dataclasses import dataclass, field
 
 import can
-import numpy as np
 
 from antishuffle.bus import AscMode, FaultFlag, load_database
+from antishuffle.histogram import LogHistogram
+from antishuffle.bus.enums import INPUT_REJECTING_FAULTS
+from antishuffle.faults import FaultInjectingBus, FaultSpec
 from antishuffle.telemetry.publisher import TelemetrySink
 from ecu.bus_io import INPUT_MESSAGES, InputGate, InputStage, OutputStage
+from ecu.calibration import CalibrationExchange, recalibrated
 from ecu.config import EcuSettings
 from ecu.controller import MODE_NONE, AntiShuffleController, EcuOutput
+from ecu.plausibility import PlausibilityLimits
 from ecu.service_config import TaskSection
 
 log = logging.getLogger(__name__)
@@ -36,45 +40,56 @@ POLL_S = 0.05  # longest blocking receive: the stop flag is seen within this
 
 @dataclass
 class EcuRunStats:
+    """Counters and timing of a run, in fixed memory (histograms, not lists): an ECU may
+    run for hours."""
+
     nominal_period_s: float = 0.02
     cycles: int = 0
     timer_cycles: int = 0           # cycles run on the deadline/timer without a trigger frame
     overruns: int = 0
     tx_errors: int = 0
     safe_cycles: int = 0            # cycles with the compensation in its safe state
-    compute_us: list[float] = field(default_factory=list)
-    rx_tx_latency_us: list[float] = field(default_factory=list)
-    cycle_start_s: list[float] = field(default_factory=list)
+    frames_received: int = 0
+    frames_sent: int = 0
+    compute_us: LogHistogram = field(default_factory=LogHistogram)
+    rx_tx_latency_us: LogHistogram = field(default_factory=LogHistogram)
+    period_ms: LogHistogram = field(default_factory=LogHistogram)
+    period_jitter_ms: LogHistogram = field(default_factory=lambda: LogHistogram(low=1e-4))
+    last_cycle_start_s: float | None = None
+
+    def cycle_started(self, start_s: float) -> None:
+        if self.last_cycle_start_s is not None:
+            period_ms = (start_s - self.last_cycle_start_s) * 1e3
+            self.period_ms.add(period_ms)
+            self.period_jitter_ms.add(abs(period_ms - self.nominal_period_s * 1e3))
+        self.last_cycle_start_s = start_s
 
     def summary(self) -> dict:
-        def pct(values: list[float]) -> dict:
-            if not values:
-                return {"p50": None, "p99": None, "max": None}
-            arr = np.asarray(values)
-            return {"p50": float(np.percentile(arr, 50)), "p99": float(np.percentile(arr, 99)),
-                    "max": float(arr.max())}
-        periods_ms = np.diff(np.asarray(self.cycle_start_s)) * 1e3
-        jitter_ms = np.abs(periods_ms - self.nominal_period_s * 1e3)
         return {"cycles": self.cycles, "timer_cycles": self.timer_cycles, "overruns": self.overruns,
                 "tx_errors": self.tx_errors, "safe_cycles": self.safe_cycles,
-                "compute_us": pct(self.compute_us), "rx_tx_latency_us": pct(self.rx_tx_latency_us),
-                "period_ms": pct(list(periods_ms)), "period_jitter_ms": pct(list(jitter_ms))}
+                "frames_received": self.frames_received, "frames_sent": self.frames_sent,
+                "compute_us": self.compute_us.summary(), "rx_tx_latency_us": self.rx_tx_latency_us.summary(),
+                "period_ms": self.period_ms.summary(), "period_jitter_ms": self.period_jitter_ms.summary()}
 
 
 class EcuService:
     def __init__(self, *, settings: EcuSettings, task: TaskSection, mode: str, bus: can.BusABC,
                  telemetry: TelemetrySink, listen_only: bool = False,
-                 frame_log: can.Listener | None = None) -> None:
+                 frame_log: can.Listener | None = None,
+                 plausibility: PlausibilityLimits = PlausibilityLimits(),
+                 faults: list[FaultSpec] | None = None,
+                 calibration: CalibrationExchange | None = None) -> None:
         database = load_database()
         self.settings = settings
         self.task = task
         self.mode = mode
         self.listen_only = listen_only
-        self._bus = bus
+        self._bus = FaultInjectingBus(bus, faults, self._t_s) if faults else bus
         self._telemetry = telemetry
         self._frame_log = frame_log
+        self._calibration = calibration  # online calibration (ecu/calibration.py), or None
         self._period_ns = round(settings.period_s * 1e9)
-        self.inputs = InputStage(database, settings.params, task.input_timeout_cycles)
+        self.inputs = InputStage(database, settings.params, task.input_timeout_cycles, plausibility)
         self.outputs = OutputStage(database, settings.period_s)
         self.controller = AntiShuffleController(settings, mode)
         self._gate = InputGate(task.recovery_s)
@@ -97,6 +112,7 @@ class EcuService:
                 msg = self._bus.recv(timeout=timeout_s)
                 rx_ns = time.monotonic_ns()
                 if msg is not None:
+                    self.stats.frames_received += 1
                     if self._frame_log is not None:
                         self._frame_log.on_message_received(msg)
                     if msg.is_error_frame or msg.is_remote_frame:
@@ -129,11 +145,17 @@ class EcuService:
     # -- one cycle -------------------------------------------------------------------------
     def _cycle(self, monitor_now_ns: int, trigger_rx_ns: int | None) -> None:
         start_ns = time.monotonic_ns()
+        if self._calibration is not None:
+            self._apply_calibration()
         snapshot = self.inputs.snapshot(monitor_now_ns)
-        usable = self._gate.update(snapshot.inputs is not None, self.settings.period_s)
+        faults = self.inputs.monitor.take_fault_flags() | snapshot.plausibility_faults
+        # A rejected input frame (CRC, counter, DLC, range), an implausible or stuck value, a
+        # babbling or foreign node: this cycle's inputs are not used, and the recovery time
+        # starts again (fail-silent, like the E2E state machine's INVALID state).
+        clean = snapshot.inputs is not None and not faults & INPUT_REJECTING_FAULTS
+        usable = self._gate.update(clean, self.settings.period_s)
         out = self.controller.step(snapshot.inputs, inputs_valid=usable)
         mode, active = self._mode(out, usable)
-        faults = self.inputs.monitor.take_fault_flags()
         if out.numeric_fault:
             faults |= FaultFlag.NUMERIC_FAULT
         if mode in (AscMode.SAFE, AscMode.RAMP_OUT):
@@ -149,12 +171,12 @@ class EcuService:
         self._pending_faults |= faults
         stats = self.stats
         stats.cycles += 1
-        stats.compute_us.append(compute_ns / 1e3)
-        stats.cycle_start_s.append(start_ns / 1e9)
+        stats.compute_us.add(compute_ns / 1e3)
+        stats.cycle_started(start_ns / 1e9)
         latency_us = None
         if trigger_rx_ns is not None:
             latency_us = (tx_ns - trigger_rx_ns) / 1e3
-            stats.rx_tx_latency_us.append(latency_us)
+            stats.rx_tx_latency_us.add(latency_us)
         if stats.cycles % self.outputs.status_every == 0:
             self._last_status_faults = self._pending_faults
             status = self.outputs.status(out.regime, out.slope_estimate, self._pending_faults, stats.overruns)
@@ -164,6 +186,16 @@ class EcuService:
             self._pending_faults = FaultFlag(0)
         self._telemetry.publish_telemetry(self._t_s(), self._telemetry_fields(
             snapshot, out, mode, active, faults, compute_ns / 1e3, latency_us))
+
+    def _apply_calibration(self) -> None:
+        """Swap in the parameter set the calibration thread validated, whole, before this
+        cycle computes anything: a cycle never runs on a mix of old and new values."""
+        update = self._calibration.take_update()
+        if update is None:
+            return
+        self.settings = update.settings
+        self.controller = recalibrated(self.controller, update.settings)
+        self._calibration.applied(update, cycle=self.stats.cycles, t_s=self._t_s())
 
     def _mode(self, out: EcuOutput, usable: bool) -> tuple[AscMode, bool]:
         moving = out.compensation_nm != 0.0
@@ -176,8 +208,10 @@ class EcuService:
         return AscMode.ACTIVE, out.active or moving
 
     def _send(self, frame) -> FaultFlag:
+        self.inputs.note_sent(frame.frame_id, frame.data)
         try:
             self._bus.send(frame.to_can_message(), timeout=0.0)
+            self.stats.frames_sent += 1
         except can.CanError as exc:
             # A full transmit queue drops this frame: never block the 20 ms task on it.
             self.stats.tx_errors += 1
@@ -217,14 +251,17 @@ class EcuService:
             "compute_time_us": compute_us,
             "rx_tx_latency_us": nan if latency_us is None else latency_us,
             "fault_flags": int(faults), "faults": [f.name for f in FaultFlag if f in faults],
-            "invalid_inputs": list(snapshot.invalid_messages),
+            "invalid_inputs": list(snapshot.invalid_messages) + [
+                f.name for f in FaultFlag if f in snapshot.plausibility_faults],
         }
 
     def _status_fields(self, out: EcuOutput) -> dict:
         faults = self._last_status_faults
         return {"road_class": out.regime, "slope_estimate": out.slope_estimate,
                 "fault_flags": int(faults), "faults": [f.name for f in FaultFlag if f in faults],
-                "overrun_count": self.stats.overruns, "cycles": self.stats.cycles}
+                "overrun_count": self.stats.overruns, "cycles": self.stats.cycles,
+                # ASC_Status has no spare signal: the calibration change count is telemetry only
+                **({} if self._calibration is None else {"calibration_changes": self._calibration.change_count})}
 
 
 __all__ = ["EcuRunStats", "EcuService", "INPUT_MESSAGES"]

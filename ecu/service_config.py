@@ -5,10 +5,11 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Literal
 
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import BaseModel, ConfigDict, Field, model_validator
 
 from antishuffle.config.loader import load_model
 from antishuffle.config.services import BusSection, TelemetrySection
+from ecu.plausibility import PlausibilityLimits
 
 
 class _Strict(BaseModel):
@@ -28,12 +29,56 @@ class TaskSection(_Strict):
     realtime_priority: int = Field(0, ge=0, le=99, description="SCHED_FIFO priority; 0 = normal scheduling")
 
 
+class PlausibilitySection(_Strict):
+    """``[plausibility]``: limits of ecu/plausibility.py (defaults there)."""
+
+    max_twist_rate_rad_s: float = Field(5.0, gt=0.0)
+    max_wheel_spread_rad_s: float = Field(1.0, ge=0.0)
+    max_wheel_spread_fraction: float = Field(0.1, ge=0.0, le=1.0)
+    max_slip: float = Field(0.5, gt=0.0, le=1.0)
+    max_engine_accel_rad_s2: float = Field(3000.0, gt=0.0)
+    max_wheel_accel_rad_s2: float = Field(300.0, gt=0.0)
+    stuck_frames: int = Field(10, ge=0, le=10000, description="0 disables stuck detection")
+
+    def limits(self) -> PlausibilityLimits:
+        return PlausibilityLimits(**self.model_dump())
+
+
+class CalibrationSection(_Strict):
+    """``[calibration]``: online calibration over Zenoh (ecu/calibration_service.py).
+
+    Off unless ``enabled``; read-only unless ``writes`` too.  Writes need a Zenoh config that
+    listens only on mutual-TLS endpoints; Zenoh's access control, built from this section,
+    lets only clients whose certificate CN is in ``writer_cert_common_names`` write.
+    """
+
+    enabled: bool = False
+    writes: bool = Field(False, description="accept validated writes (printed at start)")
+    zenoh_config: str = Field("../calibration/ecu-mtls.json5", description="relative to this file")
+    writer_cert_common_names: tuple[str, ...] = Field((), description="TLS client CNs allowed to write")
+    interfaces: tuple[str, ...] = Field(("lo",), min_length=1,
+                                        description="network interfaces calibration clients may come in on")
+
+    @model_validator(mode="after")
+    def _writes_need_a_writer(self) -> "CalibrationSection":
+        if self.writes and not self.enabled:
+            raise ValueError("writes = true needs enabled = true")
+        if self.writes and not self.writer_cert_common_names:
+            raise ValueError("writes = true needs writer_cert_common_names (the identity allowed to write)")
+        return self
+
+    def config_path(self, base: Path) -> Path:
+        return (base / self.zenoh_config).resolve()
+
+
 class EcuServiceConfig(_Strict):
     controller: str = Field("alqt", description="none | flqt-<regime> | alqt")
     ecu_config: str = Field("ecu.toml", description="controller tuning, relative to this file")
     bus: BusSection
     task: TaskSection
     telemetry: TelemetrySection = TelemetrySection()
+    plausibility: PlausibilitySection = PlausibilitySection()
+    calibration: CalibrationSection = CalibrationSection()
 
 
 def load_ecu_service_config(path: Path | str) -> EcuServiceConfig:

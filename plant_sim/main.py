@@ -34,6 +34,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="the ECU's Table I rows, for switch_ok (default: config/ecu.toml)")
     parser.add_argument("--json", type=Path, metavar="FILE", help="write the metrics JSON (schema of simulate --json)")
     parser.add_argument("--stats-json", type=Path, metavar="FILE", help="write bus statistics on exit")
+    parser.add_argument("--loops", type=int, default=1,
+                        help="run the scenario this many times with the state carried over (e.g. the "
+                             "loopable 'soak' scenario); no metrics are computed then")
     parser.add_argument("--fault", action="append", default=[], metavar="KIND:MESSAGE[:PARAM][@START-END]",
                         help="inject a fault into the frames this plant sends (repeatable), e.g. "
                              "drop:ESC_WheelSpeedRear@3.5-5")
@@ -48,24 +51,29 @@ def run(args: argparse.Namespace) -> int:
     pacing = cfg.pacing if not args.pacing else cfg.pacing.model_copy(update={"mode": args.pacing})
     with stop_on_signals() as stop, contextlib.ExitStack() as stack:
         bus_cfg = bus_mapping(cfg.bus, args)
-        bus = node_bus(enter_bus(stack, bus_cfg), bus_cfg, "EMS,ESC")  # drop udp echoes: each frame logged once
+        bus = node_bus(enter_bus(stack, bus_cfg), bus_cfg)  # drop udp echoes: each frame logged once
         frame_log = enter_frame_log(stack, args.log)
+        faults = [parse_fault(text) for text in args.fault]
+        intruder = enter_bus(stack, bus_cfg) if any(f.kind == "foreign" for f in faults) else None
         telemetry = enter_telemetry(stack, cfg.telemetry, path.parent, args)
         service = PlantService(scenario=scenario, pacing=pacing, actuator=cfg.actuator, bus=bus,
                                telemetry=telemetry, regime_names=regime_names_of(settings),
                                period_s=settings.period_s, seed=args.seed,
                                noise=False if args.no_noise else None, frame_log=frame_log,
-                               faults=[parse_fault(text) for text in args.fault])
-        print(f"plant: scenario {scenario.name} on {bus_cfg['interface']}:{bus_cfg['channel']}, {pacing.mode}", flush=True)
-        trace = service.run(stop)
-    result = run_result(args.label, scenario.name, compute_metrics(trace, settings.regimes))
-    print(format_table([result]))
+                               faults=faults, intruder=intruder, record=args.loops == 1)
+        print(f"plant: scenario {scenario.name} on {bus_cfg['interface']}:{bus_cfg['channel']}, {pacing.mode}"
+              f"{f', {args.loops} loops' if args.loops > 1 else ''}", flush=True)
+        trace = service.run(stop, loops=args.loops)
+    result = None
+    if trace is not None:
+        result = run_result(args.label, scenario.name, compute_metrics(trace, settings.regimes))
+        print(format_table([result]))
     stats = service.stats.summary()
     print(f"plant: {stats['cycles']} cycles, {stats['answered']} answered ({stats['answered_late']} late), {stats['unanswered']} unanswered, "
           f"{stats['fallback_cycles']} on demand torque alone", flush=True)
-    if args.json:
+    if args.json and result is not None:
         write_json(args.json, result)
     if args.stats_json:
         args.stats_json.parent.mkdir(parents=True, exist_ok=True)
         args.stats_json.write_text(json.dumps(stats, indent=2) + "\n")
-    return 0 if stats["cycles"] == round(scenario.duration_s / settings.period_s) else 1
+    return 0 if stats["cycles"] == args.loops * round(scenario.duration_s / settings.period_s) else 1

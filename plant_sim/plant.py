@@ -4,10 +4,19 @@ Fixed-step RK4 at ``scenario.plant_step_s`` (0.5 ms by default; plant-spec: agre
 stiff solver to better than 1e-8).  The engine torque is the driver's demand, sampled where
 RK4 evaluates it, plus the compensation held over the step (zero-order hold of the ECU's
 command).  The reference sees the demand alone.
+
+Two backends compute the same steps: ``reference`` (``rk4_step`` of antishuffle.physics.driveline
+on floats, the readable reference) and ``fast`` (the same arithmetic compiled with numba in
+antishuffle.physics._kernels, and many steps per call with ``advance``).  ``auto`` picks
+``fast`` when numba is installed.
 """
 
 from __future__ import annotations
 
+import os
+import numpy as np
+
+from antishuffle.physics import _kernels as kern
 from antishuffle.physics.driveline import (
     DrivelineState,
     RigidState,
@@ -19,19 +28,65 @@ from antishuffle.physics.driveline import (
 )
 from plant_sim.scenario import Scenario
 
+BACKENDS = ("auto", "fast", "reference")
+BACKEND_ENV = "ANTISHUFFLE_BACKEND"   # overrides what "auto" picks, for the whole process
+
+
+def resolve_backend(backend: str) -> str:
+    """``auto`` -> $ANTISHUFFLE_BACKEND if set, else ``fast`` with numba, else ``reference``;
+    ``fast`` without numba raises."""
+    if backend not in BACKENDS:
+        raise ValueError(f"unknown plant backend '{backend}' (known: {', '.join(BACKENDS)})")
+    if backend == "auto":
+        backend = os.environ.get(BACKEND_ENV, "") or ("fast" if kern.AVAILABLE else "reference")
+        if backend not in BACKENDS[1:]:
+            raise ValueError(f"{BACKEND_ENV}={backend!r}: expected one of {', '.join(BACKENDS[1:])}")
+    if backend == "fast" and not kern.AVAILABLE:
+        raise ValueError("the fast plant backend needs numba (pip install numba)")
+    return backend
+
 
 class Plant:
     """The car under test plus its rigid-driveline twin (the reference of the metrics)."""
 
-    def __init__(self, scenario: Scenario) -> None:
+    def __init__(self, scenario: Scenario, *, backend: str = "auto") -> None:
         self.scenario = scenario
+        self.backend = resolve_backend(backend)
         first_road = scenario.roads[scenario.schedule.road_ids[0]].tyre
-        self.state: DrivelineState = quasi_static_state(
-            scenario.initial_speed_m_s, scenario.initial_torque_nm, first_road, scenario.params)
-        self.reference = RigidState(self.state.wheel_speed_rad_s, self.state.vehicle_speed_m_s)
+        start = quasi_static_state(scenario.initial_speed_m_s, scenario.initial_torque_nm, first_road,
+                                   scenario.params)
+        # x1..x4, rigid twin (wheel, vehicle speed), distance: one vector for both backends
+        self._x = np.array([*start, start.wheel_speed_rad_s, start.vehicle_speed_m_s, 0.0], dtype=np.float64)
         self.step_index = 0
-        self.distance_m = 0.0
         self.road_index = 0
+        if self.backend == "fast":
+            kern.ensure_compiled()  # at construction: never inside the first (timed) period
+            self._consts = kern.pack_plant(scenario)
+
+    # -- state -------------------------------------------------------------------------------
+    @property
+    def state(self) -> DrivelineState:
+        return DrivelineState._make(self._x[:4].tolist())
+
+    @state.setter
+    def state(self, value: DrivelineState) -> None:
+        self._x[:4] = value
+
+    @property
+    def reference(self) -> RigidState:
+        return RigidState._make(self._x[4:6].tolist())
+
+    @reference.setter
+    def reference(self, value: RigidState) -> None:
+        self._x[4:6] = value
+
+    @property
+    def distance_m(self) -> float:
+        return float(self._x[6])
+
+    @distance_m.setter
+    def distance_m(self, value: float) -> None:
+        self._x[6] = value
 
     @property
     def time_s(self) -> float:
@@ -41,8 +96,45 @@ class Plant:
     def road_id(self) -> str:
         return self.scenario.schedule.road_ids[self.road_index]
 
+    # -- stepping ----------------------------------------------------------------------------
     def step(self, compensation_nm: float) -> None:
         """Advance one plant step with the compensation held."""
+        if self.backend == "fast":
+            self.advance(1, compensation_nm)
+        else:
+            self._python_step(compensation_nm)
+
+    def advance(self, n_steps: int, compensation_nm: float, *, record: np.ndarray | None = None,
+                road_record: np.ndarray | None = None, row: int = 0) -> None:
+        """``n_steps`` steps with the compensation held.  With ``record`` (a block of
+        ``antishuffle.physics._kernels.RECORD_ROWS`` rows, see antishuffle.trace) and
+        ``road_record``, the state at the start of each step is written to columns ``row``..."""
+        if self.backend != "fast":
+            for n in range(n_steps):
+                if record is not None:
+                    self._python_record(compensation_nm, record, road_record, row + n)
+                self._python_step(compensation_nm)
+            return
+        if record is None:
+            record, road_record, row = kern._EMPTY_RECORD, kern._EMPTY_ROADS, 0
+        self.step_index = kern.plant_advance(self._x, self.step_index, n_steps, float(compensation_nm),
+                                             self._consts, record, road_record, row)
+        self.road_index = self.scenario.schedule.index_at(self.time_s, float(self._x[6]))
+
+    def record_row(self, compensation_nm: float, record: np.ndarray, road_record: np.ndarray, row: int) -> None:
+        """Write the state now (what ``advance`` records before a step) to column ``row``."""
+        if self.backend != "fast":
+            self._python_record(compensation_nm, record, road_record, row)
+            return
+        kern.plant_record_row(self._x, self.step_index, float(compensation_nm), self._consts, record,
+                              road_record, row)
+
+    def acceleration_m_s2(self) -> float:
+        return longitudinal_accel_m_s2(self.state, self.scenario.roads[self.road_id].tyre,
+                                       self.scenario.params)
+
+    # -- the reference backend (plain floats) -------------------------------------------------
+    def _python_step(self, compensation_nm: float) -> None:
         sc = self.scenario
         h = sc.plant_step_s
         t = self.time_s
@@ -54,13 +146,28 @@ class Plant:
         demand = (sc.demand.torque_nm(t), sc.demand.torque_nm(t + 0.5 * h),
                   sc.demand.torque_nm(t_end, left_limit=True))
         engine = tuple(d + compensation_nm for d in demand)
-        v_before = self.state.vehicle_speed_m_s
-        self.state = rk4_step(self.state, engine, tyre, sc.params, h, derivative)
+        state = self.state
+        v_before = state.vehicle_speed_m_s
+        state = rk4_step(state, engine, tyre, sc.params, h, derivative)
+        self.state = state
         self.reference = rk4_step(self.reference, demand, tyre, sc.params, h, rigid_derivative)
-        self.distance_m += 0.5 * h * (v_before + self.state.vehicle_speed_m_s)
+        self.distance_m += 0.5 * h * (v_before + state.vehicle_speed_m_s)
         self.step_index += 1
         self.road_index = sc.schedule.index_at(self.time_s, self.distance_m)
 
-    def acceleration_m_s2(self) -> float:
-        return longitudinal_accel_m_s2(self.state, self.scenario.roads[self.road_id].tyre,
-                                       self.scenario.params)
+    def _python_record(self, compensation_nm: float, record: np.ndarray, road_record: np.ndarray,
+                       row: int) -> None:
+        from antishuffle.physics.driveline import slip_ratio
+
+        sc = self.scenario
+        state = self.state
+        reference = self.reference
+        t = self.time_s
+        road_index = sc.schedule.index_at(t, self.distance_m)
+        tyre = sc.roads[sc.schedule.road_ids[road_index]].tyre
+        demand = sc.demand.torque_nm(t)
+        record[:, row] = (t, *state, longitudinal_accel_m_s2(state, tyre, sc.params), demand + compensation_nm,
+                          demand, tyre.slope(slip_ratio(state.wheel_speed_rad_s, state.vehicle_speed_m_s,
+                                                        sc.params.wheel_radius_m)),
+                          reference.wheel_speed_rad_s, reference.vehicle_speed_m_s)
+        road_record[row] = road_index

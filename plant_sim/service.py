@@ -25,6 +25,7 @@ import can
 from antishuffle.bus import MessageCodec, load_database
 from antishuffle.closed_loop import periods_of, sensor_model
 from antishuffle.faults import FaultInjectingBus, FaultSpec
+from antishuffle.histogram import LogHistogram
 from antishuffle.physics.driveline import slip_ratio
 from antishuffle.ratekeeper import Ratekeeper
 from antishuffle.telemetry.publisher import TelemetrySink
@@ -48,24 +49,27 @@ class PlantRunStats:
     frames_sent: int = 0
     frames_received: int = 0
     rejected_frames: dict = field(default_factory=dict)
-    answer_latency_us: list[float] = field(default_factory=list)
+    answer_latency_us: LogHistogram = field(default_factory=LogHistogram)
     late_cycles: int = 0           # realtime: the plant's own work overran its period
 
     def summary(self) -> dict:
-        return {k: v for k, v in self.__dict__.items() if k != "answer_latency_us"}
+        return {**{k: v for k, v in self.__dict__.items() if k != "answer_latency_us"},
+                "answer_latency_us": self.answer_latency_us.summary()}
 
 
 class PlantService:
     def __init__(self, *, scenario: Scenario, pacing: PacingSection, actuator: ActuatorSection,
                  bus: can.BusABC, telemetry: TelemetrySink, regime_names: tuple[str, ...],
                  period_s: float, seed: int | None = None, noise: bool | None = None,
-                 frame_log: can.Listener | None = None, faults: list[FaultSpec] | None = None) -> None:
+                 frame_log: can.Listener | None = None, faults: list[FaultSpec] | None = None,
+                 intruder: can.BusABC | None = None, record: bool = True) -> None:
         database = load_database()
         self.scenario = scenario
         self.pacing = pacing
         self.actuator = actuator
         self.plant = Plant(scenario)
-        self._bus = FaultInjectingBus(bus, faults, lambda: self.plant.time_s) if faults else bus
+        self._bus = (FaultInjectingBus(bus, faults, lambda: self.plant.time_s, intruder=intruder)
+                     if faults else bus)
         self._telemetry = telemetry
         self._frame_log = frame_log
         self._codec = MessageCodec(database)
@@ -73,21 +77,45 @@ class PlantService:
         self._sensors = sensor_model(scenario, seed, noise)
         self._period_s = period_s
         self._n_periods, self._per_period = periods_of(scenario, period_s)
-        self._recorder = TraceRecorder(self.plant, regime_names, self._n_periods, self._per_period)
+        self._recorder = (TraceRecorder(self.plant, regime_names, self._n_periods, self._per_period)
+                          if record else None)
         self._applied_nm = 0.0
+        self._periods_run = 0          # over all loops: the lockstep time base
         self.stats = PlantRunStats()
 
     # -- the loop --------------------------------------------------------------------------
-    def run(self, stop: threading.Event, progress=None) -> Trace:
+    def run(self, stop: threading.Event, progress=None, loops: int = 1) -> Trace | None:
+        """Run the scenario ``loops`` times; the state carries over from one loop to the next
+        (a loopable scenario such as ``soak`` returns to its start).  Returns the trace when
+        recording (one loop only), else None."""
+        if loops > 1 and self._recorder is not None:
+            raise ValueError("a looping run does not record a trace: pass record=False")
+        for loop in range(loops):
+            if loop:
+                self._restart_scenario()
+            self._run_scenario(stop, progress)
+            if stop.is_set():
+                break
+        return None if self._recorder is None else self._recorder.finish(controller="bus")
+
+    def _restart_scenario(self) -> None:
+        """The scenario from its start, with the car's state as it is now."""
+        plant = Plant(self.scenario)
+        plant.state, plant.reference = self.plant.state, self.plant.reference
+        self.plant = plant
+
+    def _run_scenario(self, stop: threading.Event, progress) -> None:
         lockstep = self.pacing.mode == "lockstep"
         rate = None if lockstep else Ratekeeper(self._period_s)
         for k in range(self._n_periods):
             if stop.is_set():
                 break
-            sim_ns = round(self.plant.time_s * 1e9)
+            sim_ns = round(self._periods_run * self._period_s * 1e9)
+            self._periods_run += 1
             sent_ns = self._send_cycle(sim_ns if lockstep else None)
             if lockstep:
-                timeout = self.pacing.start_timeout_s if k == 0 else self.pacing.answer_timeout_s
+                first = self._periods_run == 1
+                timeout = self.pacing.start_timeout_s if first else self.pacing.answer_timeout_s
                 arrival_s = self._await_answer(sent_ns, timeout, stamp_ns=sim_ns)
                 command = self._ecu.command(sim_ns)
             else:
@@ -100,7 +128,8 @@ class PlantService:
             status = self._ecu.status()
             regime = REGIME_BY_ROAD_CLASS.get(int(status["RoadClass"]), "none") if status else "none"
             slope = float(status["SlopeEstimate"]) if status else math.nan
-            self._recorder.ecu_sample(new_nm, slope, regime)
+            if self._recorder is not None:
+                self._recorder.ecu_sample(new_nm, slope, regime)
             switch_at_s = (0.0 if arrival_s is None else arrival_s) + self.actuator.delay_s
             self._advance_period(new_nm, switch_at_s)
             self._publish_truth(new_nm)
@@ -109,7 +138,6 @@ class PlantService:
             self.stats.cycles += 1
             if progress is not None:
                 progress(self.plant.time_s)
-        return self._recorder.finish(controller="bus")
 
     def _send_cycle(self, stamp_ns: int | None) -> int:
         reading = self._sensors.read(self.plant.state)
@@ -149,10 +177,10 @@ class PlantService:
         while (remaining := deadline - time.monotonic()) > 0.0:
             msg = self._bus.recv(timeout=remaining)
             if msg is None:
-                break
+                continue  # a fault layer may return early to release delayed frames
             if self._take(msg, stamp_ns, stamp_ns):
                 self.stats.answered += 1
-                self.stats.answer_latency_us.append((time.monotonic_ns() - sent_ns) / 1e3)
+                self.stats.answer_latency_us.add((time.monotonic_ns() - sent_ns) / 1e3)
                 return 0.0
         self.stats.unanswered += 1
         return None
@@ -169,7 +197,7 @@ class PlantService:
             if self._take(msg, now_ns, None):
                 arrival_s = (now_ns - sent_ns) / 1e9
                 self.stats.answered += 1
-                self.stats.answer_latency_us.append(arrival_s * 1e6)
+                self.stats.answer_latency_us.add(arrival_s * 1e6)
                 return arrival_s
         return None
 
@@ -191,7 +219,8 @@ class PlantService:
         switch_step = min(self._per_period, math.ceil(switch_at_s / h - 1e-9))
         for step in range(self._per_period):
             applied = new_nm if step >= switch_step else self._applied_nm
-            self._recorder.plant_row(applied)
+            if self._recorder is not None:
+                self._recorder.plant_row(applied)
             self.plant.step(applied)
         self._applied_nm = new_nm
 

@@ -41,7 +41,7 @@ class RoadClass(enum.IntEnum):
 
 class FaultFlag(enum.IntFlag):
     """``ASC_Status.FaultFlags``: bit set = the fault was present at least once since
-    the previous ASC_Status frame. Bits 11..15 are reserved and sent as 0."""
+    the previous ASC_Status frame. Bit 15 is reserved and sent as 0."""
 
     EMS_ENGINE_DATA_TIMEOUT = 1 << 0
     ESC_WHEEL_SPEED_FRONT_TIMEOUT = 1 << 1
@@ -54,7 +54,17 @@ class FaultFlag(enum.IntFlag):
     NUMERIC_FAULT = 1 << 8
     OVERRUN = 1 << 9
     TX_ERROR = 1 << 10
+    IMPLAUSIBLE_INPUT = 1 << 11
+    STUCK_INPUT = 1 << 12
+    BUS_BABBLE = 1 << 13
+    FOREIGN_SENDER = 1 << 14
 
+
+#: Input faults that make a cycle's inputs unusable at once (the compensation ramps out and
+#: the recovery time starts), besides the timeouts.
+INPUT_REJECTING_FAULTS = (FaultFlag.COUNTER_ERROR | FaultFlag.CRC_ERROR | FaultFlag.DLC_ERROR
+                          | FaultFlag.OUT_OF_RANGE | FaultFlag.DECODE_ERROR | FaultFlag.IMPLAUSIBLE_INPUT
+                          | FaultFlag.STUCK_INPUT | FaultFlag.BUS_BABBLE | FaultFlag.FOREIGN_SENDER)
 
 #: The timeout bit of each input message of the ASC.
 TIMEOUT_FAULT_BY_MESSAGE: Mapping[str, FaultFlag] = MappingProxyType({

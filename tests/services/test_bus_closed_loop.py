@@ -11,7 +11,7 @@ from antishuffle.bus_loop import run_over_bus
 from antishuffle.faults import parse_fault
 from antishuffle.metrics import compute_metrics
 from antishuffle.report import run_result
-from conftest import assert_metrics_close, decode_log
+from service_helpers import assert_metrics_close, decode_log
 
 
 def test_lockstep_over_the_bus_reproduces_offline(settings, paper, offline_alqt, tmp_path):
@@ -32,7 +32,7 @@ def test_lost_wheel_frames_ramp_to_zero_and_control_resumes(settings, paper, tmp
     """Rear wheel-speed frames stop from 3.7 s to 4.5 s (during the wet tip-in)."""
     log = tmp_path / "fault.blf"
     run = run_over_bus(paper, settings, "alqt", {"interface": "virtual", "channel": "t-fault"},
-                       log_path=log, plant_faults=[parse_fault("drop:ESC_WheelSpeedRear@3.7-4.5")])
+                       log_path=log, faults=[parse_fault("drop:ESC_WheelSpeedRear@3.7-4.5")])
     assert run.plant.unanswered == 0
     comps = decode_log(log, "ASC_TorqueComp")
     t = np.array([ts for ts, _ in comps])
@@ -69,7 +69,7 @@ def test_without_the_front_trigger_the_deadline_runs_the_safe_ramp(settings, pap
     log = tmp_path / "rt.blf"
     run = run_over_bus(short, settings, "alqt", {"interface": "virtual", "channel": "t-deadline"},
                        pacing="realtime", log_path=log,
-                       plant_faults=[parse_fault("drop:ESC_WheelSpeedFront@0.6-1.2")])
+                       faults=[parse_fault("drop:ESC_WheelSpeedFront@0.6-1.2")])
     assert run.ecu.timer_cycles >= 20          # ~30 deadline cycles without trigger
     comps = decode_log(log, "ASC_TorqueComp")
     torque = np.array([s["TorqueComp"] for _, s in comps])

@@ -1,0 +1,335 @@
+"""Read and change a running ECU's calibration over Zenoh; save, load and compare calibration files.
+
+    antishuffle calib get [KEY ...]            live values with units (KEY may use * and **)
+    antishuffle calib set KEY VALUE [KEY VALUE ...]
+                                               VALUE is JSON (0.4, [10, 100, 200]); several
+                                               pairs are applied together, in one ECU cycle
+    antishuffle calib save FILE                the live calibration as an ecu.toml-compatible file
+    antishuffle calib load FILE                write every calibratable value of FILE that
+                                               differs from the live one, in one cycle
+    antishuffle calib diff A [B]               compare two calibration files (no B: A with the live ECU)
+
+A calibration file is a complete config/ecu.toml (the ECU loads it at start when its service
+config's ``ecu_config`` names it); ``save`` rewrites vehicle_file and roads_file so that they
+still point at the same files from where it is saved.  Settings that are not calibratable
+online (vehicle and road models, period, reference, estimator initialization) are listed by
+``load`` and ``diff`` but never written.
+
+Options (after ACTION): ``--config`` (default config/calibration/writer-client.json5: mutual TLS to
+tls/127.0.0.1:7448 with the calib-writer certificate), ``--timeout``,
+``--source``, ``--json``.  Exit status: 0 done (``diff``: no
+difference), 1 rejected, no answer, or (``diff``) differences, 2 bad usage or configuration.
+"""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import getpass
+import json
+import queue
+import socket
+import sys
+import time
+import uuid
+from pathlib import Path
+from typing import Any
+
+DEFAULT_CONFIG = ("calibration", "writer-client.json5")
+EXIT_OK, EXIT_FAILED, EXIT_USAGE = 0, 1, 2
+
+
+def _positive_float(text: str) -> float:
+    value = float(text)
+    if not value > 0.0:
+        raise argparse.ArgumentTypeError(f"must be > 0, got {text}")
+    return value
+
+
+def _common_options() -> argparse.ArgumentParser:
+    common = argparse.ArgumentParser(add_help=False)
+    common.add_argument("--config", type=Path, default=None, metavar="JSON5",
+                        help="Zenoh client config (default: config/calibration/writer-client.json5)")
+    common.add_argument("--timeout", type=_positive_float, default=3.0, metavar="S",
+                        help="how long to wait for the ECU's answer (default 3 s)")
+    common.add_argument("--source", default=None,
+                        help="who is writing, for the ECU's change log (default: user@host)")
+    common.add_argument("--json", action="store_true", help="print answers as JSON lines")
+    return common
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    common = _common_options()
+    sub = parser.add_subparsers(dest="action", required=True, metavar="ACTION")
+    p = sub.add_parser("get", parents=[common], help="print live values")
+    p.add_argument("keys", nargs="*", metavar="KEY", help="parameter keys or key expressions (default: all)")
+    p = sub.add_parser("set", parents=[common], help="change parameters of the running ECU")
+    p.add_argument("pairs", nargs="+", metavar="KEY VALUE", help="a key and its new value as JSON, repeatable")
+    p = sub.add_parser("save", parents=[common], help="write the live calibration as an ecu.toml-compatible file")
+    p.add_argument("file", type=Path)
+    p = sub.add_parser("load", parents=[common], help="write a calibration file's values to the running ECU")
+    p.add_argument("file", type=Path)
+    p.add_argument("--dry-run", action="store_true", help="only print what would change")
+    p = sub.add_parser("diff", parents=[common], help="compare two calibration files, or one with the live ECU")
+    p.add_argument("a", type=Path)
+    p.add_argument("b", type=Path, nargs="?", default=None, help="(without B: the live ECU)")
+
+
+# -- talking to the ECU --------------------------------------------------------------------
+
+class NoAnswer(RuntimeError):
+    pass
+
+
+class EcuLink:
+    """A client session to the ECU's calibration endpoint."""
+
+    def __init__(self, config: Path, timeout_s: float) -> None:
+        from antishuffle.telemetry.session import open_session
+        from ecu.calibration_service import tls_file_overrides
+
+        self.timeout_s = timeout_s
+        self.session = open_session(config, overrides=tls_file_overrides(config))
+        self._results: queue.SimpleQueue = queue.SimpleQueue()
+        self._subscriber = None
+
+    def close(self) -> None:
+        if self._subscriber is not None:
+            with contextlib.suppress(Exception):
+                self._subscriber.undeclare()
+        self.session.close()
+
+    def query(self, key: str) -> list[dict[str, Any]]:
+        replies, errors = [], []
+        for reply in self.session.zenoh.get(key, timeout=self.timeout_s):
+            if reply.ok is not None:
+                replies.append(json.loads(reply.ok.payload.to_bytes()))
+            else:
+                errors.append(json.loads(reply.err.payload.to_bytes()).get("error", "error"))
+        if not replies:
+            raise NoAnswer("; ".join(errors) or f"no answer to {key} within {self.timeout_s:g} s "
+                                                "(is the ECU running with [calibration] enabled?)")
+        return replies
+
+    def document(self) -> dict[str, Any]:
+        from ecu.calibration_service import DOCUMENT_KEY
+
+        return self.query(DOCUMENT_KEY)[0]
+
+    def write(self, changes: dict[str, Any], source: str) -> dict[str, Any]:
+        """Put the write, wait for its result (subscribed first, so it cannot be missed)."""
+        import zenoh
+
+        from ecu.calibration_service import BATCH_KEY, PARAMS_PREFIX, RESULTS_KEY
+
+        request_id = uuid.uuid4().hex
+        if self._subscriber is None:
+            def on_result(sample: zenoh.Sample) -> None:  # Zenoh's thread: decode and queue only
+                with contextlib.suppress(ValueError):
+                    self._results.put(json.loads(sample.payload.to_bytes()))
+
+            self._subscriber = self.session.zenoh.declare_subscriber(RESULTS_KEY, on_result)
+        if len(changes) == 1:
+            (key, value), = changes.items()
+            put_key, payload = f"{PARAMS_PREFIX}/{key}", value
+        else:
+            put_key, payload = BATCH_KEY, {"changes": changes}
+        self.session.zenoh.put(put_key, json.dumps(payload), encoding=zenoh.Encoding.APPLICATION_JSON,
+                               attachment=json.dumps({"request_id": request_id, "source": source}))
+        deadline = time.monotonic() + self.timeout_s
+        while (remaining := deadline - time.monotonic()) > 0:
+            try:
+                result = self._results.get(timeout=remaining)
+            except queue.Empty:
+                break
+            if result.get("request_id") == request_id:
+                return result
+        raise NoAnswer(f"no result within {self.timeout_s:g} s: the ECU is not running or not cycling, or "
+                       "Zenoh's access control dropped the write (this identity may not write)")
+
+
+# -- formatting ----------------------------------------------------------------------------
+
+def _value_text(value: Any) -> str:
+    return repr(value) if isinstance(value, float) else json.dumps(value, separators=(", ", ": "))
+
+
+def _print_params(params: list[dict[str, Any]]) -> None:
+    width = max(len(p["key"]) for p in params)
+    for p in sorted(params, key=lambda p: p["key"]):
+        low, high = p["limits"]
+        print(f"{p['key']:<{width}}  {_value_text(p['value']):<22} {p['unit']:<12} [{low:g}, {high:g}]  "
+              f"{p['description']}")
+
+
+def _print_result(result: dict[str, Any]) -> None:
+    status = result["status"]
+    if status == "applied":
+        print(f"applied at cycle {result['cycle']} (t = {result['t_s']:.3f} s), "
+              f"{result['change_count']} change(s) since start:")
+        for c in result["changes"]:
+            print(f"  {c['key']}: {_value_text(c['old'])} -> {_value_text(c['new'])} {c['unit']}")
+    elif status == "unchanged":
+        print("unchanged: the values are the ones in force")
+    else:
+        print(f"rejected: {result['reason']}", file=sys.stderr)
+
+
+def _print_diff(changes, others, a_name: str, b_name: str) -> None:
+    for c in changes:
+        print(f"{c.key}: {_value_text(c.old)} ({a_name}) -> {_value_text(c.new)} ({b_name}) {c.unit}")
+    for path in others:
+        print(f"{path}: differs (not calibratable online: takes a restart)")
+
+
+# -- actions -------------------------------------------------------------------------------
+
+def _parse_pairs(pairs: list[str]) -> dict[str, Any]:
+    if len(pairs) % 2:
+        raise ValueError("set takes KEY VALUE pairs")
+    changes = {}
+    for key, text in zip(pairs[::2], pairs[1::2]):
+        try:
+            changes[key.strip("/")] = json.loads(text)
+        except ValueError:
+            raise ValueError(f"{key}: the value {text!r} is not JSON (a number, or a list like [1, 2, 3])") from None
+    return changes
+
+
+def _default_source() -> str:
+    try:
+        user = getpass.getuser()
+    except (KeyError, OSError):
+        user = "unknown"
+    return f"{user}@{socket.gethostname()}"
+
+
+def _read_document(path: Path) -> dict[str, Any]:
+    """A calibration file, validated, its file references made absolute (for comparisons)."""
+    from antishuffle.config.loader import read_toml, validate_model
+    from ecu.calibration import with_absolute_files
+    from ecu.config import EcuConfig
+
+    document = read_toml(path)
+    validate_model(EcuConfig, document, path)
+    return with_absolute_files(document, path)
+
+
+def _live_document(link: EcuLink) -> dict[str, Any]:
+    from ecu.calibration import with_absolute_files
+
+    answer = link.document()
+    return with_absolute_files(answer["document"], Path(answer["source"]))
+
+
+def _save(link: EcuLink, target: Path) -> int:
+    from ecu.calibration import dumps_document, relocate_document
+
+    answer = link.document()
+    document = relocate_document(answer["document"], Path(answer["source"]), target)
+    stamp = time.strftime("%Y-%m-%d %H:%M:%S %z")
+    header = (f"Calibration saved by `antishuffle calib save` on {stamp}\n"
+              f"from the ECU running {answer['source']} ({answer['change_count']} online change(s) since start).\n"
+              "A complete ecu.toml: name it in a service config's ecu_config to start the ECU with it.")
+    target.parent.mkdir(parents=True, exist_ok=True)
+    target.write_text(dumps_document(document, header))
+    _read_document(target)  # what was written loads
+    print(f"saved {target}")
+    return EXIT_OK
+
+
+def _load(link: EcuLink, path: Path, source: str, dry_run: bool) -> int:
+    from ecu.calibration import diff_documents
+
+    changes, others = diff_documents(_live_document(link), _read_document(path))
+    for other in others:
+        print(f"{other}: differs, not calibratable online (takes a restart): skipped", file=sys.stderr)
+    if not changes:
+        print("no calibratable value differs from the live ECU")
+        return EXIT_OK
+    missing = [c.key for c in changes if c.new is None or c.old is None]
+    if missing:
+        print(f"error: the regimes differ ({', '.join(missing)}): not calibratable online", file=sys.stderr)
+        return EXIT_FAILED
+    if dry_run:
+        _print_diff(changes, [], "live", str(path))
+        return EXIT_OK
+    result = link.write({c.key: c.new for c in changes}, source)
+    _print_result(result)
+    return EXIT_OK if result["status"] != "rejected" else EXIT_FAILED
+
+
+def run(args: argparse.Namespace) -> int:
+    from antishuffle.config.loader import ConfigError
+    from antishuffle.resources import config_file
+    from antishuffle.telemetry.session import TelemetryConfigError, TelemetryConnectError
+
+    if args.action == "diff" and args.b is not None:  # two files: no ECU needed
+        from ecu.calibration import diff_documents
+
+        changes, others = diff_documents(_read_document(args.a), _read_document(args.b))
+        _print_diff(changes, others, str(args.a), str(args.b))
+        return EXIT_OK if not (changes or others) else EXIT_FAILED
+    try:
+        changes = _parse_pairs(args.pairs) if args.action == "set" else None
+    except ValueError as exc:
+        print(f"antishuffle calib: {exc}", file=sys.stderr)
+        return EXIT_USAGE
+    config = args.config or config_file(*DEFAULT_CONFIG)
+    source = args.source or _default_source()
+    try:
+        link = EcuLink(config, args.timeout)
+    except (ConfigError, TelemetryConfigError, FileNotFoundError) as exc:
+        print(f"antishuffle calib: bad Zenoh config: {exc}", file=sys.stderr)
+        return EXIT_USAGE
+    except TelemetryConnectError as exc:
+        print(f"antishuffle calib: {exc}\n(is the ECU running with [calibration] enabled? "
+              "is this client's certificate signed by the ECU's CA?)", file=sys.stderr)
+        return EXIT_FAILED
+    try:
+        if args.action == "get":
+            from ecu.calibration_service import PARAMS_PREFIX
+
+            params: list[dict[str, Any]] = []
+            for key in args.keys or ["**"]:
+                params += link.query(f"{PARAMS_PREFIX}/{key.strip('/')}")
+            if args.json:
+                for p in params:
+                    print(json.dumps(p))
+            else:
+                _print_params(params)
+            return EXIT_OK
+        if args.action == "set":
+            result = link.write(changes, source)
+            if args.json:
+                print(json.dumps(result))
+            else:
+                _print_result(result)
+            return EXIT_OK if result["status"] != "rejected" else EXIT_FAILED
+        if args.action == "save":
+            return _save(link, args.file)
+        if args.action == "load":
+            return _load(link, args.file, source, args.dry_run)
+        if args.action == "diff":
+            from ecu.calibration import diff_documents
+
+            changes, others = diff_documents(_read_document(args.a), _live_document(link))
+            _print_diff(changes, others, str(args.a), "live")
+            return EXIT_OK if not (changes or others) else EXIT_FAILED
+        raise AssertionError(args.action)
+    except NoAnswer as exc:
+        print(f"antishuffle calib: {exc}", file=sys.stderr)
+        return EXIT_FAILED
+    finally:
+        link.close()
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="antishuffle calib", description=__doc__,
+                                     formatter_class=argparse.RawDescriptionHelpFormatter)
+    add_arguments(parser)
+    return run(parser.parse_args(argv))
+
+
+if __name__ == "__main__":
+    sys.exit(main())

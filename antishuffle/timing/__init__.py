@@ -1,0 +1,38 @@
+"""Frame-level timing of CAN logs and live captures: figures, reports and test assertions.
+
+    loading.py     ``load_log(path)`` / ``capture(bus, ...)`` -> ``FrameLog``; damaged files
+                   raise ``LogReadError`` naming file and position, with what was read
+    analysis.py    pure functions on timestamp arrays: periods, deviations, gaps, counter
+                   jumps, trigger -> response matching, latency percentiles
+    summary.py     ``analyze(log)`` -> ``TimingReport`` (per DBC message, plus latency),
+                   its JSON and its screen tables
+    assertions.py  ``assert_cycle_time``, ``assert_latency``, ``assert_no_gaps`` for tests
+    cli.py         ``antishuffle timing``
+"""
+
+from antishuffle.timing.analysis import Gap, LatencyStats, PeriodStats
+from antishuffle.timing.assertions import (
+    TimingRequirementError,
+    assert_cycle_time,
+    assert_latency,
+    assert_no_gaps,
+)
+from antishuffle.timing.loading import FrameLog, LogReadError, as_frame_log, capture, load_log
+from antishuffle.timing.summary import TimingReport, analyze
+
+__all__ = [
+    "FrameLog",
+    "Gap",
+    "LatencyStats",
+    "LogReadError",
+    "PeriodStats",
+    "TimingReport",
+    "TimingRequirementError",
+    "analyze",
+    "as_frame_log",
+    "assert_cycle_time",
+    "assert_latency",
+    "assert_no_gaps",
+    "capture",
+    "load_log",
+]

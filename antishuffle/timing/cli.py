@@ -1,0 +1,144 @@
+"""``antishuffle timing``: frame timing of a log file or of a live bus.
+
+Per message id (named from the DBC where known): count, mean period, std, min/max, p99
+deviation from the DBC cycle time, gaps over 1.5 cycles, alive-counter jumps and E2E CRC
+failures; and the latency from a trigger to its response (default ESC_WheelSpeedFront ->
+ASC_TorqueComp). Tables on screen; ``--json`` and ``--histogram`` on request.
+
+Exit status: 0, 1 if the file is damaged (what was read before is still reported), 2 for
+a usage error.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+from antishuffle.bus import load_database
+from antishuffle.timing.loading import LogReadError, load_log
+from antishuffle.timing.summary import DEFAULT_RESPONSE, DEFAULT_TRIGGER, TimingReport, analyze
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("file", nargs="?", type=Path,
+                        help="log file (.blf .asc .log .trc .csv .db .mf4, optionally .gz)")
+    live = parser.add_argument_group("live bus (instead of FILE)")
+    live.add_argument("--interface", choices=("socketcan", "udp_multicast", "virtual"))
+    live.add_argument("--channel", help="vcan0, an IPv4 multicast group, a virtual channel name")
+    live.add_argument("--duration", type=float, metavar="S", help="capture this long (s)")
+    live.add_argument("--save", type=Path, metavar="LOG", help="also write the captured frames to LOG")
+    parser.add_argument("--dbc", type=Path, help="DBC naming ids, cycle times and E2E (default: the project's)")
+    parser.add_argument("--trigger", default=DEFAULT_TRIGGER, help=f"latency trigger message (default {DEFAULT_TRIGGER})")
+    parser.add_argument("--response", default=DEFAULT_RESPONSE, help=f"latency response message (default {DEFAULT_RESPONSE})")
+    parser.add_argument("--no-latency", action="store_true", help="skip the trigger -> response latency")
+    parser.add_argument("--gap-factor", type=float, default=1.5, help="a gap is a period over this many cycles")
+    parser.add_argument("--json", type=Path, metavar="OUT", help="write the figures as JSON")
+    parser.add_argument("--histogram", type=Path, metavar="PNG", help="write period and latency histograms")
+
+
+def run(args: argparse.Namespace) -> int:
+    if (args.file is None) == (args.interface is None):
+        print("error: give a log FILE or --interface/--channel/--duration", file=sys.stderr)
+        return 2
+    try:
+        database = load_database(args.dbc)
+    except (OSError, ValueError) as exc:
+        print(f"error: cannot load the DBC: {exc}", file=sys.stderr)
+        return 2
+    damage = None
+    if args.file is not None:
+        try:
+            frames = load_log(args.file)
+        except LogReadError as exc:
+            frames, damage = exc.partial, str(exc)
+        except (FileNotFoundError, ValueError) as exc:
+            print(f"error: {exc}", file=sys.stderr)
+            return 2
+    else:
+        if args.duration is None:
+            print("error: a live capture needs --duration S", file=sys.stderr)
+            return 2
+        frames = _capture(args)
+    trigger, response = (None, None) if args.no_latency else (args.trigger, args.response)
+    try:
+        report = analyze(frames, database=database, trigger=trigger, response=response,
+                         gap_factor=args.gap_factor, damage=damage)
+    except ValueError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    print(report.format_tables())
+    if args.json:
+        args.json.parent.mkdir(parents=True, exist_ok=True)
+        args.json.write_text(json.dumps(report.to_json(), indent=2) + "\n")
+    if args.histogram:
+        write_histogram(report, args.histogram)
+        print(f"histogram {args.histogram}")
+    if damage is not None:
+        print(f"error: {damage}", file=sys.stderr)
+        return 1
+    return 0
+
+
+def _capture(args: argparse.Namespace):
+    import contextlib
+
+    import can
+
+    from antishuffle.bus import open_bus
+    from antishuffle.shutdown import stop_on_signals
+    from antishuffle.timing.loading import capture
+
+    cfg = {"interface": args.interface}
+    if args.channel:
+        cfg["channel"] = args.channel
+    with stop_on_signals() as stop, contextlib.ExitStack() as stack:
+        bus = open_bus(cfg)
+        stack.callback(bus.shutdown)
+        print(f"timing: capturing {args.interface}:{args.channel or 'default'} for {args.duration:g} s",
+              file=sys.stderr, flush=True)
+        frames = capture(bus, duration_s=args.duration, stop=stop)
+        if args.save:
+            args.save.parent.mkdir(parents=True, exist_ok=True)
+            with can.Logger(str(args.save)) as writer:
+                for msg in frames:
+                    writer.on_message_received(msg)
+    return frames
+
+
+def write_histogram(report: TimingReport, path: Path) -> None:
+    """Signed period deviation (period - cycle) per message with a cycle time, and the
+    trigger -> response latency; one panel each, counts on a log scale."""
+    import numpy as np
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+
+    timed = [m for m in report.messages.values() if m.stats.cycle_ms and m.timestamps.size > 1]
+    latency = report.latency
+    has_latency = latency is not None and latency.stats.answered > 0
+    panels = len(timed) + has_latency
+    fig = Figure(figsize=(7.0, 1.9 * max(panels, 1) + 0.6), layout="constrained")
+    FigureCanvasAgg(fig)
+    axes = fig.subplots(max(panels, 1), 1, squeeze=False)[:, 0]
+    for ax, m in zip(axes, timed):
+        deviation = np.diff(m.timestamps) * 1e3 - m.stats.cycle_ms
+        ax.hist(deviation, bins=80, color="tab:blue")
+        ax.set_yscale("log")
+        ax.axvline(0.0, color="0.5", lw=0.8)
+        ax.set_title(f"{m.name} ({m.label}): period - {m.stats.cycle_ms:g} ms, "
+                     f"p99 |dev| {m.stats.p99_dev_ms:.3f} ms", fontsize=9)
+        ax.set_xlabel("ms", fontsize=8)
+    if has_latency:
+        ax = axes[len(timed)]
+        values = latency.latency_s[~np.isnan(latency.latency_s)] * 1e3
+        ax.hist(values, bins=80, color="tab:green")
+        ax.set_yscale("log")
+        ax.set_title(f"latency {latency.trigger} -> {latency.response}: p50 {latency.stats.p50_ms:.3f} ms, "
+                     f"p99 {latency.stats.p99_ms:.3f} ms, {latency.stats.unanswered} unanswered", fontsize=9)
+        ax.set_xlabel("ms", fontsize=8)
+    if panels == 0:
+        axes[0].text(0.5, 0.5, "no periodic frames", ha="center", va="center")
+    fig.suptitle(Path(report.log.source).name, fontsize=10)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=100)

@@ -1,0 +1,341 @@
+"""Frames from a log file of any format python-can reads, or from a live bus.
+
+``load_log(path)`` reads every frame of a file into a ``FrameLog``: the frames in file
+order, with numpy arrays of their timestamps and ids for the analysis. The reader is
+chosen by the file's extension (python-can's readers: ``.blf .asc .log .trc .csv .db``,
+``.mf4`` when ``asammdf`` is installed, any of them ``.gz``-compressed).
+
+Damage is not silent. ``LogReadError`` is raised for: a reader that fails part-way (reading
+stops there), a line a reader skipped with a warning, an incomplete last line (a text log
+cut off), an ASC trigger block without its ``End TriggerBlock``, a BLF shorter than its
+header says or whose header was never written (the writer was not stopped). Its message
+names the file and the position (line for text formats, byte offset of the BLF object for
+binary ones) and how many frames were read before; ``error.partial`` is the ``FrameLog``
+of the frames read, for a report of what is still there. Not detectable here: python-can's
+ASC and TRC readers pass over lines they do not recognize without a word (an ASC file
+holds many kinds of events), and a text log cut exactly at a line end looks complete.
+
+Timestamps are python-can's: seconds, float. ASC files give times relative to the start of
+the measurement (python-can's default: exact to the microsecond; an ASC written with
+``timestamps relative``, each time since the previous event, is summed up here). Only time
+differences matter to the timing analysis.
+
+``capture(bus, duration_s=..., count=...)`` collects frames from an open bus, for a test
+that checks a live bus with the same helpers.
+"""
+
+from __future__ import annotations
+
+import logging
+import os
+import struct
+import threading
+import time
+from collections.abc import Iterable, Iterator
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Union
+
+import can
+import numpy as np
+from can.io.generic import BinaryIOMessageReader, TextIOMessageReader
+from can.io.player import MESSAGE_READERS
+
+_BLF_HEADER = struct.Struct("<4sLBBBBBBBBQQLL8H8H")
+"""The first fields of a BLF file header (python-can's ``FILE_HEADER_STRUCT``):
+signature, header size, application id/version (4 bytes), API version (4 bytes),
+file size, uncompressed size, object count, objects read, start time, stop time."""
+_BLF_FILE_HEADER_SIZE = 144
+_BLF_OBJECT_HEADER_SIZE = 16  # "LOBJ", header size, header version, object size, type
+
+
+class LogReadError(Exception):
+    """A log file could not be read to its end.
+
+    Attributes:
+        path: the file.
+        position: where reading stopped, e.g. ``"line 1234"`` or ``"byte 8192"``.
+        frames_read: how many frames were read before the damage.
+        partial: the ``FrameLog`` of those frames.
+        reason: what went wrong.
+    """
+
+    def __init__(self, path: Path, position: str, reason: str, partial: FrameLog) -> None:
+        self.path = path
+        self.position = position
+        self.reason = reason
+        self.partial = partial
+        self.frames_read = len(partial)
+        last = (f", last good frame at t = {partial.timestamps[-1]:.6f} s"
+                if len(partial) else "")
+        super().__init__(f"{path}: damaged at {position}: {reason} "
+                         f"({self.frames_read} frames read before{last})")
+
+
+@dataclass
+class FrameLog:
+    """Frames in file (or capture) order, plus arrays of their timestamps and ids.
+
+    ``messages`` are the python-can messages as read; ``timestamps`` (s), ``ids`` and
+    ``extended`` are numpy arrays of the same length, built once.
+    """
+
+    messages: list[can.Message]
+    source: str = "<frames>"
+    timestamps: np.ndarray = field(init=False, repr=False)
+    ids: np.ndarray = field(init=False, repr=False)
+    extended: np.ndarray = field(init=False, repr=False)
+
+    def __post_init__(self) -> None:
+        self.timestamps = np.fromiter((m.timestamp for m in self.messages), dtype=float,
+                                      count=len(self.messages))
+        self.ids = np.fromiter((m.arbitration_id for m in self.messages), dtype=np.int64,
+                               count=len(self.messages))
+        self.extended = np.fromiter((bool(m.is_extended_id) for m in self.messages), dtype=bool,
+                                    count=len(self.messages))
+
+    def __len__(self) -> int:
+        return len(self.messages)
+
+    def __repr__(self) -> str:
+        return f"FrameLog({self.source!r}, {len(self.messages)} frames)"
+
+    def __iter__(self) -> Iterator[can.Message]:
+        return iter(self.messages)
+
+    def data_frame_mask(self) -> np.ndarray:
+        """True for data frames: not error frames, not remote frames."""
+        return np.fromiter((not (m.is_error_frame or m.is_remote_frame) for m in self.messages),
+                           dtype=bool, count=len(self.messages))
+
+
+class _CountingLines:
+    """A text file that counts the lines handed out, so that a reader's failure has a line
+    number. python-can's text readers only iterate over their file."""
+
+    def __init__(self, file) -> None:
+        self._file = file
+        self.line = 0
+        self.name = getattr(file, "name", None)
+
+    def __iter__(self) -> _CountingLines:
+        return self
+
+    def __next__(self) -> str:
+        line = next(self._file)
+        self.line += 1
+        return line
+
+    def readline(self, *args) -> str:
+        line = self._file.readline(*args)
+        if line:
+            self.line += 1
+        return line
+
+    @property
+    def closed(self) -> bool:
+        return self._file.closed
+
+    def close(self) -> None:
+        self._file.close()
+
+
+class _ObjectTracking:
+    """A binary file that remembers where the last BLF object header was read: the position
+    of damage inside a container is the container's."""
+
+    def __init__(self, file, header_size: int) -> None:
+        self._file = file
+        self._header_size = header_size
+        self.object_start = 0
+
+    def read(self, size: int = -1) -> bytes:
+        if size == self._header_size:
+            self.object_start = self._file.tell()
+        return self._file.read(size)
+
+    def __getattr__(self, name: str):
+        return getattr(self._file, name)
+
+
+class _Problems(logging.Handler):
+    """Collects what python-can's readers log while they skip a line they cannot parse."""
+
+    def __init__(self, where) -> None:
+        super().__init__(logging.WARNING)
+        self._where = where
+        self.found: list[tuple[str, str]] = []
+
+    def emit(self, record: logging.LogRecord) -> None:
+        self.found.append((self._where(), record.getMessage()))
+
+
+def _reader_class(path: Path) -> type | None:
+    return MESSAGE_READERS.get(path.suffix.lower())
+
+
+def load_log(path: str | os.PathLike[str]) -> FrameLog:
+    """Every frame of the log file ``path``, in file order.
+
+    Raises ``FileNotFoundError``, ``ValueError`` for an extension python-can cannot read
+    here, and ``LogReadError`` (with ``.partial``) for a damaged file: a reader failure
+    (reading stops there), a line a reader skipped as unparsable, an incomplete last line,
+    an ASC trigger block without its end, a BLF shorter than its header says or whose
+    header was never written.
+    """
+    path = Path(path)
+    if not path.is_file():
+        raise FileNotFoundError(f"{path}: no such log file")
+    reader_class = _reader_class(path)
+    messages: list[can.Message] = []
+    lines: list[int] = []                # text formats: the line each frame came from
+    counter: _CountingLines | None = None
+    binary: _ObjectTracking | None = None
+
+    def position() -> str:
+        if counter is not None:
+            return f"line {max(counter.line, 1)}"
+        if binary is not None and not binary.closed:
+            return f"byte {binary.object_start}"
+        return f"frame {len(messages) + 1}"
+
+    def damaged(where: str, reason: str) -> LogReadError:
+        return LogReadError(path, where, reason, FrameLog(messages, str(path)))
+
+    try:
+        if reader_class is not None and issubclass(reader_class, TextIOMessageReader):
+            # undecodable bytes reach the parser (and fail on their line) instead of
+            # failing the decoder a whole buffer ahead of it
+            counter = _CountingLines(path.open("r", encoding="utf-8", errors="surrogateescape"))
+            reader = reader_class(counter)
+        elif reader_class is not None and issubclass(reader_class, BinaryIOMessageReader):
+            binary = _ObjectTracking(path.open("rb"), _BLF_OBJECT_HEADER_SIZE)
+            reader = reader_class(binary)
+        else:  # sqlite, mf4, .gz, plug-ins: python-can opens the file itself
+            reader = can.LogReader(str(path))
+    except (ImportError, NotImplementedError) as exc:
+        raise ValueError(f"{path}: cannot read this format here: {exc}") from exc
+    except ValueError as exc:
+        if "No read support" in str(exc):
+            raise ValueError(f"{path}: {exc}") from None
+        raise damaged(position(), f"bad header: {exc}") from exc
+    except Exception as exc:  # noqa: BLE001 - an unreadable header is damage at the start
+        raise damaged("byte 0" if binary is not None else position(),
+                      f"bad header: {type(exc).__name__}: {exc}") from exc
+
+    problems = _Problems(position)
+    can_logger = logging.getLogger("can")
+    can_logger.addHandler(problems)
+    failure: tuple[str, str] | None = None
+    try:
+        for msg in reader:
+            messages.append(msg)
+            if counter is not None:
+                lines.append(counter.line)
+    except Exception as exc:  # noqa: BLE001 - any reader failure is damage at this position
+        failure = (position(), f"{type(exc).__name__}: {exc}")
+    finally:
+        can_logger.removeHandler(problems)
+        reader.stop()
+
+    found = list(problems.found)
+    if failure is None and counter is not None:
+        text_problems = _text_file_problems(path, reader_class, messages, lines)
+        cut = {where for where, reason in text_problems if reason.startswith("truncated")}
+        found = [p for p in found if p[0] not in cut] + text_problems  # the cut line once
+    if failure is not None:
+        found.append(failure)
+    if not found and reader_class is can.BLFReader:
+        found += _blf_header_problems(path)
+    if reader_class is can.ASCReader and getattr(reader, "timestamps_format", None) == "relative":
+        _accumulate_relative_times(messages)
+    if found:
+        where, reason = found[0]
+        more = f" (and {len(found) - 1} more problems)" if len(found) > 1 else ""
+        raise damaged(where, reason + more)
+    return FrameLog(messages, str(path))
+
+
+def _text_file_problems(path: Path, reader_class: type, messages: list[can.Message],
+                        lines: list[int]) -> list[tuple[str, str]]:
+    """An incomplete last line (the frame read from it is dropped: it may be cut short),
+    and an ASC trigger block that was begun but never ended (python-can's writer ends it
+    in ``stop()``)."""
+    found = []
+    with path.open("rb") as fh:
+        size = fh.seek(0, os.SEEK_END)
+        fh.seek(max(0, size - 4096))
+        tail = fh.read()
+    if size and not tail.endswith(b"\n"):
+        with path.open("rb") as fh:
+            last_line = sum(chunk.count(b"\n") for chunk in iter(lambda: fh.read(1 << 20), b"")) + 1
+        while lines and lines[-1] == last_line:
+            lines.pop()
+            messages.pop()
+        found.append((f"line {last_line}", "truncated: the last line is incomplete (no line end)"))
+    if reader_class is can.ASCReader:
+        with path.open("rb") as fh:           # the writer begins the block with its first
+            head = fh.read(1 << 16).lower()   # frame and ends it in stop()
+            fh.seek(max(0, size - (1 << 16)))
+            end = fh.read().lower()
+        if b"begin triggerblock" in head and b"end triggerblock" not in end:
+            found.append((f"byte {size}", "the ASC trigger block has no 'End TriggerBlock': "
+                                          "the writer was not stopped, or the file is truncated"))
+    return found
+
+
+def _accumulate_relative_times(messages: list[can.Message]) -> None:
+    """ASC ``timestamps relative``: each time is the delta to the previous event."""
+    total = 0.0
+    for msg in messages:
+        total += msg.timestamp
+        msg.timestamp = total
+
+
+def _blf_header_problems(path: Path) -> list[tuple[str, str]]:
+    """python-can's BLF reader stops silently at a truncated container; the header says
+    how long the file should be (written by the writer's ``stop()``)."""
+    actual = path.stat().st_size
+    with path.open("rb") as fh:
+        header = _BLF_HEADER.unpack(fh.read(_BLF_HEADER.size))
+    declared_size, object_count = header[10], header[12]
+    if declared_size == _BLF_FILE_HEADER_SIZE and object_count == 0 and actual > declared_size:
+        return [(f"byte {_BLF_FILE_HEADER_SIZE}",
+                 "the BLF header was never finalized: the writer was not stopped "
+                 f"(header says {declared_size} bytes, the file has {actual})")]
+    if actual < declared_size:
+        return [(f"byte {actual}", f"truncated: the BLF header says {declared_size} bytes "
+                                   f"({object_count} objects), the file ends at byte {actual}")]
+    return []
+
+
+LogLike = Union[str, "os.PathLike[str]", FrameLog, Iterable[can.Message]]
+"""What the analysis and assertion functions take as a log (see ``as_frame_log``)."""
+
+
+def as_frame_log(log: LogLike) -> FrameLog:
+    """A ``FrameLog`` from a path, a ``FrameLog``, or any iterable of ``can.Message``
+    (e.g. frames captured from a live bus)."""
+    if isinstance(log, FrameLog):
+        return log
+    if isinstance(log, (str, os.PathLike)):
+        return load_log(log)
+    return FrameLog(list(log), "<captured frames>")
+
+
+def capture(bus: can.BusABC, *, duration_s: float | None = None, count: int | None = None,
+            stop: threading.Event | None = None, clock=time.monotonic) -> FrameLog:
+    """Frames received on ``bus`` for ``duration_s`` seconds or until ``count`` frames or
+    until ``stop`` is set, whichever comes first (give at least one of the three)."""
+    if duration_s is None and count is None and stop is None:
+        raise ValueError("give duration_s, count or stop")
+    deadline = None if duration_s is None else clock() + duration_s
+    messages: list[can.Message] = []
+    while (count is None or len(messages) < count) and not (stop is not None and stop.is_set()):
+        timeout = 0.1 if deadline is None else deadline - clock()
+        if timeout <= 0.0:
+            break
+        msg = bus.recv(timeout=min(timeout, 0.1))
+        if msg is not None:
+            messages.append(msg)
+    return FrameLog(messages, f"<bus {getattr(bus, 'channel_info', 'capture')}>")

@@ -1,0 +1,203 @@
+"""Over the bus, cross-process: the ECU's RX->TX latency and TX period jitter, with and without
+a background CPU load, with and without SCHED_FIFO; peak RSS of the ECU process.
+
+    python -m bench.bus_timing [--quick] [--json FILE]
+
+Each configuration is one ``antishuffle.crossprocess`` run (ECU and plant as two processes
+on udp_multicast inside a private network namespace, realtime pacing; it writes
+timing.json).  ``load``: one busy-loop process per core, started here, bounded in time and
+stopped by its pid when the run ends.  ``fifo``: the ECU with ``realtime_priority = 50`` (a
+copy of its service config) and the plant under ``chrt -f 49``: the ECU's period is
+triggered by the plant's frames, so the plant's timing is in it.  Without a private
+namespace (no root, no ``unshare``) every figure is None and the reason is given.
+
+    rx_tx      ECU: trigger frame received -> ASC_TorqueComp sent [ms]
+    jitter     ECU: |cycle start-to-start period - 20 ms| [ms]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import shutil
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+from bench.common import describe_machine, load_average, machine
+
+REPO = Path(__file__).resolve().parents[1]
+NETNS = REPO / "scripts" / "in-private-netns"
+CONFIGS = (("idle", "normal"), ("idle", "fifo"), ("load", "normal"), ("load", "fifo"))
+ECU_FIFO_PRIORITY = 50
+PLANT_FIFO_PRIORITY = 49
+
+_BUSY_LOOP = "import sys, time\nend = time.monotonic() + float(sys.argv[1])\nwhile time.monotonic() < end:\n    pass\n"
+
+
+def netns_problem() -> str | None:
+    """None when scripts/in-private-netns gives a loopback-only namespace, else why not."""
+    if shutil.which("unshare") is None or shutil.which("ip") is None:
+        return "unshare or ip (iproute2) not installed"
+    try:
+        probe = subprocess.run([str(NETNS), sys.executable, "-c",
+                                "import socket; print([n for _, n in socket.if_nameindex()])"],
+                               capture_output=True, text=True, timeout=60)
+    except (OSError, subprocess.TimeoutExpired) as exc:
+        return f"cannot run {NETNS.name}: {exc}"
+    if probe.returncode != 0:
+        return f"cannot create a private network namespace: {probe.stderr.strip()[-200:]}"
+    if probe.stdout.strip() != "['lo']":
+        return f"the namespace has other interfaces: {probe.stdout.strip()}"
+    return None
+
+
+def short_scenario(directory: Path, duration_s: float) -> Path:
+    """A `paper`-like scenario of ``duration_s``: dry asphalt, one tip-in to 90 Nm at 0.3 s."""
+    from antishuffle.resources import config_file
+
+    path = directory / "bench-bus.toml"
+    path.write_text(f'''name = "bench-bus"
+description = "bus benchmark: dry asphalt, one tip-in"
+duration_s = {duration_s}
+plant_step_s = 0.0005
+initial_speed_m_s = 5.0
+initial_torque_nm = 15.0
+vehicle_file = "{config_file("vehicle.toml")}"
+roads_file = "{config_file("roads.toml")}"
+
+[[road_sequence]]
+road = "dry"
+from_s = 0.0
+
+[demand]
+initial_nm = 15.0
+
+[[demand.events]]
+kind = "step"
+at_s = 0.3
+to_nm = 90.0
+''')
+    return path
+
+
+def start_load(duration_s: float) -> list[subprocess.Popen]:
+    return [subprocess.Popen([sys.executable, "-c", _BUSY_LOOP, str(duration_s)]) for _ in range(os.cpu_count() or 1)]
+
+
+def stop_load(procs: list[subprocess.Popen]) -> None:
+    for proc in procs:
+        if proc.poll() is None:
+            proc.terminate()
+    for proc in procs:
+        try:
+            proc.wait(timeout=10)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            proc.wait()
+
+
+def _ms(stats: dict | None) -> dict:
+    if not stats:
+        return {"p50": None, "p99": None, "max": None}
+    return {k: (None if stats.get(k) is None else stats[k] / 1e3) for k in ("p50", "p99", "max")}
+
+
+def run_config(out: Path, scenario: str, load: bool, fifo: bool, timeout_s: float) -> dict:
+    cmd = [str(NETNS), sys.executable, "-m", "antishuffle.crossprocess", "--out", str(out),
+           "--pacing", "realtime", "--scenario", scenario]
+    if fifo:
+        cmd += ["--realtime-priority", str(ECU_FIFO_PRIORITY), "--plant-realtime-priority", str(PLANT_FIFO_PRIORITY)]
+    busy = start_load(timeout_s) if load else []
+    try:
+        time.sleep(0.5 if load else 0.0)
+        proc = subprocess.run(cmd, capture_output=True, text=True, timeout=timeout_s)
+        load_after = load_average()
+    finally:
+        stop_load(busy)
+    timing_path = out / "timing.json"
+    if proc.returncode != 0 or not timing_path.exists():
+        return {"error": f"crossprocess exit {proc.returncode}: {(proc.stderr or proc.stdout).strip()[-600:]}"}
+    t = json.loads(timing_path.read_text())
+    cycles = t["plant_cycles"]
+    return {
+        "rx_tx_ms": _ms(t["ecu_rx_tx_latency_us"]),
+        "jitter_ms": t["ecu_period_jitter_ms"],
+        "period_ms": t["ecu_period_ms"],
+        "compute_us": t["ecu_compute_us"],
+        "cycles": cycles,
+        "answered": t["plant_answered"] + t["plant_answered_late"],
+        "answered_late": t["plant_answered_late"],
+        "unanswered": t["plant_unanswered"],
+        "ecu_overruns": t["ecu_overruns"],
+        "ecu_scheduling": t.get("ecu_scheduling"),
+        "plant_realtime_priority": t.get("plant_realtime_priority"),
+        "ecu_peak_rss_mib": None if t.get("ecu_peak_rss_kb") is None else t["ecu_peak_rss_kb"] / 1024,
+        "plant_peak_rss_mib": None if t.get("plant_peak_rss_kb") is None else t["plant_peak_rss_kb"] / 1024,
+        "load_average_after": load_after,
+    }
+
+
+def run(quick: bool = False) -> dict:
+    problem = netns_problem()
+    empty = {"rx_tx_p99_ms": None, "jitter_p99_ms": None}
+    if problem is not None:
+        return {**empty, "skipped": problem, "configs": {}}
+    duration_s = 3.0 if quick else 10.0
+    configs: dict = {}
+    with tempfile.TemporaryDirectory(prefix="antishuffle-bench-bus-") as tmp:
+        tmp_path = Path(tmp)
+        scenario = "paper" if not quick else str(short_scenario(tmp_path, duration_s))
+        for load, sched in CONFIGS:
+            name = f"{load}-{sched}"
+            configs[name] = run_config(tmp_path / name, scenario, load == "load", sched == "fifo",
+                                       timeout_s=120.0 + 3 * duration_s)
+    base, best = configs.get("idle-normal", {}), configs.get("load-fifo", {})
+
+    def p99(c: dict, key: str):
+        return (c.get(key) or {}).get("p99")
+    return {"rx_tx_p99_ms": p99(base, "rx_tx_ms"), "jitter_p99_ms": p99(base, "jitter_ms"),
+            "rx_tx_p99_ms_load_fifo": p99(best, "rx_tx_ms"), "jitter_p99_ms_load_fifo": p99(best, "jitter_ms"),
+            "jitter_p99_ms_load_normal": p99(configs.get("load-normal", {}), "jitter_ms"),
+            "ecu_peak_rss_mib": base.get("ecu_peak_rss_mib"),
+            "scenario": "paper" if not quick else f"dry tip-in, {duration_s} s", "configs": configs}
+
+
+def report(r: dict) -> list[str]:
+    lines = ["Bus, cross-process (udp_multicast, private netns, realtime pacing)"]
+    if r.get("skipped"):
+        return lines + [f"  skipped: {r['skipped']}"]
+    lines[0] += f", scenario {r['scenario']}"
+    def f(v, digits=3):
+        return "n/a" if v is None else f"{v:.{digits}f}"
+
+    for name, c in r["configs"].items():
+        if "error" in c:
+            lines.append(f"  {name:12s} failed: {c['error']}")
+            continue
+        rx, jit = c["rx_tx_ms"], c["jitter_ms"]
+        lines.append(f"  {name:12s} RX->TX median {f(rx['p50'])} p99 {f(rx['p99'])} max {f(rx['max'])} ms; "
+                     f"period jitter median {f(jit['p50'])} p99 {f(jit['p99'])} max {f(jit['max'])} ms; "
+                     f"{c['answered']}/{c['cycles']} answered; ECU compute median {f(c['compute_us']['p50'], 0)} us; "
+                     f"ECU peak RSS {f(c['ecu_peak_rss_mib'], 0)} MiB; load {c['load_average_after']}")
+    return lines
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--quick", action="store_true")
+    parser.add_argument("--json", type=Path, default=None)
+    args = parser.parse_args(argv)
+    r = run(args.quick)
+    print("machine: " + describe_machine(machine()))
+    print("\n".join(report(r)))
+    if args.json:
+        args.json.write_text(json.dumps(r, indent=2) + "\n")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

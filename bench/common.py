@@ -1,0 +1,92 @@
+"""What every benchmark reports with its figures: the machine, and samples as percentiles."""
+
+from __future__ import annotations
+
+import os
+import platform
+import time
+from collections.abc import Callable, Sequence
+from pathlib import Path
+
+import numpy as np
+
+
+def cpu_model() -> str:
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return platform.processor() or platform.machine()
+
+
+def load_average() -> list[float] | None:
+    try:
+        return [round(x, 2) for x in os.getloadavg()]
+    except OSError:
+        return None
+
+
+def machine() -> dict:
+    """CPU model, cores (online and usable by this process), BLAS (threadpoolctl), versions,
+    and the load average: the load other jobs put on the machine while this one measured."""
+    import numpy
+    import scipy
+    from threadpoolctl import threadpool_info
+
+    try:
+        import numba
+        numba_version = numba.__version__
+    except ImportError:
+        numba_version = None
+    blas = [{"library": i.get("internal_api"), "version": i.get("version"), "threads": i.get("num_threads"),
+             "kernel": i.get("architecture"), "threading_layer": i.get("threading_layer")}
+            for i in threadpool_info() if i.get("user_api") == "blas"]
+    affinity = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else None
+    return {
+        "cpu": cpu_model(), "cores": os.cpu_count(), "usable_cores": affinity,
+        "arch": platform.machine(), "kernel": platform.release(),
+        "python": platform.python_version(), "numpy": numpy.__version__, "scipy": scipy.__version__,
+        "numba": numba_version, "blas": blas, "load_average_1_5_15": load_average(),
+    }
+
+
+def describe_machine(m: dict) -> str:
+    blas = ", ".join(f"{b['library']} {b['version']} ({b['kernel']} kernel, {b['threads']} thread"
+                     f"{'s' if b['threads'] != 1 else ''})" for b in m["blas"]) or "none found"
+    return (f"{m['cpu']}, {m['cores']} cores ({m['usable_cores']} usable), {m['arch']} Linux {m['kernel']}; "
+            f"Python {m['python']}, numpy {m['numpy']}, scipy {m['scipy']}, numba {m['numba']}; BLAS: {blas}; "
+            f"load average {m['load_average_1_5_15']}")
+
+
+def percentiles(samples: Sequence[float]) -> dict:
+    """n, p50, p99, max (and mean) of ``samples``, in their unit; None entries if empty."""
+    arr = np.asarray(samples, dtype=float)
+    if arr.size == 0:
+        return {"n": 0, "p50": None, "p99": None, "max": None, "mean": None}
+    p50, p99 = np.percentile(arr, [50, 99])
+    return {"n": int(arr.size), "p50": float(p50), "p99": float(p99), "max": float(arr.max()),
+            "mean": float(arr.mean())}
+
+
+def time_calls_us(fn: Callable[[], object], repeats: int) -> list[float]:
+    """Wall time of each of ``repeats`` calls of ``fn``, in microseconds."""
+    out = []
+    clock = time.perf_counter_ns
+    for _ in range(repeats):
+        t0 = clock()
+        fn()
+        out.append((clock() - t0) / 1e3)
+    return out
+
+
+def ratio(a: float | None, b: float | None) -> float | None:
+    return None if a is None or b is None or b == 0 else a / b
+
+
+def fmt_stats(s: dict | None, unit: str = "us", digits: int = 0) -> str:
+    if not s or s.get("p50") is None:
+        return "n/a"
+    return (f"median {s['p50']:.{digits}f} {unit}, p99 {s['p99']:.{digits}f} {unit}, max {s['max']:.{digits}f} {unit}"
+            f" (n={s['n']})")

@@ -1,0 +1,345 @@
+"""The ECU's 20 ms control step: operating point, Jacobian, ZOH, N-step Riccati, Kalman, RLS,
+switch -- everything ``AntiShuffleController.step`` does -- timed step by step.
+
+    python -m bench.control_step [--quick] [--json FILE]
+
+The inputs are those of the `paper` run (recorded once from a closed loop) replayed with a
+fresh controller each time.  Measured in the same run:
+
+    control_step_us      the compiled step (backend "fast") at N = 10, 25, 50, 100
+    reference_step_us    the readable numpy/scipy step (backend "reference") at the same N
+    dare_step_us         the reference step with the N-step recursion replaced by an
+                         infinite-horizon peer: scipy.linalg.solve_discrete_are + gain, and
+                         python-control's dlqr (skipped if `control` is not installed)
+    gain_us              the gain alone, on the run's linearizations: compiled N-step
+                         recursion, rhlqt.first_move (numpy), DARE + gain, dlqr
+    control_step_us_fifo the compiled step again in a child process under SCHED_FIFO
+                         (chrt -f 50, as the ECU with realtime_priority): the compute time
+                         without the preemption by other jobs that the first figure includes
+    start_up_s           compiling the kernels at ECU start (empty numba cache) and loading
+                         them from the cache, each in a fresh process
+
+Nothing is asserted; ratios compare medians measured here, now.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import os
+import subprocess
+import sys
+import tempfile
+from pathlib import Path
+
+import numpy as np
+from scipy.linalg import solve_discrete_are
+
+from bench.common import describe_machine, fmt_stats, machine, percentiles, ratio, time_calls_us
+
+HORIZONS = (10, 25, 50, 100)
+
+
+def _setup():
+    from antishuffle.resources import config_file
+    from antishuffle.runtime import limit_blas_threads
+    from ecu.config import load_ecu_settings
+    from plant_sim.scenario import load_scenario
+
+    limit_blas_threads()
+    return load_ecu_settings(config_file("ecu.toml")), load_scenario("paper")
+
+
+def record_paper_inputs(settings, scenario, mode: str = "alqt"):
+    """The ECU inputs of one closed-loop `paper` run (seeded sensor noise)."""
+    from antishuffle.closed_loop import periods_of, sensor_model
+    from ecu.controller import AntiShuffleController, EcuInputs
+    from plant_sim.plant import Plant
+
+    plant = Plant(scenario)
+    sensors = sensor_model(scenario, None, None)
+    ctrl = AntiShuffleController(settings, mode)
+    n_periods, per_period = periods_of(scenario, settings.period_s)
+    r = scenario.params.wheel_radius_m
+    inputs = []
+    for _ in range(n_periods):
+        reading = sensors.read(plant.state)
+        x = EcuInputs(reading.engine_speed_rad_s, reading.driven_wheel_speed_rad_s, reading.vehicle_speed_m_s(r),
+                      scenario.demand.torque_nm(plant.time_s))
+        inputs.append(x)
+        plant.advance(per_period, ctrl.step(x).compensation_nm)
+    return inputs
+
+
+def scipy_dare_gain(ad, bd, q_state, r):
+    """Infinite-horizon gain: P from solve_discrete_are, L = (R + B'PB)^-1 B'PA."""
+    p = solve_discrete_are(ad, bd, q_state, r)
+    return np.linalg.solve(r + bd.T @ p @ bd, bd.T @ p @ ad)
+
+
+def dlqr_gain_or_none():
+    try:
+        import control
+    except ImportError:
+        return None
+
+    def dlqr_gain(ad, bd, q_state, r):
+        k, _, _ = control.dlqr(ad, bd, q_state, r)
+        return np.asarray(k)
+    return dlqr_gain
+
+
+def _infinite_horizon_controller(settings, mode, solver):
+    from ecu.controller import AntiShuffleController
+
+    class InfiniteHorizonController(AntiShuffleController):
+        """The reference step, its N-step recursion replaced by an infinite-horizon solver."""
+
+        def _feedback_gain(self, ad, bd, regime):
+            c = self._c_cost
+            return solver(ad, bd, c.T @ regime.output_weight @ c, regime.input_weight)
+
+    return InfiniteHorizonController(settings, mode, backend="reference")
+
+
+def step_times_us(make_controller, inputs, n_steps: int) -> list[float]:
+    """Time ``n_steps`` calls of step(): the recorded inputs replayed, a fresh controller per
+    replay; one untimed replay first (first calls, caches)."""
+    import time
+
+    ctrl = make_controller()
+    for x in inputs[: min(len(inputs), 50)]:
+        ctrl.step(x)
+    times: list[float] = []
+    clock = time.perf_counter_ns
+    while len(times) < n_steps:
+        ctrl = make_controller()
+        for x in inputs:
+            t0 = clock()
+            ctrl.step(x)
+            times.append((clock() - t0) / 1e3)
+            if len(times) >= n_steps:
+                break
+    return times
+
+
+def linearizations(settings, inputs, limit: int):
+    """(Ad, Bd, regime) of the steps that computed a gain, from one reference replay."""
+    from ecu.controller import AntiShuffleController
+
+    seen = []
+
+    class Recording(AntiShuffleController):
+        def _feedback_gain(self, ad, bd, regime):
+            if len(seen) < limit:
+                seen.append((ad.copy(), bd.copy(), regime))
+            return super()._feedback_gain(ad, bd, regime)
+
+    ctrl = Recording(settings, "alqt", backend="reference")
+    for x in inputs:
+        ctrl.step(x)
+        if len(seen) >= limit:
+            break
+    return seen
+
+
+def gain_times_us(settings, models) -> dict:
+    """The gain alone, every method on the same linearizations."""
+    from ecu import _kernels as kern
+    from ecu.linearize import output_matrix
+    from ecu.rhlqt import first_move
+
+    c = output_matrix(settings.params)
+    ws = kern.Workspace()
+    prepared = [(np.ascontiguousarray(ad), np.ascontiguousarray(bd[:, 0]), bd, reg,
+                 c.T @ reg.output_weight @ c, c.T @ reg.terminal_weight @ c, float(reg.input_weight[0, 0]))
+                for ad, bd, reg in models]
+
+    def each(fn) -> list[float]:
+        out = []
+        for item in prepared:
+            out.extend(time_calls_us(lambda item=item: fn(item), 1))
+        return out
+
+    result: dict = {"riccati_fast": {}, "riccati_numpy": {}}
+    for n in HORIZONS:
+        result["riccati_fast"][str(n)] = percentiles(each(
+            lambda it, n=n: kern.riccati_first_gain(it[0], it[1], it[4], it[5], it[6], n, ws.gain, ws.k, ws.kn,
+                                                    ws.closed)))
+        result["riccati_numpy"][str(n)] = percentiles(each(
+            lambda it, n=n: first_move(it[0], it[2], c, it[3].output_weight, it[3].input_weight,
+                                       it[3].terminal_weight, n)))
+    result["scipy_dare"] = percentiles(each(lambda it: scipy_dare_gain(it[0], it[2], it[4], it[3].input_weight)))
+    dlqr = dlqr_gain_or_none()
+    result["dlqr"] = (percentiles(each(lambda it: dlqr(it[0], it[2], it[4], it[3].input_weight)))
+                      if dlqr else None)
+    return result
+
+
+_STARTUP_SCRIPT = r"""
+import json, time
+t0 = time.perf_counter()
+from antishuffle.runtime import limit_blas_threads
+limit_blas_threads()
+from antishuffle.resources import config_file
+from ecu.config import load_ecu_settings
+from ecu.controller import AntiShuffleController, EcuInputs
+from ecu import _kernels
+t1 = time.perf_counter()
+settings = load_ecu_settings(config_file("ecu.toml"))
+t2 = time.perf_counter()
+ctrl = AntiShuffleController(settings, "alqt")        # compiles or loads the kernels
+t3 = time.perf_counter()
+x = EcuInputs(229.7, 16.70, 5.0, 90.0)
+ctrl.step(x)
+t4 = time.perf_counter()
+ctrl.step(x)
+t5 = time.perf_counter()
+print(json.dumps({"import_s": t1 - t0, "construct_s": t3 - t2, "first_step_us": (t4 - t3) * 1e6,
+                  "second_step_us": (t5 - t4) * 1e6, "backend": ctrl.backend}))
+"""
+
+
+def start_up_cost() -> dict:
+    """ECU start-up, each in a fresh process: with an empty numba cache (compilation) and
+    again with the cache it left (what every later start costs)."""
+    out = {}
+    with tempfile.TemporaryDirectory(prefix="antishuffle-numba-cache-") as cache:
+        env = {**os.environ, "NUMBA_CACHE_DIR": cache}
+        for label in ("cold_cache", "warm_cache"):
+            proc = subprocess.run([sys.executable, "-c", _STARTUP_SCRIPT], env=env, capture_output=True,
+                                  text=True, timeout=600)
+            if proc.returncode != 0:
+                out[label] = {"error": proc.stderr.strip()[-500:]}
+            else:
+                out[label] = json.loads(proc.stdout.strip().splitlines()[-1])
+    return out
+
+
+def fast_step_times(settings, inputs, n_steps: int) -> dict:
+    from ecu.controller import AntiShuffleController
+
+    out = {}
+    for n in HORIZONS:
+        s = dataclasses.replace(settings, horizon_steps=n)
+        out[str(n)] = percentiles(step_times_us(lambda s=s: AntiShuffleController(s, "alqt", backend="fast"),
+                                                inputs, n_steps))
+    return out
+
+
+def fifo_step_times(n_steps: int, priority: int = 50) -> dict:
+    """fast_step_times in a child process under SCHED_FIFO ``priority`` (chrt)."""
+    import shutil
+
+    chrt = shutil.which("chrt")
+    if chrt is None:
+        return {"skipped": "chrt (util-linux) not installed"}
+    repo = Path(__file__).resolve().parents[1]
+    try:
+        proc = subprocess.run([chrt, "-f", str(priority), sys.executable, "-m", "bench.control_step",
+                               "--fifo-child", str(n_steps)], cwd=repo, capture_output=True, text=True,
+                              timeout=600)
+    except subprocess.TimeoutExpired:
+        return {"skipped": "timed out"}
+    if proc.returncode != 0:
+        return {"skipped": f"SCHED_FIFO not available here: {proc.stderr.strip()[-300:]}"}
+    return json.loads(proc.stdout.strip().splitlines()[-1])
+
+
+def run(quick: bool = False, *, startup: bool = True) -> dict:
+    from ecu.controller import AntiShuffleController
+
+    settings, scenario = _setup()
+    inputs = record_paper_inputs(settings, scenario)
+    n_fast = 1000 if quick else 5000
+    n_ref = 100 if quick else 1000
+    n_gain = 100 if quick else 500
+    result: dict = {"sizes": {"control_steps": n_fast, "reference_steps": n_ref, "gain_models": n_gain},
+                    "control_step_us": {}, "reference_step_us": {}, "speedup_vs_reference": {}}
+    result["control_step_us"] = fast_step_times(settings, inputs, n_fast)
+    for n in HORIZONS:
+        s = dataclasses.replace(settings, horizon_steps=n)
+        ref = percentiles(step_times_us(lambda s=s: AntiShuffleController(s, "alqt", backend="reference"), inputs,
+                                        n_ref))
+        result["reference_step_us"][str(n)] = ref
+        result["speedup_vs_reference"][str(n)] = ratio(ref["p50"], result["control_step_us"][str(n)]["p50"])
+    dare = {"scipy": percentiles(step_times_us(
+        lambda: _infinite_horizon_controller(settings, "alqt", scipy_dare_gain), inputs, n_ref))}
+    dlqr = dlqr_gain_or_none()
+    dare["dlqr"] = (percentiles(step_times_us(lambda: _infinite_horizon_controller(settings, "alqt", dlqr),
+                                              inputs, n_ref)) if dlqr else None)
+    if dlqr is None:
+        dare["dlqr_skipped"] = "python-control is not installed (pip install control)"
+    dare["ratio_p50_vs_control_step"] = {
+        peer: {str(n): ratio(dare[peer]["p50"], result["control_step_us"][str(n)]["p50"]) for n in (25, 50)}
+        for peer in ("scipy", "dlqr") if dare.get(peer)}
+    result["dare_step_us"] = dare
+    result["gain_us"] = gain_times_us(settings, linearizations(settings, inputs, n_gain))
+    g = result["gain_us"]
+    result["gain_ratios_p50"] = {
+        "scipy_dare_vs_riccati_fast_N25": ratio(g["scipy_dare"]["p50"], g["riccati_fast"]["25"]["p50"]),
+        "riccati_numpy_vs_fast_N25": ratio(g["riccati_numpy"]["25"]["p50"], g["riccati_fast"]["25"]["p50"]),
+        "dlqr_vs_riccati_fast_N25": ratio(g["dlqr"]["p50"], g["riccati_fast"]["25"]["p50"]) if g["dlqr"] else None,
+    }
+    result["control_step_us_fifo"] = fifo_step_times(n_fast)
+    if startup:
+        result["start_up_s"] = start_up_cost()
+    return result
+
+
+def report(r: dict) -> list[str]:
+    lines = ["ECU control step (alqt, paper inputs; operating point, Jacobian, ZOH, Riccati, Kalman, RLS, switch)"]
+    for n in HORIZONS:
+        f, ref = r["control_step_us"][str(n)], r["reference_step_us"][str(n)]
+        lines.append(f"  N={n:3d}  fast: {fmt_stats(f)}   reference numpy: median {ref['p50']:.0f} us "
+                     f"(x{r['speedup_vs_reference'][str(n)]:.1f})")
+    fifo = r.get("control_step_us_fifo") or {}
+    if "skipped" in fifo:
+        lines.append(f"  under SCHED_FIFO: skipped ({fifo['skipped']})")
+    else:
+        for n in HORIZONS:
+            lines.append(f"  N={n:3d}  fast, SCHED_FIFO 50: {fmt_stats(fifo[str(n)])}")
+    d = r["dare_step_us"]
+    lines.append(f"  step with scipy solve_discrete_are + gain instead: {fmt_stats(d['scipy'])}")
+    lines.append("  step with python-control dlqr instead: " + (fmt_stats(d["dlqr"]) if d.get("dlqr")
+                                                                 else d.get("dlqr_skipped", "n/a")))
+    for peer, by_n in d["ratio_p50_vs_control_step"].items():
+        lines.append(f"    {peer} step / fast step (median): " + ", ".join(f"N={n}: x{v:.1f}" for n, v in by_n.items()))
+    g = r["gain_us"]
+    lines.append("  gain alone (median us): fast N-step " + ", ".join(
+        f"N={n} {g['riccati_fast'][str(n)]['p50']:.1f}" for n in HORIZONS) + "; numpy first_move " + ", ".join(
+        f"N={n} {g['riccati_numpy'][str(n)]['p50']:.0f}" for n in HORIZONS)
+        + f"; scipy DARE+gain {g['scipy_dare']['p50']:.0f}" + (f"; dlqr {g['dlqr']['p50']:.0f}" if g["dlqr"] else ""))
+    su = r.get("start_up_s")
+    if su:
+        parts = []
+        for label in ("cold_cache", "warm_cache"):
+            v = su.get(label, {})
+            text = (f"construct {v['construct_s']:.2f} s (import {v['import_s']:.2f} s, first step "
+                    f"{v['first_step_us']:.0f} us)" if "construct_s" in v else v.get("error", "n/a"))
+            parts.append(f"{label.replace('_', ' ')}: {text}")
+        lines.append("  ECU start-up (fresh process, kernels compiled/loaded in the constructor): " + "; ".join(parts))
+    return lines
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--quick", action="store_true")
+    parser.add_argument("--json", type=Path, default=None)
+    parser.add_argument("--fifo-child", type=int, default=None, metavar="STEPS", help=argparse.SUPPRESS)
+    args = parser.parse_args(argv)
+    if args.fifo_child is not None:      # the child of fifo_step_times: JSON on stdout
+        settings, scenario = _setup()
+        print(json.dumps(fast_step_times(settings, record_paper_inputs(settings, scenario), args.fifo_child)))
+        return 0
+    r = run(args.quick)
+    print("machine: " + describe_machine(machine()))
+    print("\n".join(report(r)))
+    if args.json:
+        args.json.write_text(json.dumps(r, indent=2) + "\n")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

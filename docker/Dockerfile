@@ -1,0 +1,38 @@
+# syntax=docker/dockerfile:1
+# The antishuffle services (ECU, plant simulator) in one image.  Build from the checkout:
+#
+#     docker compose -f docker/compose.yaml build        (context: the repository root)
+#
+# SocketCAN needs the host's vcan0 (docker/setup-vcan.sh) and host networking
+# (docker/compose.yaml).  The install step is docker/install.sh, the same script that
+# scripts/vm/run-vm-test runs into the VM test's image.
+FROM python:3.11-slim-bookworm
+
+ENV PYTHONUNBUFFERED=1 \
+    PIP_DISABLE_PIP_VERSION_CHECK=1 \
+    PATH=/opt/antishuffle/bin:$PATH
+
+# What `pip install .` needs of the checkout (scripts/vm/run-vm-test copies the same set).
+COPY pyproject.toml README.md /src/
+COPY antishuffle /src/antishuffle
+COPY ecu /src/ecu
+COPY plant_sim /src/plant_sim
+COPY dbc /src/dbc
+COPY config /src/config
+COPY docker/install.sh /src/docker/install.sh
+RUN sh /src/docker/install.sh /src /opt/antishuffle && rm -rf /src
+
+# The shipped config as a default; compose mounts the checkout's config/ over it, read-only.
+COPY config /app/config
+COPY docker/healthcheck.py docker/zenoh-router.py /app/
+RUN useradd --system --uid 10001 --home-dir /app --no-create-home --shell /usr/sbin/nologin antishuffle \
+    && mkdir /app/out && chown antishuffle: /app/out
+USER antishuffle
+WORKDIR /app
+VOLUME /app/out
+
+# Healthy while ASC_TorqueComp is on the bus: the ECU runs its 20 ms task and transmits.
+HEALTHCHECK --interval=10s --timeout=10s --start-period=60s --retries=3 \
+    CMD ["python", "/app/healthcheck.py", "--config", "/app/config/services/ecu-socketcan.toml", "ASC_TorqueComp"]
+STOPSIGNAL SIGTERM
+CMD ["antishuffle", "ecu", "--config", "/app/config/services/ecu-socketcan.toml"]

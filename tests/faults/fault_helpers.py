@@ -1,0 +1,91 @@
+"""Helpers of the fault tests: a fault run over the virtual bus, decoded from its log."""
+
+from __future__ import annotations
+
+import dataclasses
+from pathlib import Path
+
+import can
+import numpy as np
+
+from antishuffle.bus import AscMode, FaultFlag, MessageCodec, load_database
+from antishuffle.bus_loop import BusRun, run_over_bus
+from antishuffle.faults import parse_fault
+
+SAFE_MODES = (AscMode.RAMP_OUT, AscMode.SAFE)
+
+
+class ListSink:
+    """A telemetry sink that keeps what it is given (the TelemetrySink interface)."""
+
+    def __init__(self) -> None:
+        self.telemetry: list[tuple[float, dict]] = []
+        self.status: list[tuple[float, dict]] = []
+
+    def publish_telemetry(self, t_s, fields):
+        self.telemetry.append((t_s, dict(fields)))
+        return True
+
+    def publish_status(self, t_s, fields):
+        self.status.append((t_s, dict(fields)))
+        return True
+
+    def publish_truth(self, t_s, fields):
+        return True
+
+    def publish(self, stream, t_s, fields):
+        return True
+
+    def close(self):
+        pass
+
+
+@dataclasses.dataclass
+class FaultRun:
+    run: BusRun
+    t_s: np.ndarray            # ASC_TorqueComp frames, simulated time
+    torque_nm: np.ndarray
+    mode: np.ndarray
+    status: list[tuple[float, int]]   # (t, FaultFlags) of ASC_Status frames
+    telemetry: ListSink
+    log: Path
+
+
+def decode(log: Path, name: str) -> list[tuple[float, dict]]:
+    """(t, signals) of every frame of ``name`` in the log that passes its E2E CRC: the
+    genuine sender's frames (a forged frame, made without the data id, fails it)."""
+    codec = MessageCodec(load_database())
+    frame_id = codec.frame_id(name)
+    out = []
+    with can.LogReader(str(log)) as reader:
+        for msg in reader:
+            if msg.arbitration_id == frame_id:
+                result = codec.decode(frame_id, bytes(msg.data), dlc=msg.dlc)
+                if result.ok:
+                    out.append((msg.timestamp, dict(result.signals)))
+    return out
+
+
+def fault_run(scenario, settings, tmp_path: Path, faults: list[str], pacing: str = "lockstep",
+              channel: str = "faults") -> FaultRun:
+    sink = ListSink()
+    log = tmp_path / "bus.blf"
+    run = run_over_bus(scenario, settings, "alqt", {"interface": "virtual", "channel": f"{channel}-{tmp_path.name}"},
+                       pacing=pacing, log_path=log, faults=[parse_fault(f) for f in faults],
+                       ecu_telemetry=sink, answer_timeout_s=0.2)
+    comps = decode(log, "ASC_TorqueComp")
+    return FaultRun(run=run, t_s=np.array([t for t, _ in comps]), torque_nm=np.array([s["TorqueComp"] for _, s in comps]),
+                    mode=np.array([s["Mode"] for _, s in comps]),
+                    status=[(t, int(s["FaultFlags"])) for t, s in decode(log, "ASC_Status")],
+                    telemetry=sink, log=log)
+
+
+def assert_envelope(fr: FaultRun, settings) -> None:
+    """Every compensation frame on the bus inside the absolute and rate limits."""
+    step = settings.envelope.max_rate_nm_s * settings.period_s + 0.05 + 1e-9   # + one DBC LSB
+    assert np.all(np.abs(fr.torque_nm) <= settings.envelope.max_abs_nm + 1e-9), fr.torque_nm.max()
+    jumps = np.abs(np.diff(fr.torque_nm))
+    assert np.all(jumps <= step), f"rate limit broken at t = {fr.t_s[1:][jumps > step]}"
+
+
+__all__ = ["SAFE_MODES", "FaultFlag", "assert_envelope", "fault_run"]

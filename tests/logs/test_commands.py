@@ -1,0 +1,111 @@
+"""The ``timing`` and ``replay`` commands beyond a file: a live bus, the histogram, the
+realtime replay, the entry point."""
+
+from __future__ import annotations
+
+import json
+import threading
+import time
+
+import can
+import pytest
+from logs_helpers import GOLDEN_LOG, periodic_frames, run_cli, write_log
+
+import antishuffle.bus as bus_module
+from antishuffle.cli import main as cli_main
+from antishuffle.replay import replay
+from antishuffle.timing import load_log
+
+
+def test_timing_of_a_live_bus(tmp_path, monkeypatch, capsys):
+    channel = "timing-live-test"
+    opened = threading.Event()
+    real_open_bus = bus_module.open_bus
+
+    def open_and_tell(cfg):
+        bus = real_open_bus(cfg)
+        opened.set()
+        return bus
+
+    monkeypatch.setattr(bus_module, "open_bus", open_and_tell)
+    frames = periodic_frames(cycles=20)
+
+    def send() -> None:
+        with real_open_bus({"interface": "virtual", "channel": channel}) as bus:
+            opened.wait(10.0)
+            start = time.monotonic()
+            for msg in frames:
+                time.sleep(max(0.0, start + (msg.timestamp - frames[0].timestamp) - time.monotonic()))
+                bus.send(msg)
+
+    sender = threading.Thread(target=send)
+    sender.start()
+    out, saved = tmp_path / "live.json", tmp_path / "live.blf"
+    try:
+        rc = cli_main(["timing", "--interface", "virtual", "--channel", channel, "--duration", "0.8",
+                       "--json", str(out), "--save", str(saved)])
+    finally:
+        opened.set()
+        sender.join(10.0)
+    assert rc == 0
+    data = json.loads(out.read_text())
+    assert data["messages"]["ESC_WheelSpeedFront"]["count"] == 20
+    assert data["messages"]["ESC_WheelSpeedFront"]["mean_period_ms"] == pytest.approx(20.0, abs=3.0)
+    assert data["latency"]["unanswered"] == 0
+    assert len(load_log(saved)) == len(frames)
+    assert "capturing virtual:timing-live-test for 0.8 s" in capsys.readouterr().err
+
+
+def test_timing_needs_a_file_or_a_bus(capsys):
+    assert cli_main(["timing"]) == 2
+    assert cli_main(["timing", "--interface", "virtual"]) == 2
+    assert "--duration" in capsys.readouterr().err
+
+
+def test_the_histogram_is_a_png(tmp_path):
+    path = write_log(tmp_path / "bus.blf", periodic_frames(cycles=60, jitter_s={10: 0.003, 30: -0.002}))
+    png = tmp_path / "hist.png"
+    assert cli_main(["timing", str(path), "--histogram", str(png)]) == 0
+    assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and png.stat().st_size > 10_000
+
+
+def test_the_entry_point_on_the_demo_log(tmp_path):
+    out = tmp_path / "t.json"
+    proc = run_cli(["timing", str(GOLDEN_LOG), "--json", str(out)])
+    assert proc.returncode == 0, proc.stderr
+    data = json.loads(out.read_text())
+    # the demo runs lockstep: every frame on the nominal schedule of simulated time
+    for name, m in data["messages"].items():
+        assert m["p99_dev_ms"] == pytest.approx(0.0, abs=1e-6), name
+    assert data["latency"] == {"trigger": "ESC_WheelSpeedFront", "response": "ASC_TorqueComp", "triggers": 150,
+                               "answered": 150, "unanswered": 0, "p50_ms": 0.0, "p99_ms": 0.0, "max_ms": 0.0}
+
+
+def test_realtime_replay_keeps_the_recorded_pace():
+    frames = [m for m in load_log(GOLDEN_LOG) if m.timestamp < 0.5]        # 25 cycles
+    start = time.monotonic()
+    result = replay(frames, realtime=True)
+    elapsed = time.monotonic() - start
+    assert elapsed > 0.45                       # it waited (no upper bound: a first step may compile)
+    assert result.triggers == 25
+    # the live ECU's time base: its own deadline may add a cycle when a trigger comes late
+    assert result.cycles >= 25
+    comps = [s.message for s in result.sent if s.message.arbitration_id == 0x120 and not s.final]
+    assert len(comps) == result.cycles
+    assert comps[-1].timestamp - comps[0].timestamp == pytest.approx(0.48, abs=0.1)
+
+
+def test_replay_of_a_missing_or_damaged_file(tmp_path, capsys):
+    assert cli_main(["replay", str(tmp_path / "nope.blf")]) == 2
+    bad = tmp_path / "bad.blf"
+    bad.write_bytes(GOLDEN_LOG.read_bytes()[:3000])
+    assert cli_main(["replay", str(bad)]) == 2
+    err = capsys.readouterr().err
+    assert "nope.blf" in err and f"{bad}: damaged at byte" in err
+
+
+def test_capture_needs_a_bound():
+    from antishuffle.timing import capture
+
+    with can.Bus(interface="virtual", channel="x") as bus, pytest.raises(ValueError):
+        capture(bus)

@@ -1,0 +1,64 @@
+"""Helpers of the service tests (imported by name: a conftest module is not importable
+from two test directories at once)."""
+
+from __future__ import annotations
+
+import math
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import can
+
+from antishuffle.bus import load_database
+
+# The bus quantizes (wheel speed 0.005 rad/s, engine speed 0.25 rpm, torques 0.05-0.1 Nm):
+# a bus run may differ from offline by this much relative, plus an absolute floor per metric.
+ABS_FLOOR = {"shuffle_rms": 0.005, "residual_rms": 0.003, "overshoot": 0.02, "speed_err_rms": 0.002,
+             "wheel_err_rms": 0.01, "t90": 0.02}
+
+
+def assert_metrics_close(bus: dict, offline: dict, rel: float) -> None:
+    problems = []
+    for road, metrics in offline["segments"].items():
+        for name, floor in ABS_FLOOR.items():
+            a, b = bus["segments"][road][name], metrics[name]
+            if a is None or b is None:
+                if a is not b:
+                    problems.append(f"{road}.{name}: bus {a} vs offline {b}")
+                continue
+            if not math.isclose(a, b, rel_tol=rel, abs_tol=floor):
+                problems.append(f"{road}.{name}: bus {a:.4f} vs offline {b:.4f} (rel {rel}, abs {floor})")
+    assert not problems, "bus metrics differ from offline:\n" + "\n".join(problems)
+
+
+
+REPO = Path(__file__).resolve().parents[2]
+NETNS = REPO / "scripts" / "in-private-netns"
+
+
+def private_netns_problem() -> str | None:
+    """None when ``scripts/in-private-netns`` gives a loopback-only namespace here, else why not."""
+    if shutil.which("unshare") is None or shutil.which("ip") is None:
+        return "unshare or ip (iproute2) not installed"
+    probe = subprocess.run([str(NETNS), sys.executable, "-c",
+                            "import socket; print([n for _, n in socket.if_nameindex()])"],
+                           capture_output=True, text=True)
+    if probe.returncode != 0:
+        return f"cannot create a private network namespace: {probe.stderr.strip()[-200:]}"
+    if probe.stdout.strip() != "['lo']":
+        return f"the namespace has other interfaces: {probe.stdout.strip()}"
+    return None
+
+
+def decode_log(path: Path, message_name: str) -> list[tuple[float, dict]]:
+    """(timestamp, signals) of every frame of ``message_name`` in a log file."""
+    db = load_database()
+    frame_id = db.get_message_by_name(message_name).frame_id
+    out = []
+    with can.LogReader(str(path)) as reader:
+        for msg in reader:
+            if msg.arbitration_id == frame_id and not msg.is_error_frame:
+                out.append((msg.timestamp, db.decode_message(frame_id, bytes(msg.data), decode_choices=False)))
+    return out

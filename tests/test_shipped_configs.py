@@ -1,0 +1,91 @@
+"""Every configuration file shipped in config/ is validated at load, and a broken one
+(syntax, type, unknown key, impossible value) fails with an error naming file, key and reason."""
+
+from __future__ import annotations
+
+import shutil
+from pathlib import Path
+
+import pytest
+
+from antishuffle.config.loader import ConfigError
+from antishuffle.config.physics import load_roads, load_vehicle
+from antishuffle.resources import data_dir
+from ecu.config import load_ecu_settings
+from ecu.service_config import load_ecu_service_config
+from plant_sim.scenario import load_scenario
+from plant_sim.service_config import load_plant_service_config
+
+CONFIG = data_dir("config")
+
+
+def _loader(path: Path):
+    rel = path.relative_to(CONFIG).as_posix()
+    if rel == "vehicle.toml":
+        return load_vehicle
+    if rel == "roads.toml":
+        return load_roads
+    if rel == "ecu.toml":
+        return load_ecu_settings
+    if rel.startswith("scenarios/"):
+        return load_scenario
+    if rel.startswith("services/ecu-"):
+        return load_ecu_service_config
+    if rel.startswith("services/plant-"):
+        return load_plant_service_config
+    return None
+
+
+SHIPPED_TOML = sorted(p for p in CONFIG.rglob("*.toml") if _loader(p) is not None)
+
+
+def test_every_shipped_toml_has_a_schema():
+    unknown = [p.relative_to(CONFIG).as_posix() for p in CONFIG.rglob("*.toml")
+               if _loader(p) is None and "calibration" not in p.parts]
+    assert not unknown, f"config files no loader validates: {unknown}"
+
+
+@pytest.mark.parametrize("path", SHIPPED_TOML, ids=lambda p: p.relative_to(CONFIG).as_posix())
+def test_shipped_toml_loads(path):
+    _loader(path)(path)
+
+
+@pytest.mark.parametrize("path", sorted(CONFIG.glob("zenoh/*.json5")), ids=lambda p: p.name)
+def test_shipped_zenoh_config_loads(path):
+    from antishuffle.telemetry.session import load_config
+    load_config(path)
+
+
+def _broken_copy(tmp_path: Path, rel: str, edit) -> Path:
+    """Copy the whole config tree (files refer to each other) and break one file."""
+    tree = tmp_path / "config"
+    shutil.copytree(CONFIG, tree)
+    target = tree / rel
+    target.write_text(edit(target.read_text()))
+    return target
+
+
+BROKEN = [
+    # (file, edit, expected key in the message, expected words of the reason)
+    ("ecu.toml", lambda t: t.replace("horizon_steps = 25", "horizon_steps = [25"), "", "TOML syntax error"),
+    ("ecu.toml", lambda t: t.replace("horizon_steps = 25", 'horizon_steps = "25"'), "controller.horizon_steps", "integer"),
+    ("ecu.toml", lambda t: t.replace("[controller]", "[controller]\nhorizn_steps = 3"), "controller.horizn_steps", "unknown key"),
+    ("ecu.toml", lambda t: t.replace("R = 0.04", "R = -0.04"), "regimes[1].R", "positive definite"),
+    ("vehicle.toml", lambda t: t.replace("mass_kg = 1420.0", "mass_kg = -1420.0"), "mass_kg", "greater than 0"),
+    ("roads.toml", lambda t: t.replace("d = 0.85", 'd = "wet"'), "roads.wet.d", "number"),
+    ("scenarios/paper.toml", lambda t: t.replace("duration_s = 10.0", "duration_s = 0.0"), "duration_s", "greater than 0"),
+    ("scenarios/paper.toml", lambda t: t.replace('road = "wet"', 'road = "snow"'), "road_sequence[1].road", "unknown road"),
+    ("services/ecu-virtual.toml", lambda t: t.replace('trigger = "frame"', 'trigger = "sometimes"'), "task.trigger", "frame"),
+    ("services/plant-virtual.toml", lambda t: t.replace('mode = "lockstep"', "mode = 3"), "pacing.mode", "realtime"),
+]
+
+
+@pytest.mark.parametrize("rel, edit, key, reason", BROKEN, ids=[f"{b[0]}:{b[2] or 'syntax'}" for b in BROKEN])
+def test_broken_config_names_file_key_and_reason(tmp_path, rel, edit, key, reason):
+    target = _broken_copy(tmp_path, rel, edit)
+    with pytest.raises(ConfigError) as info:
+        _loader(CONFIG / rel)(target)
+    message = str(info.value)
+    assert str(target) in message
+    assert (f"key '{key}'" in message) if key else ("key" not in message.split(":")[1])
+    assert reason in message, message
