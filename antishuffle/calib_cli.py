@@ -8,6 +8,8 @@
     antishuffle calib load FILE                write every calibratable value of FILE that
                                                differs from the live one, in one cycle
     antishuffle calib diff A [B]               compare two calibration files (no B: A with the live ECU)
+    antishuffle calib watch [--count N] [--duration S]
+                                               print the ECU's change log as changes happen
 
 A calibration file is a complete config/ecu.toml (the ECU loads it at start when its service
 config's ``ecu_config`` names it); ``save`` rewrites vehicle_file and roads_file so that they
@@ -73,6 +75,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     p = sub.add_parser("diff", parents=[common], help="compare two calibration files, or one with the live ECU")
     p.add_argument("a", type=Path)
     p.add_argument("b", type=Path, nargs="?", default=None, help="(without B: the live ECU)")
+    p = sub.add_parser("watch", parents=[common], help="print each change the ECU applies (its change log)")
+    p.add_argument("--count", type=int, default=None, metavar="N", help="stop after N changes")
+    p.add_argument("--duration", type=_positive_float, default=None, metavar="S", help="stop after S seconds")
 
 
 # -- talking to the ECU --------------------------------------------------------------------
@@ -222,6 +227,41 @@ def _live_document(link: EcuLink) -> dict[str, Any]:
     return with_absolute_files(answer["document"], Path(answer["source"]))
 
 
+def _watch(link: EcuLink, count: int | None, duration_s: float | None, as_json: bool) -> int:
+    from antishuffle.shutdown import stop_on_signals
+    from ecu.calibration_service import CHANGES_KEY
+
+    records: queue.SimpleQueue = queue.SimpleQueue()
+
+    def on_change(sample) -> None:  # Zenoh's thread: decode and queue only
+        with contextlib.suppress(ValueError):
+            records.put(json.loads(sample.payload.to_bytes()))
+
+    subscriber = link.session.zenoh.declare_subscriber(CHANGES_KEY, on_change)
+    seen = 0
+    deadline = None if duration_s is None else time.monotonic() + duration_s
+    print(f"watching {CHANGES_KEY}", file=sys.stderr, flush=True)
+    try:
+        with stop_on_signals() as stop:
+            while not stop.is_set() and (count is None or seen < count):
+                if deadline is not None and time.monotonic() >= deadline:
+                    break
+                try:
+                    c = records.get(timeout=0.1)
+                except queue.Empty:
+                    continue
+                seen += 1
+                if as_json:
+                    print(json.dumps(c), flush=True)
+                else:
+                    print(f"t = {c['t_s']:.3f} s cycle {c['cycle']}: {c['key']} {_value_text(c['old'])} -> "
+                          f"{_value_text(c['new'])} {c['unit']} ({c['source']}; change {c['change_count']})",
+                          flush=True)
+    finally:
+        subscriber.undeclare()
+    return EXIT_OK
+
+
 def _save(link: EcuLink, target: Path) -> int:
     from ecu.calibration import dumps_document, relocate_document
 
@@ -310,6 +350,8 @@ def run(args: argparse.Namespace) -> int:
             return _save(link, args.file)
         if args.action == "load":
             return _load(link, args.file, source, args.dry_run)
+        if args.action == "watch":
+            return _watch(link, args.count, args.duration, args.json)
         if args.action == "diff":
             from ecu.calibration import diff_documents
 

@@ -296,7 +296,7 @@ class CalibrationService:
             writes = self.exchange.writes_enabled
             if key == DOCUMENT_KEY:
                 query.reply(DOCUMENT_KEY, _encode({
-                    "document": running.document, "source": str(running.settings.source),
+                    "document": running.document, "source": str(Path(running.settings.source).resolve()),
                     "change_count": self.exchange.change_count, "writes_enabled": writes}))
                 return
             asked = zenoh.KeyExpr(key)

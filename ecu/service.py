@@ -46,6 +46,7 @@ class EcuRunStats:
     nominal_period_s: float = 0.02
     cycles: int = 0
     timer_cycles: int = 0           # cycles run on the deadline/timer without a trigger frame
+    deadline_holds: int = 0         # of those: the trigger was late, the last command was re-sent
     overruns: int = 0
     tx_errors: int = 0
     safe_cycles: int = 0            # cycles with the compensation in its safe state
@@ -65,7 +66,8 @@ class EcuRunStats:
         self.last_cycle_start_s = start_s
 
     def summary(self) -> dict:
-        return {"cycles": self.cycles, "timer_cycles": self.timer_cycles, "overruns": self.overruns,
+        return {"cycles": self.cycles, "timer_cycles": self.timer_cycles,
+                "deadline_holds": self.deadline_holds, "overruns": self.overruns,
                 "tx_errors": self.tx_errors, "safe_cycles": self.safe_cycles,
                 "frames_received": self.frames_received, "frames_sent": self.frames_sent,
                 "compute_us": self.compute_us.summary(), "rx_tx_latency_us": self.rx_tx_latency_us.summary(),
@@ -95,6 +97,7 @@ class EcuService:
         self._gate = InputGate(task.recovery_s)
         self._pending_faults = FaultFlag(0)
         self._last_status_faults = FaultFlag(0)
+        self._last_output: tuple[EcuOutput, AscMode, bool] | None = None
         self.stats = EcuRunStats(nominal_period_s=settings.period_s)
         self._t0_ns = time.monotonic_ns()
 
@@ -153,9 +156,18 @@ class EcuService:
         # babbling or foreign node: this cycle's inputs are not used, and the recovery time
         # starts again (fail-silent, like the E2E state machine's INVALID state).
         clean = snapshot.inputs is not None and not faults & INPUT_REJECTING_FAULTS
-        usable = self._gate.update(clean, self.settings.period_s)
-        out = self.controller.step(snapshot.inputs, inputs_valid=usable)
-        mode, active = self._mode(out, usable)
+        late_trigger = trigger_rx_ns is None and self.task.trigger == "frame"
+        if late_trigger and clean and self._last_output is not None:
+            # The trigger is late but the inputs are still in time: send the last command
+            # again, on time, without stepping the controller (its model advances one period
+            # per sample); a real timeout makes the next deadline cycle ramp out.
+            out, mode, active = self._last_output
+            self.stats.deadline_holds += 1
+        else:
+            usable = self._gate.update(clean, self.settings.period_s)
+            out = self.controller.step(snapshot.inputs, inputs_valid=usable)
+            mode, active = self._mode(out, usable)
+            self._last_output = (out, mode, active)
         if out.numeric_fault:
             faults |= FaultFlag.NUMERIC_FAULT
         if mode in (AscMode.SAFE, AscMode.RAMP_OUT):
@@ -172,7 +184,8 @@ class EcuService:
         stats = self.stats
         stats.cycles += 1
         stats.compute_us.add(compute_ns / 1e3)
-        stats.cycle_started(start_ns / 1e9)
+        if not late_trigger:  # the period of the frame-triggered task is that of its trigger
+            stats.cycle_started(start_ns / 1e9)
         latency_us = None
         if trigger_rx_ns is not None:
             latency_us = (tx_ns - trigger_rx_ns) / 1e3

@@ -1,0 +1,269 @@
+"""The guest side of the VM test (scripts/vm/run-vm-test): run by guest-init as root,
+with the guest's /usr/bin/python3 and the standard library only.
+
+Creates vcan0 with docker/setup-vcan.sh (twice: it must be idempotent), then
+
+* realtime: starts can-utils ``candump -L vcan0`` as an independent logger (ready once a
+  marker frame sent with ``cansend`` shows up in its log), starts the ECU with the ECU
+  container's command and waits for its "ready" line, runs the containers' health check
+  once, runs the plant with the plant container's command over the paper scenario, stops
+  the ECU with SIGTERM (it sends a final frame and exits 0), and stops candump after an end
+  marker has reached its log (so the final frame is in it);
+* lockstep: the same two commands with ``--time-base frames`` / ``--pacing lockstep``,
+  outputs under /app/out/lockstep/.
+
+Everything goes to /app/out (the results disk, as in the containers): candump.log, the
+services' files, ecu.out / plant.out / healthcheck.out (their output), guest-run.json.
+Synchronization is on lines and frames, never on sleeps: imports take tens of seconds
+under emulation.
+
+``python3 guest_run.py --calibrate`` prints the seconds of a fixed numpy + Python
+reference loop (the host runs the same, to measure how much slower the guest is).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import signal
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+
+OUT = Path("/app/out")
+SERVICES = "/app/config/services"
+CHANNEL = "vcan0"
+
+# The containers' commands: docker/compose.yaml runs exactly these (tests/test_docker_config.py
+# checks that the two agree).
+ECU_COMMAND = ["antishuffle", "ecu", "--config", f"{SERVICES}/ecu-socketcan.toml",
+               "--stats-json", "/app/out/ecu-stats.json", "--log", "/app/out/ecu.blf"]
+PLANT_COMMAND = ["antishuffle", "plant", "--config", f"{SERVICES}/plant-socketcan.toml",
+                 "--scenario", "/app/config/scenarios/paper.toml", "--ecu-config", "/app/config/ecu.toml",
+                 "--pacing", "realtime", "--json", "/app/out/metrics.json",
+                 "--stats-json", "/app/out/plant-stats.json", "--log", "/app/out/plant.blf"]
+ECU_HEALTHCHECK = ["python", "/app/healthcheck.py", "--config", f"{SERVICES}/ecu-socketcan.toml", "ASC_TorqueComp"]
+
+MARKER_ID = "7FF"            # not in the DBC: the timing analysis reports it as an unknown id
+START_MARKER, END_MARKER = "A5", "5A"
+READY_TIMEOUT_S = 300.0
+PLANT_TIMEOUT_S = 900.0
+STOP_TIMEOUT_S = 120.0
+
+
+def say(text: str) -> None:
+    print(f"[vm] {text}", flush=True)
+
+
+def uptime_s() -> float:
+    return float(Path("/proc/uptime").read_text().split()[0])
+
+
+def calibrate() -> float:
+    """Seconds of a fixed loop of small numpy calls and Python arithmetic (best of 3): the
+    kind of work of the 20 ms task, to compare the guest's speed with the host's."""
+    import numpy as np
+
+    best = float("inf")
+    for _ in range(3):
+        a = np.eye(8) * 2.0 + 0.01
+        b = np.ones(8)
+        start = time.perf_counter()
+        for _ in range(2000):
+            x = np.linalg.solve(a, b)
+            a = a + 1e-9 * np.outer(x, x)
+            b = b * 0.999 + 0.001 * sum(float(v) for v in x)
+        best = min(best, time.perf_counter() - start)
+    return best
+
+
+class Service:
+    """A process whose output goes to OUT/<name>.out and to the console, prefixed."""
+
+    def __init__(self, name: str, command: list[str], out_dir: Path) -> None:
+        self.name = name
+        self.ready = threading.Event()
+        self.started = time.monotonic()
+        self._file = open(out_dir / f"{name}.out", "w")
+        self.proc = subprocess.Popen(command, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+                                     bufsize=1, errors="replace")
+        self._reader = threading.Thread(target=self._read, daemon=True)
+        self._reader.start()
+
+    def _read(self) -> None:
+        for line in self.proc.stdout:
+            self._file.write(line)
+            self._file.flush()
+            sys.stdout.write(f"[{self.name}] {line}")
+            sys.stdout.flush()
+            if "ready" in line:
+                self.ready.set()
+
+    def wait_ready(self, timeout_s: float) -> float:
+        deadline = time.monotonic() + timeout_s
+        while not self.ready.wait(0.5):
+            if self.proc.poll() is not None:
+                raise RuntimeError(f"{self.name} exited with {self.proc.returncode} before it was ready")
+            if time.monotonic() > deadline:
+                raise RuntimeError(f"{self.name} not ready within {timeout_s} s")
+        return round(time.monotonic() - self.started, 2)
+
+    def wait(self, timeout_s: float) -> int:
+        try:
+            code = self.proc.wait(timeout=timeout_s)
+        except subprocess.TimeoutExpired:
+            self.proc.kill()
+            self.proc.wait()
+            raise RuntimeError(f"{self.name} did not exit within {timeout_s} s (killed)")
+        finally:
+            self._reader.join(timeout=10)
+            self._file.close()
+        return code
+
+    def stop(self, timeout_s: float) -> int:
+        if self.proc.poll() is None:
+            self.proc.send_signal(signal.SIGTERM)
+        return self.wait(timeout_s)
+
+
+class Candump:
+    """can-utils ``candump -L`` writing OUT/candump.log: the bus as an outside logger sees it."""
+
+    def __init__(self, path: Path) -> None:
+        self.path = path
+        self._file = open(path, "w")
+        self.proc = subprocess.Popen(["candump", "-L", CHANNEL], stdout=self._file, stderr=subprocess.PIPE,
+                                     text=True)
+
+    def wait_marker(self, payload: str, timeout_s: float = 60.0) -> float:
+        """Send marker frames with cansend until candump has logged one (it flushes every
+        frame): then everything sent before is in the log, and candump is listening."""
+        started = time.monotonic()
+        needle = f" {MARKER_ID}#{payload}"
+        while time.monotonic() - started < timeout_s:
+            if self.proc.poll() is not None:
+                raise RuntimeError(f"candump exited with {self.proc.returncode}: {self.proc.stderr.read()}")
+            subprocess.run(["cansend", CHANNEL, f"{MARKER_ID}#{payload}"], check=True)
+            if needle in self.path.read_text():
+                return round(time.monotonic() - started, 2)
+            time.sleep(0.2)  # the next marker attempt; the condition above is what is waited on
+        raise RuntimeError(f"candump did not log the marker {MARKER_ID}#{payload} within {timeout_s} s")
+
+    def stop(self) -> int:
+        self.proc.send_signal(signal.SIGTERM)
+        code = self.proc.wait(timeout=30)
+        self._file.close()
+        return code
+
+
+def in_dir(command: list[str], directory: Path) -> list[str]:
+    """``command`` with its /app/out/... output paths moved into ``directory``."""
+    return [str(directory / Path(a).name) if a.startswith(f"{OUT}/") else a for a in command]
+
+
+def realtime_phase(out: Path) -> dict:
+    result: dict = {}
+    t0 = time.monotonic()
+    candump = Candump(out / "candump.log")
+    result["candump_ready_s"] = candump.wait_marker(START_MARKER)
+    ecu = Service("ecu", ECU_COMMAND, out)
+    try:
+        result["ecu_ready_s"] = ecu.wait_ready(READY_TIMEOUT_S)
+        say("ECU ready; health check")
+        started = time.monotonic()
+        health = subprocess.run(ECU_HEALTHCHECK, capture_output=True, text=True)
+        (out / "healthcheck.out").write_text(health.stdout + health.stderr)
+        result["healthcheck"] = {"rc": health.returncode, "s": round(time.monotonic() - started, 2),
+                                 "output": (health.stdout + health.stderr).strip()}
+        say(f"health check exited {health.returncode}: {result['healthcheck']['output']}")
+        say("plant: paper scenario, realtime")
+        plant = Service("plant", PLANT_COMMAND, out)
+        result["plant_rc"] = plant.wait(PLANT_TIMEOUT_S)
+        result["plant_s"] = round(time.monotonic() - plant.started, 2)
+    finally:
+        try:
+            started = time.monotonic()
+            result["ecu_rc"] = ecu.stop(STOP_TIMEOUT_S)
+            result["ecu_stop_s"] = round(time.monotonic() - started, 2)
+            # the end marker in the log: the ECU's final frame, sent before it, is there too
+            result["candump_end_marker_s"] = candump.wait_marker(END_MARKER)
+        finally:
+            result["candump_rc"] = candump.stop()
+    result["phase_s"] = round(time.monotonic() - t0, 2)
+    result["ok"] = (result["plant_rc"] == 0 and result["ecu_rc"] == 0 and result["candump_rc"] == 0
+                    and result["healthcheck"]["rc"] == 0)
+    return result
+
+
+def lockstep_phase(out: Path) -> dict:
+    out.mkdir(parents=True, exist_ok=True)
+    result: dict = {}
+    t0 = time.monotonic()
+    ecu = Service("ecu", in_dir(ECU_COMMAND, out) + ["--time-base", "frames"], out)
+    try:
+        result["ecu_ready_s"] = ecu.wait_ready(READY_TIMEOUT_S)
+        plant = Service("plant", in_dir(PLANT_COMMAND, out) + ["--pacing", "lockstep"], out)
+        result["plant_rc"] = plant.wait(PLANT_TIMEOUT_S)
+        result["plant_s"] = round(time.monotonic() - plant.started, 2)
+    finally:
+        result["ecu_rc"] = ecu.stop(STOP_TIMEOUT_S)
+    result["phase_s"] = round(time.monotonic() - t0, 2)
+    result["ok"] = result["plant_rc"] == 0 and result["ecu_rc"] == 0
+    return result
+
+
+def _text(command: list[str]) -> str:
+    proc = subprocess.run(command, capture_output=True, text=True)
+    return (proc.stdout + proc.stderr).strip()
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--boot-uptime", type=float, help="the guest's uptime when init started")
+    parser.add_argument("--calibrate", action="store_true", help="print the reference loop's seconds and exit")
+    args = parser.parse_args(argv)
+    if args.calibrate:
+        print(json.dumps({"calibration_s": calibrate()}))
+        return 0
+    t0 = time.monotonic()
+    report: dict = {"ok": False, "boot_uptime_s": args.boot_uptime, "kernel": platform.release(),
+                    "python": platform.python_version(), "vcpus": os.cpu_count(),
+                    "can_utils": _text(["dpkg-query", "-W", "-f", "${Version}", "can-utils"]), "errors": []}
+    try:
+        report["setup_vcan"] = []
+        for _ in range(2):   # the second run finds vcan0 and must succeed too
+            proc = subprocess.run(["sh", "/opt/vmtest/setup-vcan.sh", CHANNEL], capture_output=True, text=True)
+            report["setup_vcan"].append({"rc": proc.returncode, "output": (proc.stdout + proc.stderr).strip()})
+            say(f"setup-vcan.sh exited {proc.returncode}: {(proc.stdout + proc.stderr).strip()}")
+        if any(step["rc"] for step in report["setup_vcan"]):
+            raise RuntimeError("docker/setup-vcan.sh failed")
+        say("calibration loop")
+        calib = subprocess.run(["/opt/antishuffle/bin/python", __file__, "--calibrate"], capture_output=True,
+                               text=True, check=True)
+        report["calibration_s"] = json.loads(calib.stdout)["calibration_s"]
+        say(f"calibration loop: {report['calibration_s']:.3f} s")
+        for name, phase, directory in (("realtime", realtime_phase, OUT), ("lockstep", lockstep_phase, OUT / "lockstep")):
+            say(f"{name} phase")
+            try:
+                report[name] = phase(directory)
+            except Exception as exc:     # record it, go on: the results disk is read either way
+                report["errors"].append(f"{name}: {exc}")
+                say(f"{name} phase failed: {exc}")
+        report["vcan0"] = _text(["ip", "-details", "-statistics", "link", "show", CHANNEL])
+        report["ok"] = not report["errors"] and all(report[p]["ok"] for p in ("realtime", "lockstep"))
+    except Exception as exc:
+        report["errors"].append(str(exc))
+        say(f"failed: {exc}")
+    report["run_s"] = round(time.monotonic() - t0, 2)
+    report["uptime_at_end_s"] = uptime_s()
+    (OUT / "guest-run.json").write_text(json.dumps(report, indent=2) + "\n")
+    say(f"done: {'ok' if report['ok'] else 'FAILED'} after {report['run_s']} s")
+    return 0 if report["ok"] else 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())
