@@ -8,9 +8,12 @@
 # scripts/vm/run-vm-test runs into the VM test's image.
 FROM python:3.11-slim-bookworm
 
+# NUMBA_CACHE_DIR: the service user cannot write into the installed package, where numba
+# keeps its cache by default (its cache=True functions then fail to load at all).
 ENV PYTHONUNBUFFERED=1 \
     PIP_DISABLE_PIP_VERSION_CHECK=1 \
-    PATH=/opt/antishuffle/bin:$PATH
+    PATH=/opt/antishuffle/bin:$PATH \
+    NUMBA_CACHE_DIR=/tmp/numba-cache
 
 # What `pip install .` needs of the checkout (scripts/vm/run-vm-test copies the same set).
 COPY pyproject.toml README.md /src/

@@ -305,7 +305,7 @@ class AntiShuffleController:
                              else "innovation covariance not positive definite")
         out = ws.out.tolist()
         self._compensation_nm = out[kernels.OUT_COMPENSATION]
-        self._reference.state = RigidState(state[0].item(), state[1].item())
+        self._reference.state = RigidState._make(state[:2].tolist())
         return tuple(out[0:4]), tuple(out[4:8])
 
     def _safe_output(self, numeric_fault: bool) -> EcuOutput:
@@ -324,8 +324,9 @@ class AntiShuffleController:
 
 
 def _finite(inputs: EcuInputs) -> bool:
-    return all(math.isfinite(v) for v in (inputs.engine_speed_rad_s, inputs.wheel_speed_rad_s,
-                                           inputs.vehicle_speed_m_s, inputs.demand_torque_nm))
+    isfinite = math.isfinite
+    return (isfinite(inputs.engine_speed_rad_s) and isfinite(inputs.wheel_speed_rad_s)
+            and isfinite(inputs.vehicle_speed_m_s) and isfinite(inputs.demand_torque_nm))
 
 
 def _tangent_from_secant(secant: float, road: MagicFormula, slip: float) -> float:

@@ -274,7 +274,7 @@ class EcuService:
                 "fault_flags": int(faults), "faults": [f.name for f in FaultFlag if f in faults],
                 "overrun_count": self.stats.overruns, "cycles": self.stats.cycles,
                 # ASC_Status has no spare signal: the calibration change count is telemetry only
-                **({} if self._calibration is None else {"calibration_changes": self._calibration.change_count})}
+                "calibration_changes": 0 if self._calibration is None else self._calibration.change_count}
 
 
 __all__ = ["EcuRunStats", "EcuService", "INPUT_MESSAGES"]

@@ -137,6 +137,16 @@ def test_dockerfile_installs_like_the_vm_image():
                 assert f"!{source}" in ignore, f"{source} is copied but excluded from the build context"
 
 
+def test_vm_guest_has_the_containers_environment():
+    env = {}
+    for inst, rest in _dockerfile():
+        if inst == "ENV":
+            env.update(pair.split("=", 1) for pair in rest.split())
+    init = (REPO / "scripts/vm/guest-init").read_text()
+    assert env["PATH"].startswith("/opt/antishuffle/bin:") and "PATH=/opt/antishuffle/bin:" in init
+    assert f"NUMBA_CACHE_DIR={env['NUMBA_CACHE_DIR']}\n" in init
+
+
 def test_shell_scripts_parse():
     for script in (DOCKER / "install.sh", DOCKER / "setup-vcan.sh", REPO / "scripts/vm/guest-init"):
         proc = subprocess.run(["sh", "-n", str(script)], capture_output=True, text=True)

@@ -97,6 +97,18 @@ def friction_slope(tyre, slip):
 
 
 @jit
+def friction_and_slope(tyre, slip):
+    """(friction(tyre, slip), friction_slope(tyre, slip)) sharing the two arctangents: the
+    same operations, so the same bits as the two calls."""
+    b, c, d, e = tyre[0], tyre[1], tyre[2], tyre[3]
+    bs = b * slip
+    phi = bs - e * (bs - math.atan(bs))
+    angle = c * math.atan(phi)
+    dphi = b * (1.0 - e) + e * b / (1.0 + bs * bs)
+    return d * math.sin(angle), d * math.cos(angle) * c / (1.0 + phi * phi) * dphi
+
+
+@jit
 def slip_ratio(wheel_speed, vehicle_speed, p):
     rolling = p[R] * wheel_speed
     return (rolling - vehicle_speed) / max(rolling, p[MIN_ROLL])
@@ -116,9 +128,14 @@ def traction_force(wheel_speed, vehicle_speed, tyre, p):
 @jit
 def derivative(x1, x2, x3, x4, torque, tyre, p):
     """Eq. 1: the twin of driveline.derivative, as a 4-tuple."""
+    return derivative_at_force(x1, x2, x3, x4, torque, traction_force(x2, x4, tyre, p), p)
+
+
+@jit
+def derivative_at_force(x1, x2, x3, x4, torque, fx, p):
+    """Eq. 1 with the traction force Fx of one driven wheel already computed."""
     twist_rate = x1 / p[I] - x2
     t_shaft = p[KR] * x3 + p[CR] * twist_rate
-    fx = traction_force(x2, x4, tyre, p)
     return ((torque - p[B1] * x1 - 2.0 * t_shaft / p[I]) / p[J1],
             (t_shaft - p[B2] * x2 - p[R] * fx) / p[J2],
             x1 / p[I] - x2,
@@ -251,8 +268,6 @@ def plant_advance(x, step_index, n_steps, compensation, consts, record, road_rec
     c = compensation
     for n in range(n_steps):
         k = step_index + n
-        if recording:
-            plant_record_row(x, k, compensation, consts, record, road_record, row + n)
         t = k * h
         road = road_index_at(t, x[6], starts, by_distance)
         tyre = tyres[4 * road:4 * road + 4]
@@ -261,7 +276,27 @@ def plant_advance(x, step_index, n_steps, compensation, consts, record, road_rec
         um = demand_torque(t + 0.5 * h, False, d_initial, kinds, at_s, to_nm, duration_s)
         u1 = demand_torque(t_end, True, d_initial, kinds, at_s, to_nm, duration_s)
         x1, x2, x3, x4, w, v = x[0], x[1], x[2], x[3], x[4], x[5]
-        a1, a2, a3, a4 = derivative(x1, x2, x3, x4, u0 + c, tyre, p)
+        if recording:
+            # the record row is the first stage's evaluation: Fx, x4' (the acceleration) and
+            # the slope at this slip come with it (plant_record_row computes the same bits)
+            mu, slope = friction_and_slope(tyre, slip_ratio(x2, x4, p))
+            fx = p[FZ] * mu
+            a1, a2, a3, a4 = derivative_at_force(x1, x2, x3, x4, u0 + c, fx, p)
+            col = row + n
+            record[REC_T, col] = t
+            record[REC_X1, col] = x1
+            record[REC_X2, col] = x2
+            record[REC_X3, col] = x3
+            record[REC_X4, col] = x4
+            record[REC_ACCEL, col] = a4
+            record[REC_ENGINE_TORQUE, col] = u0 + c
+            record[REC_DEMAND, col] = u0
+            record[REC_TRUE_SLOPE, col] = slope
+            record[REC_REF_W, col] = w
+            record[REC_REF_V, col] = v
+            road_record[col] = road
+        else:
+            a1, a2, a3, a4 = derivative(x1, x2, x3, x4, u0 + c, tyre, p)
         ra1, ra2 = rigid_derivative(w, v, u0, tyre, p)
         b1, b2, b3, b4 = derivative(x1 + 0.5 * h * a1, x2 + 0.5 * h * a2, x3 + 0.5 * h * a3,
                                     x4 + 0.5 * h * a4, um + c, tyre, p)

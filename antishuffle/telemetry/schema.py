@@ -117,6 +117,7 @@ ECU_STATUS = Stream(
         Field("faults", STRING_LIST, "", "names of the active faults, same information as fault_flags"),
         Field("overrun_count", INTEGER, "", "20 ms steps that missed their deadline since start"),
         Field("cycles", INTEGER, "", "20 ms steps run since start"),
+        Field("calibration_changes", INTEGER, "", "online calibration changes applied since start (0 without calibration)"),
     ),
 )
 

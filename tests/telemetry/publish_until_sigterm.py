@@ -32,7 +32,7 @@ def main(argv: list[str]) -> int:
                 while not stop.is_set():
                     telemetry.publish_status(time.monotonic() - t0, {
                         "road_class": "dry", "slope_estimate": 30.0, "fault_flags": 0, "faults": [],
-                        "overrun_count": 0, "cycles": published,
+                        "overrun_count": 0, "cycles": published, "calibration_changes": 0,
                     })
                     published += 1
                     next_deadline += DT_S

@@ -55,7 +55,7 @@ def example_fields() -> dict[str, dict[str, object]]:
         },
         "ecu/status": {
             "road_class": "wet", "slope_estimate": 12.0, "fault_flags": 5,
-            "faults": ["wheel_speed_timeout", "counter_error"], "overrun_count": 1, "cycles": 5000,
+            "faults": ["wheel_speed_timeout", "counter_error"], "overrun_count": 1, "cycles": 5000, "calibration_changes": 0,
         },
         "plant/truth": {
             "engine_speed_rad_s": 210.2, "wheel_speed_rad_s": 24.12, "shaft_twist_rad": 0.0118,

@@ -24,7 +24,7 @@ SPECIFIED_FIELDS = {
         "regime", "compensation_nm", "active", "mode", "compute_time_us", "rx_tx_latency_us",
         "fault_flags", "faults", "invalid_inputs"),
     "ecu/status": ("t_s", "seq", "road_class", "slope_estimate", "fault_flags", "faults",
-                   "overrun_count", "cycles"),
+                   "overrun_count", "cycles", "calibration_changes"),
     "plant/truth": (
         "t_s", "seq", "engine_speed_rad_s", "wheel_speed_rad_s", "shaft_twist_rad",
         "vehicle_speed_m_s", "accel_m_s2", "road", "true_slope", "slip_ratio",
