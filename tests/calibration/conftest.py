@@ -12,23 +12,10 @@ import pytest
 from calibration_helpers import RecordingSink
 
 from antishuffle.bus_loop import run_over_bus
-from antishuffle.resources import config_file
-from antishuffle.runtime import limit_blas_threads
 from ecu.calibration import CalibrationSet
-from ecu.config import load_ecu_settings
 from plant_sim.scenario import load_scenario
 
 REPO = Path(__file__).resolve().parents[2]
-
-
-@pytest.fixture(scope="session", autouse=True)
-def _one_blas_thread():
-    limit_blas_threads()
-
-
-@pytest.fixture(scope="session")
-def settings():
-    return load_ecu_settings(config_file("ecu.toml"))
 
 
 @pytest.fixture(scope="session")

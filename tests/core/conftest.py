@@ -7,17 +7,15 @@ puts test directories on ``sys.path`` (as in tests/bus).
 
 from __future__ import annotations
 
-from collections.abc import Callable, Iterator
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
 import pytest
-from threadpoolctl import threadpool_limits
 
 from antishuffle.physics import MagicFormula, VehicleParams
 from antishuffle.physics.driveline import DrivelineState, quasi_static_state, slip_ratio
-from antishuffle.resources import config_file
-from ecu.config import EcuSettings, load_ecu_settings
+from ecu.config import EcuSettings
 from ecu.linearize import input_matrix, jacobian, output_matrix, zero_order_hold
 from ecu.regimes import Regime
 from plant_sim.scenario import Scenario, load_scenario
@@ -28,18 +26,6 @@ ROAD_IDS = ("dry", "wet", "cobble")
 # and 12.71 m/s).  The operating point is the quasi-static state at the 90 Nm of the tip-in.
 PAPER_TIP_IN_SPEED_M_S = {"dry": 5.0, "wet": 9.2, "cobble": 12.7}
 PAPER_TIP_IN_TORQUE_NM = 90.0
-
-
-@pytest.fixture(scope="session", autouse=True)
-def one_blas_thread() -> Iterator[None]:
-    """As in the ECU: a multi-threaded BLAS makes the small matrix exponentials ~100x slower."""
-    with threadpool_limits(limits=1):
-        yield
-
-
-@pytest.fixture(scope="session")
-def settings() -> EcuSettings:
-    return load_ecu_settings(config_file("ecu.toml"))
 
 
 @pytest.fixture(scope="session")

@@ -68,7 +68,6 @@ def test_random_loss_below_the_counter_tolerance_is_ridden_through(dry_tip_in, s
     """Single lost frames (counter step 2) are tolerated; two in a row are a counter error."""
     fr = fault_run(dry_tip_in, settings, tmp_path, [f"drop:ESC_WheelSpeedRear:0.3@{ONSET_S}-{END_S}"])
     assert_envelope(fr, settings)
-    lost = sum(fr.run.plant.stats.values()) if False else None  # noqa: F841 - see injected below
     flags = 0
     for _, f in fr.status:
         flags |= f

@@ -51,7 +51,6 @@ def test_plant_restarted(tmp_path):
     assert summary["plant2_rc"] == 0 and summary["ecu_rc"] == 0
     comps = decode(tmp_path / "ecu-1.blf", "ASC_TorqueComp")
     statuses = decode(tmp_path / "ecu-1.blf", "ASC_Status")
-    t = np.array([ts for ts, _ in comps])
     mode = np.array([s["Mode"] for _, s in comps])
     torque = np.array([s["TorqueComp"] for _, s in comps])
     # the plant's death: inputs time out -> safe state, flagged in the status frame
