@@ -10,7 +10,7 @@ import can
 import pytest
 from logs_helpers import GOLDEN_LOG, run_cli, write_log
 
-from antishuffle.bus import e2e, load_database, open_bus
+from antishuffle.bus import FaultFlag, e2e, load_database, open_bus
 from antishuffle.cli import main as cli_main
 from antishuffle.replay import compare, replay
 from antishuffle.timing import load_log
@@ -43,13 +43,28 @@ def test_the_golden_log_replays_to_a_match_through_the_command(tmp_path):
     assert len(data["cycles_detail"]) == 150 and data["cycles_detail"][0]["mode"] == "ACTIVE"
 
 
+def _sent_without_timing(result) -> list[tuple]:
+    """The frames a replay sent, with what depends on how long a cycle took masked out: the
+    OVERRUN bit and OverrunCount of ASC_Status (a loaded machine may overrun a cycle; the
+    replay comparison leaves them out too unless --strict-timing)."""
+    db = load_database()
+    status = db.get_message_by_name("ASC_Status")
+    out = []
+    for s in result.sent:
+        msg = s.message
+        if msg.arbitration_id == status.frame_id:
+            values = status.decode(bytes(msg.data), decode_choices=False)
+            values.pop("CRC"), values.pop("OverrunCount")
+            values["FaultFlags"] = int(values["FaultFlags"]) & ~int(FaultFlag.OVERRUN)
+            out.append((msg.arbitration_id, tuple(sorted(values.items())), msg.timestamp, s.cycle))
+        else:
+            out.append((msg.arbitration_id, bytes(msg.data), msg.timestamp, s.cycle))
+    return out
+
+
 def test_the_ecu_core_is_deterministic(golden, golden_replay):
     again = replay(golden)
-    first = [(s.message.arbitration_id, bytes(s.message.data), s.message.timestamp, s.cycle)
-             for s in golden_replay.sent]
-    second = [(s.message.arbitration_id, bytes(s.message.data), s.message.timestamp, s.cycle)
-              for s in again.sent]
-    assert first == second
+    assert _sent_without_timing(golden_replay) == _sent_without_timing(again)
     # not only the quantized frames: the ECU's own figures are equal to the last bit
     for a, b in zip(golden_replay.telemetry, again.telemetry, strict=True):
         for key in ("compensation_nm", "slope_estimate", "est_shaft_twist_rad", "est_engine_speed_rad_s"):
