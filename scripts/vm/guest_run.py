@@ -50,7 +50,7 @@ ECU_HEALTHCHECK = ["python", "/app/healthcheck.py", "--config", f"{SERVICES}/ecu
 
 MARKER_ID = "7FF"            # not in the DBC: the timing analysis reports it as an unknown id
 START_MARKER, END_MARKER = "A5", "5A"
-READY_TIMEOUT_S = 300.0
+READY_TIMEOUT_S = 900.0     # under TCG: imports ~25 s, numba compiling its kernels at the first start ~250 s
 PLANT_TIMEOUT_S = 900.0
 STOP_TIMEOUT_S = 120.0
 

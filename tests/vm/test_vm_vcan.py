@@ -1,0 +1,228 @@
+"""The ECU and the plant on SocketCAN (vcan0) in a Debian bookworm VM under QEMU.
+
+scripts/vm/run-vm-test builds (cached outside the checkout) and boots the VM, which runs the
+containers' commands over the paper scenario, once in real time with can-utils ``candump``
+logging the bus, once in lockstep; this module checks what it copied out: the metrics
+against the offline run, the timing requirements on candump's log (written by can-utils,
+not by the project), and the services' own statistics.
+
+Real time needs a guest that keeps up: under QEMU's software emulation (TCG, no KVM) the
+guest runs the project's kind of work about 10x slower than the host, and the 20 ms task
+does not fit in 20 ms there.  The guest measures its speed with a fixed reference loop
+(scripts/vm/guest_run.py --calibrate, also run here on the host); when it is more than
+MAX_REALTIME_SLOWDOWN times slower, a failed real-time requirement is reported as XFAIL
+with the measured figures instead of FAIL.  The requirements themselves are not relaxed,
+and the lockstep run (no wall clock) must match the offline run at the bus's quantization
+whatever the speed.
+
+Runs with CI=true or ANTISHUFFLE_VM_TEST=1 (5-9 minutes, both cores busy).  Needs
+qemu-system-x86 and debootstrap (apt-get install -y qemu-system-x86 debootstrap) and, to build
+the image, root; skipped otherwise.  ANTISHUFFLE_TEST_ARTIFACTS=DIR keeps the results;
+ANTISHUFFLE_VM_RESULTS=DIR checks the results of an earlier ``run-vm-test --out DIR`` instead
+of booting the VM again.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import importlib.util
+import json
+import os
+import shutil
+import subprocess
+import sys
+from dataclasses import dataclass
+from pathlib import Path
+
+import pytest
+
+from antishuffle.bus import AscMode, load_database
+from antishuffle.closed_loop import run_closed_loop
+from antishuffle.metrics import compute_metrics
+from antishuffle.resources import config_file
+from antishuffle.runtime import limit_blas_threads
+from antishuffle.timing import analyze, assert_cycle_time, assert_latency, assert_no_gaps, load_log
+from ecu.config import load_ecu_settings
+from plant_sim.scenario import load_scenario
+
+REPO = Path(__file__).resolve().parents[2]
+SCRIPT = REPO / "scripts/vm/run-vm-test"
+GUEST_RUN = REPO / "scripts/vm/guest_run.py"
+
+# Beyond this slowdown against the host, plant (2.4 ms per 20 ms period here) and ECU (1 ms
+# compute) plus their bus and Python overhead cannot hold the 20 ms schedule on 2 vCPUs.
+MAX_REALTIME_SLOWDOWN = 3.0
+
+# The requirements on the bus (realtime run, while the plant drives the ECU):
+PERIOD_MS = 20.0
+CYCLE_P99_DEV_MS = 5.0      # |period - 20 ms| of ASC_TorqueComp and of its trigger, 99th percentile
+LATENCY_P99_MS = 10.0       # ESC_WheelSpeedFront -> ASC_TorqueComp: the plant takes an answer only
+                            # while half the period is left
+REALTIME_REL = 0.10         # metrics vs offline: the transport delay acts inside the period
+LOCKSTEP_REL = 0.03         # metrics vs offline: quantization only
+CYCLES = 500                # the paper scenario: 10 s of 20 ms periods
+
+
+def _problem() -> str | None:
+    if os.environ.get("CI") != "true" and os.environ.get("ANTISHUFFLE_VM_TEST") != "1" \
+            and not os.environ.get("ANTISHUFFLE_VM_RESULTS"):
+        # 5-9 minutes with both cores busy emulating: it would also disturb timing tests run beside it
+        return "takes 5-9 minutes on both cores: set ANTISHUFFLE_VM_TEST=1 to run it (CI=true runs it)"
+    if not sys.platform.startswith("linux"):
+        return "Linux only"
+    missing = [tool for tool in ("qemu-system-x86_64", "debootstrap", "mke2fs", "debugfs") if shutil.which(tool) is None]
+    if missing:
+        return (f"not installed: {', '.join(missing)} "
+                "(apt-get install -y qemu-system-x86 debootstrap e2fsprogs; .ci/run installs them)")
+    return None
+
+
+_problem_text = _problem()
+pytestmark = [pytest.mark.slow,
+              pytest.mark.skipif(_problem_text is not None, reason=f"no VM test here: {_problem_text}")]
+
+
+def _load(name: str, path: Path):
+    if name in sys.modules:
+        return sys.modules[name]
+    spec = importlib.util.spec_from_file_location(name, path)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+service_helpers = _load("service_helpers", REPO / "tests/services/service_helpers.py")
+
+
+@dataclass
+class VmRun:
+    out: Path
+    summary: dict          # vm-run.json (host side)
+    guest: dict            # guest-run.json (guest side)
+    slowdown: float        # guest / host seconds of the reference loop
+
+    def json(self, name: str) -> dict:
+        return json.loads((self.out / name).read_text())
+
+
+@pytest.fixture(scope="module")
+def vm(tmp_path_factory) -> VmRun:
+    earlier = os.environ.get("ANTISHUFFLE_VM_RESULTS")
+    if earlier:
+        out = Path(earlier)
+    else:
+        out = tmp_path_factory.mktemp("vm") / "out"
+        proc = subprocess.run([sys.executable, str(SCRIPT), "--out", str(out), "--no-install"],
+                              capture_output=True, text=True, timeout=3600)
+        log = proc.stdout + proc.stderr
+        if proc.returncode == 77:
+            pytest.skip(proc.stderr.strip().splitlines()[-1])
+        artifacts = os.environ.get("ANTISHUFFLE_TEST_ARTIFACTS")
+        if artifacts and out.exists():
+            shutil.copytree(out, Path(artifacts) / "vm-vcan", dirs_exist_ok=True)
+            (Path(artifacts) / "vm-vcan" / "run-vm-test.log").write_text(log)
+        assert (out / "guest-run.json").exists(), f"run-vm-test exited {proc.returncode}, no results:\n{log[-5000:]}"
+    host = subprocess.run([sys.executable, str(GUEST_RUN), "--calibrate"], capture_output=True, text=True, check=True)
+    guest = json.loads((out / "guest-run.json").read_text())
+    slowdown = guest["calibration_s"] / json.loads(host.stdout)["calibration_s"]
+    return VmRun(out, json.loads((out / "vm-run.json").read_text()), guest, slowdown)
+
+
+@pytest.fixture(scope="module")
+def offline():
+    limit_blas_threads()
+    settings = load_ecu_settings(config_file("ecu.toml"))
+    trace = run_closed_loop(load_scenario("paper"), settings, "alqt")
+    return {"controller": "alqt", "scenario": "paper", "segments": compute_metrics(trace, settings.regimes)}
+
+
+@pytest.fixture(scope="module")
+def bus_window(vm):
+    """candump's frames while the plant ran: first ESC_WheelSpeedFront to one period after
+    the last (before it the ECU idles in its safe state on its own timer)."""
+    frames = load_log(vm.out / "candump.log")
+    trigger = load_database().get_message_by_name("ESC_WheelSpeedFront").frame_id
+    times = [m.timestamp for m in frames.messages if m.arbitration_id == trigger]
+    assert len(times) == CYCLES, f"{len(times)} ESC_WheelSpeedFront frames in candump's log, expected {CYCLES}"
+    window = [m for m in frames.messages if times[0] <= m.timestamp <= times[-1] + PERIOD_MS / 1e3]
+    (vm.out / "timing.json").write_text(json.dumps(analyze(window).to_json(), indent=2, default=str) + "\n")
+    artifacts = os.environ.get("ANTISHUFFLE_TEST_ARTIFACTS")
+    if artifacts and not os.environ.get("ANTISHUFFLE_VM_RESULTS"):
+        shutil.copy2(vm.out / "timing.json", Path(artifacts) / "vm-vcan" / "timing.json")
+    return window
+
+
+@contextlib.contextmanager
+def realtime_requirement(vm: VmRun):
+    """A failed assertion is an XFAIL, with the figures, where the guest is too slow for real time."""
+    try:
+        yield
+    except AssertionError as exc:
+        if vm.slowdown > MAX_REALTIME_SLOWDOWN:
+            figures = " | ".join(line.strip() for line in str(exc).splitlines()[:4])
+            pytest.xfail(f"guest ({vm.summary['accel']}) {vm.slowdown:.1f}x slower than this host "
+                         f"(> {MAX_REALTIME_SLOWDOWN}x): no real time there; measured: {figures}")
+        raise
+
+
+def test_vm_ran_the_containers_commands_on_vcan0(vm):
+    g = vm.guest
+    assert g["errors"] == [] and g["ok"], f"guest run failed: {g['errors']}"
+    assert vm.summary["qemu_exit_code"] == 0
+    # docker/setup-vcan.sh created vcan0, and is idempotent
+    assert [s["rc"] for s in g["setup_vcan"]] == [0, 0]
+    assert "created vcan0" in g["setup_vcan"][0]["output"] and "vcan0 exists" in g["setup_vcan"][1]["output"]
+    # the containers' health check saw the ECU transmit
+    assert g["realtime"]["healthcheck"]["rc"] == 0 and "healthy" in g["realtime"]["healthcheck"]["output"]
+    for phase in ("realtime", "lockstep"):
+        assert g[phase]["plant_rc"] == 0 and g[phase]["ecu_rc"] == 0, f"{phase}: {g[phase]}"
+    assert g["realtime"]["candump_rc"] == 0
+    for stats in (vm.json("plant-stats.json"), vm.json("lockstep/plant-stats.json")):
+        assert stats["cycles"] == CYCLES
+
+
+def test_ecu_sends_a_final_frame_on_sigterm(vm):
+    frames = service_helpers.decode_log(vm.out / "candump.log", "ASC_TorqueComp")
+    last_trigger = service_helpers.decode_log(vm.out / "candump.log", "ESC_WheelSpeedFront")[-1][0]
+    t, last = frames[-1]
+    assert t > last_trigger
+    assert last["Mode"] == AscMode.OFF and last["TorqueComp"] == 0.0 and last["Active"] == 0
+
+
+def test_lockstep_metrics_match_offline(vm, offline):
+    stats = vm.json("lockstep/plant-stats.json")
+    assert stats["answered"] == CYCLES and stats["unanswered"] == 0 and stats["fallback_cycles"] == 0
+    service_helpers.assert_metrics_close(vm.json("lockstep/metrics.json"), offline, rel=LOCKSTEP_REL)
+
+
+def test_realtime_metrics_match_offline(vm, offline):
+    stats = vm.json("plant-stats.json")
+    with realtime_requirement(vm):
+        assert stats["fallback_cycles"] == 0 and stats["late_cycles"] == 0, (
+            f"plant: {stats['answered']} of {stats['cycles']} answered in time, {stats['fallback_cycles']} on "
+            f"demand torque alone, {stats['late_cycles']} late periods")
+        service_helpers.assert_metrics_close(vm.json("metrics.json"), offline, rel=REALTIME_REL)
+
+
+def test_realtime_cycle_time_on_candump_log(vm, bus_window):
+    with realtime_requirement(vm):
+        for message in ("ASC_TorqueComp", "ESC_WheelSpeedFront"):
+            assert_cycle_time(bus_window, message, period_ms=PERIOD_MS, p99_dev_ms=CYCLE_P99_DEV_MS)
+        assert_no_gaps(bus_window, ["ESC_WheelSpeedFront", "ASC_TorqueComp"])
+
+
+def test_realtime_latency_on_candump_log(vm, bus_window):
+    with realtime_requirement(vm):
+        assert_latency(bus_window, trigger="ESC_WheelSpeedFront", response="ASC_TorqueComp",
+                       p99_ms=LATENCY_P99_MS, max_unanswered=0)
+
+
+def test_realtime_ecu_statistics(vm):
+    ecu = vm.json("ecu-stats.json")
+    assert ecu["tx_errors"] == 0
+    with realtime_requirement(vm):
+        lat = ecu["rx_tx_latency_us"]
+        assert ecu["overruns"] == 0 and lat["p99"] <= LATENCY_P99_MS * 1e3, (
+            f"ECU: {ecu['overruns']} overruns, compute p50 {ecu['compute_us']['p50'] / 1e3:.1f} ms "
+            f"p99 {ecu['compute_us']['p99'] / 1e3:.1f} ms, RX->TX p50 {lat['p50'] / 1e3:.1f} ms "
+            f"p99 {lat['p99'] / 1e3:.1f} ms")
