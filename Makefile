@@ -19,7 +19,7 @@ test: $(VENV)/.installed
 	$(PY) -m pytest
 
 bench: $(VENV)/.installed
-	$(PY) bench/core_step.py
+	$(VENV)/bin/antishuffle bench
 
 clean:
 	rm -rf $(VENV) $(DEMO_OUT)

@@ -42,8 +42,8 @@ class BatchResult:
     start_up_s: float                    # starting the workers (imports, kernels loaded)
     workers: int
     job_compute_s: list[float] = field(default_factory=list)   # per job, inside its worker
-    parent_peak_rss_kb: int = 0
-    worker_peak_rss_kb: int = 0          # the largest worker's peak
+    parent_peak_rss_kb: int = 0          # the calling process, over its whole life so far
+    worker_peak_rss_kb: int = 0          # the largest worker's peak (each reports its own)
 
     @property
     def sim_s_per_s(self) -> float:
@@ -134,12 +134,11 @@ def run_batch(jobs: list[BatchJob], *, workers: int | None = None, ecu_config: P
         chunk = max(1, len(jobs) // (8 * workers))
         outcomes = list(pool.map(_run_job, jobs, chunksize=chunk))
         wall_s = time.perf_counter() - t0
-    children = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss
     return BatchResult(
         jobs=list(jobs), metrics=[o[0] for o in outcomes], simulated_s=float(sum(o[1] for o in outcomes)),
         wall_s=wall_s, start_up_s=start_up_s, workers=workers, job_compute_s=[o[2] for o in outcomes],
         parent_peak_rss_kb=resource.getrusage(resource.RUSAGE_SELF).ru_maxrss,
-        worker_peak_rss_kb=max([o[3] for o in outcomes] + [children]))
+        worker_peak_rss_kb=max((o[3] for o in outcomes), default=0))
 
 
 def summarize(result: BatchResult, metric: str = "residual_rms") -> dict[str, dict[str, tuple[float, float]]]:

@@ -24,9 +24,9 @@ SECTIONS = ("control", "sim", "bus")
 TARGETS = (
     ("control step N=50, median", ("control_step_us", "50", "p50"), "<=", 100.0, "us"),
     ("control step N=50, p99", ("control_step_us", "50", "p99"), "<=", 300.0, "us"),
-    ("RX->TX p99, idle", ("bus", "rx_tx_p99_ms"), "<=", 1.0, "ms"),
+    ("RX->TX p99, no load added", ("bus", "rx_tx_p99_ms"), "<=", 1.0, "ms"),
     ("RX->TX p99, load + SCHED_FIFO", ("bus", "rx_tx_p99_ms_load_fifo"), "<=", 1.0, "ms"),
-    ("period jitter p99, idle", ("bus", "jitter_p99_ms"), "<=", 1.0, "ms"),
+    ("period jitter p99, no load added", ("bus", "jitter_p99_ms"), "<=", 1.0, "ms"),
     ("period jitter p99, load + SCHED_FIFO", ("bus", "jitter_p99_ms_load_fifo"), "<=", 0.3, "ms"),
     ("plant alone", ("sim", "plant_x_realtime"), ">=", 1000.0, "x real time"),
     ("closed loop, one paper run", ("sim", "closed_loop_x_realtime"), ">=", 100.0, "x real time"),
@@ -116,9 +116,9 @@ def run(args: argparse.Namespace) -> int:
         results["memory"]["ecu_peak_rss_mib"] = r.get("ecu_peak_rss_mib")
         print("\n".join(mods["bus"].report(r)), flush=True)
     mem = results["memory"]
-    print("Memory (peak RSS): ECU process " + _format_value(mem["ecu_peak_rss_mib"]) + " MiB; batch parent "
-          + _format_value(mem["batch_parent_peak_rss_mib"]) + " MiB, largest batch worker "
-          + _format_value(mem["batch_worker_peak_rss_mib"]) + " MiB")
+    print("Memory (peak RSS): ECU process " + _format_value(mem["ecu_peak_rss_mib"]) + " MiB; largest batch worker "
+          + _format_value(mem["batch_worker_peak_rss_mib"]) + " MiB (the bench process itself: "
+          + _format_value(mem["batch_parent_peak_rss_mib"]) + " MiB)")
     results["targets"] = target_rows(results)
     results["load_average_end"] = common.load_average()
     results["bench_wall_s"] = time.perf_counter() - t_start

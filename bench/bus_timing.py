@@ -11,6 +11,7 @@ copy of its service config) and the plant under ``chrt -f 49``: the ECU's period
 triggered by the plant's frames, so the plant's timing is in it.  Without a private
 namespace (no root, no ``unshare``) every figure is None and the reason is given.
 
+    no-load    no load started by the bench (other jobs on the machine: see the load average)
     rx_tx      ECU: trigger frame received -> ASC_TorqueComp sent [ms]
     jitter     ECU: |cycle start-to-start period - 20 ms| [ms]
 """
@@ -31,7 +32,9 @@ from bench.common import describe_machine, load_average, machine
 
 REPO = Path(__file__).resolve().parents[1]
 NETNS = REPO / "scripts" / "in-private-netns"
-CONFIGS = (("idle", "normal"), ("idle", "fifo"), ("load", "normal"), ("load", "fifo"))
+# (CPU load started by the bench, scheduling): "no-load" adds none -- what other jobs on the
+# machine do meanwhile is in the load average reported with each run
+CONFIGS = (("no-load", "normal"), ("no-load", "fifo"), ("load", "normal"), ("load", "fifo"))
 ECU_FIFO_PRIORITY = 50
 PLANT_FIFO_PRIORITY = 49
 
@@ -155,7 +158,7 @@ def run(quick: bool = False) -> dict:
             name = f"{load}-{sched}"
             configs[name] = run_config(tmp_path / name, scenario, load == "load", sched == "fifo",
                                        timeout_s=120.0 + 3 * duration_s)
-    base, best = configs.get("idle-normal", {}), configs.get("load-fifo", {})
+    base, best = configs.get("no-load-normal", {}), configs.get("load-fifo", {})
 
     def p99(c: dict, key: str):
         return (c.get(key) or {}).get("p99")
@@ -176,10 +179,10 @@ def report(r: dict) -> list[str]:
 
     for name, c in r["configs"].items():
         if "error" in c:
-            lines.append(f"  {name:12s} failed: {c['error']}")
+            lines.append(f"  {name:14s} failed: {c['error']}")
             continue
         rx, jit = c["rx_tx_ms"], c["jitter_ms"]
-        lines.append(f"  {name:12s} RX->TX median {f(rx['p50'])} p99 {f(rx['p99'])} max {f(rx['max'])} ms; "
+        lines.append(f"  {name:14s} RX->TX median {f(rx['p50'])} p99 {f(rx['p99'])} max {f(rx['max'])} ms; "
                      f"period jitter median {f(jit['p50'])} p99 {f(jit['p99'])} max {f(jit['max'])} ms; "
                      f"{c['answered']}/{c['cycles']} answered; ECU compute median {f(c['compute_us']['p50'], 0)} us; "
                      f"ECU peak RSS {f(c['ecu_peak_rss_mib'], 0)} MiB; load {c['load_average_after']}")

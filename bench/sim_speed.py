@@ -25,12 +25,19 @@ import numpy as np
 from bench.common import describe_machine, machine, ratio
 
 
-def _median_x_realtime(fn, simulated_s: float, repeats: int) -> float:
+_BEST: dict[str, float] = {}
+
+
+def _median_x_realtime(fn, simulated_s: float, repeats: int, name: str = "") -> float:
+    """Median over ``repeats`` runs (the best one is kept in _BEST[name]: what the code does
+    when the machine's other jobs leave it a whole core)."""
     rates = []
     for _ in range(repeats):
         t0 = time.perf_counter()
         fn()
         rates.append(simulated_s / (time.perf_counter() - t0))
+    if name:
+        _BEST[name] = float(max(rates))
     return float(np.median(rates))
 
 
@@ -55,8 +62,8 @@ def plant_speed(scenario, repeats: int, reference_steps: int) -> dict:
             plant.step(0.0)
 
     per_period_calls()
-    fast = _median_x_realtime(per_period_calls, scenario.duration_s, repeats)
-    single = _median_x_realtime(single_call, scenario.duration_s, repeats)
+    fast = _median_x_realtime(per_period_calls, scenario.duration_s, repeats, "plant_x_realtime")
+    single = _median_x_realtime(single_call, scenario.duration_s, repeats, "plant_x_realtime_single_call")
     ref = _median_x_realtime(reference, reference_steps * h, max(1, repeats // 3))
     return {"plant_x_realtime": fast, "plant_x_realtime_single_call": single, "plant_reference_x_realtime": ref,
             "plant_speedup": ratio(fast, ref)}
@@ -66,7 +73,8 @@ def closed_loop_speed(scenario, settings, repeats: int) -> dict:
     from antishuffle.closed_loop import run_closed_loop
 
     run_closed_loop(scenario, settings, "alqt")
-    fast = _median_x_realtime(lambda: run_closed_loop(scenario, settings, "alqt"), scenario.duration_s, repeats)
+    fast = _median_x_realtime(lambda: run_closed_loop(scenario, settings, "alqt"), scenario.duration_s, repeats,
+                              "closed_loop_x_realtime")
     ref = _median_x_realtime(lambda: run_closed_loop(scenario, settings, "alqt", backend="reference"),
                              scenario.duration_s, 1)
     return {"closed_loop_x_realtime": fast, "closed_loop_reference_x_realtime": ref,
@@ -102,23 +110,28 @@ def run(quick: bool = False) -> dict:
     out.update(plant_speed(scenario, repeats=3 if quick else 9, reference_steps=1000 if quick else 4000))
     out.update(closed_loop_speed(scenario, settings, repeats=3 if quick else 9))
     out.update(batch_speed(settings, seeds=3 if quick else 100))
+    out["best_of_repeats"] = dict(_BEST)
     return out
 
 
 def report(r: dict) -> list[str]:
     b = r["batch"]
+    best = r.get("best_of_repeats", {})
     return [
         "Simulation speed (simulated s per wall s)",
-        f"  plant alone (eq. 1 + rigid twin, RK4 0.5 ms): {r['plant_x_realtime']:.0f}x real time per 20 ms call, "
+        f"  plant alone (eq. 1 + rigid twin, RK4 0.5 ms), median: {r['plant_x_realtime']:.0f}x real time "
+        f"per 20 ms call, "
         f"{r['plant_x_realtime_single_call']:.0f}x in one call; "
         f"reference floats {r['plant_reference_x_realtime']:.1f}x "
-        f"(x{r['plant_speedup']:.0f})",
-        f"  closed loop, one paper run (alqt, with trace): {r['closed_loop_x_realtime']:.0f}x real time; "
-        f"reference backends {r['closed_loop_reference_x_realtime']:.1f}x (x{r['closed_loop_speedup']:.0f})",
+        f"(x{r['plant_speedup']:.0f}); best run {best.get('plant_x_realtime', float('nan')):.0f}x / "
+        f"{best.get('plant_x_realtime_single_call', float('nan')):.0f}x",
+        f"  closed loop, one paper run (alqt, with trace), median: {r['closed_loop_x_realtime']:.0f}x real time; "
+        f"reference backends {r['closed_loop_reference_x_realtime']:.1f}x (x{r['closed_loop_speedup']:.0f}); "
+        f"best run {best.get('closed_loop_x_realtime', float('nan')):.0f}x",
         f"  batch: {b['runs']} runs ({b['seeds']} seeds x {len(b['controllers'])} controllers) on {b['workers']} "
         f"workers: {r['batch_sim_s_per_s']:.0f} simulated s per wall s ({b['sim_s_per_s_with_start_up']:.0f} with the "
-        f"{b['start_up_s']:.1f} s start-up); peak RSS parent {b['parent_peak_rss_mib']:.0f} MiB, "
-        f"largest worker {b['worker_peak_rss_mib']:.0f} MiB",
+        f"{b['start_up_s']:.1f} s start-up); peak RSS of the largest worker {b['worker_peak_rss_mib']:.0f} MiB "
+        f"(this process: {b['parent_peak_rss_mib']:.0f} MiB)",
     ]
 
 

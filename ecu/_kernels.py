@@ -2,9 +2,9 @@
 kalman.py and operating_point.py.
 
 The readable reference is those modules (numpy and scipy on whole matrices).  Here the same
-equations are written as loops over the 4x4 (8x8 for the matrix exponential) entries,
-compiled once, and run without any Python call, numpy dispatch or allocation inside the
-step: the caller owns every array (``Workspace``) and passes it in.  What differs from the
+equations are written as loops over the entries of the 4x4 matrices, compiled once, and
+run without any Python call, numpy dispatch or allocation inside the step: the caller owns
+every array (``Workspace``) and passes it in.  What differs from the
 reference is only the order of the floating-point operations (BLAS/LAPACK against plain
 loops, scipy's matrix exponential against the Pade approximant below), so the two agree to
 round-off; ``tests/core/test_kernels.py`` checks it at every step of the paper run.
@@ -341,7 +341,7 @@ def kalman_measurement(x_prior, s_prior, y, c, v, x_post, s_post, w):
         for i in range(nm):
             acc += gain[i, j] * cs[i, 0]
         x_post[j] = acc
-    # imc = I - M C (n x n), held in rows 3.. of w as n x n
+    # imc = I - M C (n x n)
     for i in range(n):
         for j in range(n):
             acc = 0.0

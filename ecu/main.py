@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import gc
 import contextlib
 import json
 import sys
@@ -64,6 +65,10 @@ def run(args: argparse.Namespace) -> int:
                              calibration=calibration.exchange if calibration is not None else None)
         print(f"ecu: controller {mode} on {bus_cfg['interface']}:{bus_cfg['channel']}, trigger {task.trigger}, "
               f"time base {task.time_base}{', listen-only' if args.listen_only else ''}; ready", flush=True)
+        # Start-up made many long-lived objects: move them out of the collector's way, so
+        # that a full collection in the loop costs ~0 instead of ~60 ms (a deadline miss).
+        gc.collect()
+        gc.freeze()
         stats = service.run(stop, max_cycles=args.max_cycles)
     summary = stats.summary()
     print(f"ecu: stopped after {summary['cycles']} cycles ({summary['overruns']} overruns)", flush=True)

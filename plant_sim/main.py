@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import gc
 import contextlib
 import json
 from pathlib import Path
@@ -62,6 +63,10 @@ def run(args: argparse.Namespace) -> int:
                                faults=faults, intruder=intruder, record=args.loops == 1)
         print(f"plant: scenario {scenario.name} on {bus_cfg['interface']}:{bus_cfg['channel']}, {pacing.mode}"
               f"{f', {args.loops} loops' if args.loops > 1 else ''}", flush=True)
+        # Start-up made many long-lived objects: move them out of the collector's way, so
+        # that a full collection in the loop costs ~0 instead of ~60 ms (a deadline miss).
+        gc.collect()
+        gc.freeze()
         trace = service.run(stop, loops=args.loops)
     result = None
     if trace is not None:

@@ -20,7 +20,9 @@ and not used by default.
 from __future__ import annotations
 
 import math
+import os
 import time
+from pathlib import Path
 
 import numpy as np
 
@@ -34,13 +36,19 @@ except ImportError:  # pragma: no cover - numba is a dependency; this keeps impo
 
 AVAILABLE = numba is not None
 
+# numba keeps its cache next to the module (or in NUMBA_CACHE_DIR); on a read-only install
+# (a container's non-root user, a read-only root) "cache=True" would raise "no locator
+# available" at import: compile at every start there instead.
+_CACHE = bool(os.environ.get("NUMBA_CACHE_DIR")) or os.access(Path(__file__).resolve().parent, os.W_OK)
+
 
 def jit(fn):
-    """``numba.njit`` with the project's options: on-disk cache, IEEE division (a division by
-    zero gives inf/nan as in numpy, never an exception inside the 20 ms step), no GIL."""
+    """``numba.njit`` with the project's options: on-disk cache where it can be written, IEEE
+    division (a division by zero gives inf/nan as in numpy, never an exception inside the
+    20 ms step), no GIL."""
     if numba is None:  # pragma: no cover
         return fn
-    return numba.njit(cache=True, error_model="numpy", nogil=True)(fn)
+    return numba.njit(cache=_CACHE, error_model="numpy", nogil=True)(fn)
 
 
 # -- packing -------------------------------------------------------------------------------
@@ -164,8 +172,15 @@ def flexible_from_rigid(w, v, torque, tyre, p):
 # -- scenario (twins of plant_sim.scenario.DemandProfile.torque_nm / RoadSchedule.index_at) --
 @jit
 def demand_torque(t, left_limit, initial, kinds, at_s, to_nm, duration_s):
-    level = initial
-    for k in range(kinds.shape[0]):
+    return demand_torque_from(0, t, left_limit, initial, kinds, at_s, to_nm, duration_s)
+
+
+@jit
+def demand_torque_from(first, t, left_limit, initial, kinds, at_s, to_nm, duration_s):
+    """demand_torque with the events before ``first`` known to be over at ``t``: the loop
+    starts there, with the level those events left (the same operations from there on)."""
+    level = initial if first == 0 else to_nm[first - 1]
+    for k in range(first, kinds.shape[0]):
         if t < at_s[k] or (left_limit and t == at_s[k]):
             return level
         end = at_s[k] + duration_s[k]
@@ -266,15 +281,19 @@ def plant_advance(x, step_index, n_steps, compensation, consts, record, road_rec
     h, by_distance, d_initial, p, tyres, starts, kinds, at_s, to_nm, duration_s = _plant_views(consts)
     recording = record.shape[1] > 0
     c = compensation
+    n_events = kinds.shape[0]
+    over = 0     # events over by the start of the step (time only grows: found incrementally)
     for n in range(n_steps):
         k = step_index + n
         t = k * h
+        while over < n_events and t >= at_s[over] and t >= at_s[over] + duration_s[over]:
+            over += 1
         road = road_index_at(t, x[6], starts, by_distance)
         tyre = tyres[4 * road:4 * road + 4]
         t_end = (k + 1) * h
-        u0 = demand_torque(t, False, d_initial, kinds, at_s, to_nm, duration_s)
-        um = demand_torque(t + 0.5 * h, False, d_initial, kinds, at_s, to_nm, duration_s)
-        u1 = demand_torque(t_end, True, d_initial, kinds, at_s, to_nm, duration_s)
+        u0 = demand_torque_from(over, t, False, d_initial, kinds, at_s, to_nm, duration_s)
+        um = demand_torque_from(over, t + 0.5 * h, False, d_initial, kinds, at_s, to_nm, duration_s)
+        u1 = demand_torque_from(over, t_end, True, d_initial, kinds, at_s, to_nm, duration_s)
         x1, x2, x3, x4, w, v = x[0], x[1], x[2], x[3], x[4], x[5]
         if recording:
             # the record row is the first stage's evaluation: Fx, x4' (the acceleration) and
