@@ -18,7 +18,6 @@ road estimate, the switch and the envelope's state are the same Python code for 
 
 from __future__ import annotations
 
-import os
 import math
 from dataclasses import dataclass
 
@@ -48,22 +47,12 @@ _MEASURED = np.array([[1.0, 0.0, 0.0, 0.0],
                       [0.0, 0.0, 0.0, 1.0]])
 
 
-BACKENDS = ("auto", "fast", "reference")
-BACKEND_ENV = "ANTISHUFFLE_BACKEND"   # overrides what "auto" picks, for the whole process
+BACKENDS = phys_kernels.BACKENDS
 
 
 def resolve_backend(backend: str) -> str:
-    """``auto`` -> $ANTISHUFFLE_BACKEND if set, else ``fast`` with numba, else ``reference``;
-    ``fast`` without numba raises."""
-    if backend not in BACKENDS:
-        raise ValueError(f"unknown controller backend '{backend}' (known: {', '.join(BACKENDS)})")
-    if backend == "auto":
-        backend = os.environ.get(BACKEND_ENV, "") or ("fast" if kernels.AVAILABLE else "reference")
-        if backend not in BACKENDS[1:]:
-            raise ValueError(f"{BACKEND_ENV}={backend!r}: expected one of {', '.join(BACKENDS[1:])}")
-    if backend == "fast" and not kernels.AVAILABLE:
-        raise ValueError("the fast controller backend needs numba (pip install numba)")
-    return backend
+    """See ``antishuffle.physics._kernels.resolve_backend``."""
+    return phys_kernels.resolve_backend(backend, "controller")
 
 
 def available_modes(settings: EcuSettings) -> list[str]:

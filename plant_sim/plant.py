@@ -13,7 +13,6 @@ antishuffle.physics._kernels, and many steps per call with ``advance``).  ``auto
 
 from __future__ import annotations
 
-import os
 import numpy as np
 
 from antishuffle.physics import _kernels as kern
@@ -28,22 +27,12 @@ from antishuffle.physics.driveline import (
 )
 from plant_sim.scenario import Scenario
 
-BACKENDS = ("auto", "fast", "reference")
-BACKEND_ENV = "ANTISHUFFLE_BACKEND"   # overrides what "auto" picks, for the whole process
+BACKENDS = kern.BACKENDS
 
 
 def resolve_backend(backend: str) -> str:
-    """``auto`` -> $ANTISHUFFLE_BACKEND if set, else ``fast`` with numba, else ``reference``;
-    ``fast`` without numba raises."""
-    if backend not in BACKENDS:
-        raise ValueError(f"unknown plant backend '{backend}' (known: {', '.join(BACKENDS)})")
-    if backend == "auto":
-        backend = os.environ.get(BACKEND_ENV, "") or ("fast" if kern.AVAILABLE else "reference")
-        if backend not in BACKENDS[1:]:
-            raise ValueError(f"{BACKEND_ENV}={backend!r}: expected one of {', '.join(BACKENDS[1:])}")
-    if backend == "fast" and not kern.AVAILABLE:
-        raise ValueError("the fast plant backend needs numba (pip install numba)")
-    return backend
+    """See ``antishuffle.physics._kernels.resolve_backend``."""
+    return kern.resolve_backend(backend, "plant")
 
 
 class Plant:

@@ -42,6 +42,24 @@ AVAILABLE = numba is not None
 _CACHE = bool(os.environ.get("NUMBA_CACHE_DIR")) or os.access(Path(__file__).resolve().parent, os.W_OK)
 
 
+BACKENDS = ("auto", "fast", "reference")
+BACKEND_ENV = "ANTISHUFFLE_BACKEND"   # overrides what "auto" picks, for the whole process
+
+
+def resolve_backend(backend: str, what: str) -> str:
+    """``auto`` -> $ANTISHUFFLE_BACKEND if set, else ``fast`` with numba, else ``reference``;
+    ``fast`` without numba raises.  ``what`` ("controller", "plant") names it in errors."""
+    if backend not in BACKENDS:
+        raise ValueError(f"unknown {what} backend '{backend}' (known: {', '.join(BACKENDS)})")
+    if backend == "auto":
+        backend = os.environ.get(BACKEND_ENV, "") or ("fast" if AVAILABLE else "reference")
+        if backend not in BACKENDS[1:]:
+            raise ValueError(f"{BACKEND_ENV}={backend!r}: expected one of {', '.join(BACKENDS[1:])}")
+    if backend == "fast" and not AVAILABLE:
+        raise ValueError(f"the fast {what} backend needs numba (pip install numba)")
+    return backend
+
+
 def jit(fn):
     """``numba.njit`` with the project's options: on-disk cache where it can be written, IEEE
     division (a division by zero gives inf/nan as in numpy, never an exception inside the
