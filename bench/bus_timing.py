@@ -28,7 +28,7 @@ import tempfile
 import time
 from pathlib import Path
 
-from bench.common import describe_machine, load_average, machine
+from bench.common import load_average, print_and_save
 
 REPO = Path(__file__).resolve().parents[1]
 NETNS = REPO / "scripts" / "in-private-netns"
@@ -195,10 +195,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--json", type=Path, default=None)
     args = parser.parse_args(argv)
     r = run(args.quick)
-    print("machine: " + describe_machine(machine()))
-    print("\n".join(report(r)))
-    if args.json:
-        args.json.write_text(json.dumps(r, indent=2) + "\n")
+    print_and_save(r, report(r), args.json)
     return 0
 
 

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import os
 import platform
 import time
@@ -58,6 +59,14 @@ def describe_machine(m: dict) -> str:
     return (f"{m['cpu']}, {m['cores']} cores ({m['usable_cores']} usable), {m['arch']} Linux {m['kernel']}; "
             f"Python {m['python']}, numpy {m['numpy']}, scipy {m['scipy']}, numba {m['numba']}; BLAS: {blas}; "
             f"load average {m['load_average_1_5_15']}")
+
+
+def print_and_save(result: dict, report_lines: list[str], json_path: Path | None) -> None:
+    """What every benchmark script ends with: the machine, its report, its JSON on request."""
+    print("machine: " + describe_machine(machine()))
+    print("\n".join(report_lines))
+    if json_path:
+        json_path.write_text(json.dumps(result, indent=2) + "\n")
 
 
 def percentiles(samples: Sequence[float]) -> dict:

@@ -36,7 +36,7 @@ from pathlib import Path
 import numpy as np
 from scipy.linalg import solve_discrete_are
 
-from bench.common import describe_machine, fmt_stats, machine, percentiles, ratio, time_calls_us
+from bench.common import fmt_stats, percentiles, print_and_save, ratio, time_calls_us
 
 HORIZONS = (10, 25, 50, 100)
 
@@ -334,10 +334,7 @@ def main(argv: list[str] | None = None) -> int:
         print(json.dumps(fast_step_times(settings, record_paper_inputs(settings, scenario), args.fifo_child)))
         return 0
     r = run(args.quick)
-    print("machine: " + describe_machine(machine()))
-    print("\n".join(report(r)))
-    if args.json:
-        args.json.write_text(json.dumps(r, indent=2) + "\n")
+    print_and_save(r, report(r), args.json)
     return 0
 
 

@@ -15,14 +15,13 @@
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 import time
 from pathlib import Path
 
 import numpy as np
 
-from bench.common import describe_machine, machine, ratio
+from bench.common import print_and_save, ratio
 
 
 _BEST: dict[str, float] = {}
@@ -141,10 +140,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--json", type=Path, default=None)
     args = parser.parse_args(argv)
     r = run(args.quick)
-    print("machine: " + describe_machine(machine()))
-    print("\n".join(report(r)))
-    if args.json:
-        args.json.write_text(json.dumps(r, indent=2) + "\n")
+    print_and_save(r, report(r), args.json)
     return 0
 
 

@@ -14,9 +14,9 @@ import pytest
 from antishuffle.bus import AscMode, FaultFlag
 from fault_helpers import decode
 
+from netns_probe import NETNS, private_netns_problem
+
 HERE = Path(__file__).resolve().parent
-sys.path.insert(0, str(HERE.parent / "services"))
-from service_helpers import NETNS, private_netns_problem  # noqa: E402
 
 _problem = private_netns_problem()
 pytestmark = pytest.mark.skipif(_problem is not None, reason=f"no private network namespace: {_problem}")

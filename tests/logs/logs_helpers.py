@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import os
-import shutil
 import subprocess
 import sys
 import time
@@ -19,26 +18,10 @@ REPO = HERE.parents[1]
 DATA = REPO / "tests" / "data"
 GOLDEN_LOG = DATA / "golden-alqt.blf"
 GOLDEN_SCENARIO = DATA / "golden-scenario.toml"
-NETNS = REPO / "scripts" / "in-private-netns"
 PYTHON = sys.executable
 
 # python-can writers that have a reader (the .txt Printer has none; .mf4 needs asammdf)
 READABLE_FORMATS = (".blf", ".asc", ".log", ".trc", ".csv", ".db")
-
-
-def private_netns_problem() -> str | None:
-    """None when ``scripts/in-private-netns`` gives a loopback-only namespace here, else why
-    not (the same probe as tests/services/conftest.py)."""
-    if shutil.which("unshare") is None or shutil.which("ip") is None:
-        return "unshare or ip (iproute2) not installed"
-    probe = subprocess.run([str(NETNS), PYTHON, "-c",
-                            "import socket; print([n for _, n in socket.if_nameindex()])"],
-                           capture_output=True, text=True)
-    if probe.returncode != 0:
-        return f"cannot create a private network namespace: {probe.stderr.strip()[-200:]}"
-    if probe.stdout.strip() != "['lo']":
-        return f"the namespace has other interfaces: {probe.stdout.strip()}"
-    return None
 
 
 def child_env() -> dict[str, str]:

@@ -17,7 +17,8 @@ import time
 
 import can
 import pytest
-from logs_helpers import GOLDEN_LOG, NETNS, PYTHON, REPO, child_env, private_netns_problem
+from logs_helpers import GOLDEN_LOG, PYTHON, REPO, child_env
+from netns_probe import NETNS, private_netns_problem
 
 import antishuffle.record as record_module
 from antishuffle.bus import open_bus

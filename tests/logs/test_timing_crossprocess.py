@@ -36,7 +36,8 @@ import time
 from pathlib import Path
 
 import pytest
-from logs_helpers import NETNS, PYTHON, REPO, child_env, private_netns_problem
+from logs_helpers import PYTHON, REPO, child_env
+from netns_probe import NETNS, private_netns_problem
 
 from antishuffle.timing import (
     TimingRequirementError,

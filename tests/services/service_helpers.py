@@ -4,9 +4,6 @@ from two test directories at once)."""
 from __future__ import annotations
 
 import math
-import shutil
-import subprocess
-import sys
 from pathlib import Path
 
 import can
@@ -34,22 +31,6 @@ def assert_metrics_close(bus: dict, offline: dict, rel: float) -> None:
 
 
 
-REPO = Path(__file__).resolve().parents[2]
-NETNS = REPO / "scripts" / "in-private-netns"
-
-
-def private_netns_problem() -> str | None:
-    """None when ``scripts/in-private-netns`` gives a loopback-only namespace here, else why not."""
-    if shutil.which("unshare") is None or shutil.which("ip") is None:
-        return "unshare or ip (iproute2) not installed"
-    probe = subprocess.run([str(NETNS), sys.executable, "-c",
-                            "import socket; print([n for _, n in socket.if_nameindex()])"],
-                           capture_output=True, text=True)
-    if probe.returncode != 0:
-        return f"cannot create a private network namespace: {probe.stderr.strip()[-200:]}"
-    if probe.stdout.strip() != "['lo']":
-        return f"the namespace has other interfaces: {probe.stdout.strip()}"
-    return None
 
 
 def decode_log(path: Path, message_name: str) -> list[tuple[float, dict]]:

@@ -12,7 +12,8 @@ from pathlib import Path
 
 import pytest
 
-from service_helpers import NETNS, assert_metrics_close, private_netns_problem
+from netns_probe import NETNS, private_netns_problem
+from service_helpers import assert_metrics_close
 
 _problem = private_netns_problem()
 pytestmark = pytest.mark.skipif(_problem is not None, reason=f"no private network namespace: {_problem}")
