@@ -25,7 +25,7 @@ Kinds (PARAM in brackets, with its default):
                          first signal and a CRC over the wrong data id (it does not know it)
     silence              no frame at all; MESSAGE *
 
-Restarting a process mid-run is not a frame fault: ``antishuffle.crossprocess`` does it
+Restarting a process mid-run is not a frame fault: ``antishuffle.apps.crossprocess`` does it
 (``--kill-ecu-at``, ``--restart-plant-at``).
 """
 

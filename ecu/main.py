@@ -55,7 +55,7 @@ def run(args: argparse.Namespace) -> int:
         telemetry = enter_telemetry(stack, cfg.telemetry, path.parent, args)
         calibration = None
         if cfg.calibration.enabled:  # Zenoh is imported only then
-            from ecu.calibration_service import enter_calibration
+            from ecu.calibration.service import enter_calibration
 
             calibration = enter_calibration(stack, cfg.calibration, path.parent, settings)
             print(f"ecu: {calibration.banner}", flush=True)

@@ -45,7 +45,7 @@ class PlausibilitySection(_Strict):
 
 
 class CalibrationSection(_Strict):
-    """``[calibration]``: online calibration over Zenoh (ecu/calibration_service.py).
+    """``[calibration]``: online calibration over Zenoh (ecu/calibration/service.py).
 
     Off unless ``enabled``; read-only unless ``writes`` too.  Writes need a Zenoh config that
     listens only on mutual-TLS endpoints; Zenoh's access control, built from this section,

@@ -1,5 +1,5 @@
 import sys
 
-from antishuffle.cli import main
+from antishuffle.apps.cli import main
 
 sys.exit(main(["plant", *sys.argv[1:]]))

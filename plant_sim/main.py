@@ -8,10 +8,10 @@ import contextlib
 import json
 from pathlib import Path
 
-from antishuffle.closed_loop import regime_names_of
+from antishuffle.apps.closed_loop import regime_names_of
 from antishuffle.faults import parse_fault
-from antishuffle.metrics import compute_metrics
-from antishuffle.report import format_table, run_result, write_json
+from antishuffle.apps.metrics import compute_metrics
+from antishuffle.apps.report import format_table, run_result, write_json
 from antishuffle.resources import config_file
 from antishuffle.service_support import (add_bus_arguments, bus_mapping, enter_bus, enter_frame_log, enter_telemetry,
                                          node_bus)

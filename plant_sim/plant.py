@@ -96,7 +96,7 @@ class Plant:
     def advance(self, n_steps: int, compensation_nm: float, *, record: np.ndarray | None = None,
                 road_record: np.ndarray | None = None, row: int = 0) -> None:
         """``n_steps`` steps with the compensation held.  With ``record`` (a block of
-        ``antishuffle.physics._kernels.RECORD_ROWS`` rows, see antishuffle.trace) and
+        ``antishuffle.physics._kernels.RECORD_ROWS`` rows, see plant_sim.trace) and
         ``road_record``, the state at the start of each step is written to columns ``row``..."""
         if self.backend != "fast":
             for n in range(n_steps):

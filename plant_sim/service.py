@@ -23,13 +23,13 @@ from dataclasses import dataclass, field
 import can
 
 from antishuffle.bus import MessageCodec, load_database
-from antishuffle.closed_loop import periods_of, sensor_model
+from antishuffle.apps.closed_loop import periods_of, sensor_model
 from antishuffle.faults import FaultInjectingBus, FaultSpec
 from antishuffle.histogram import LogHistogram
 from antishuffle.physics.driveline import slip_ratio
 from antishuffle.ratekeeper import Ratekeeper
 from antishuffle.telemetry.publisher import TelemetrySink
-from antishuffle.trace import Trace, TraceRecorder
+from plant_sim.trace import Trace, TraceRecorder
 from ecu.bus_io import REGIME_BY_ROAD_CLASS
 from plant_sim.bus_io import EcuFrames, sensor_frames
 from plant_sim.plant import Plant

@@ -225,7 +225,7 @@ def road_index_at(t, distance, starts, by_distance):
 # Plant state vector: x1..x4 of the flexible model, the rigid twin's wheel and vehicle speed,
 # the travelled distance.
 PLANT_STATE_SIZE = 7
-# Rows of a plant record block (antishuffle.trace): the state at the start of each step.
+# Rows of a plant record block (plant_sim.trace): the state at the start of each step.
 (REC_T, REC_X1, REC_X2, REC_X3, REC_X4, REC_ACCEL, REC_ENGINE_TORQUE, REC_DEMAND, REC_TRUE_SLOPE,
  REC_REF_W, REC_REF_V) = range(11)
 RECORD_ROWS = 11

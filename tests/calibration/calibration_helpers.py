@@ -9,7 +9,7 @@ from collections.abc import Callable, Mapping
 from pathlib import Path
 from typing import Any
 
-from antishuffle import bus_loop
+from antishuffle.apps import bus_loop
 from ecu.service import EcuService
 
 NO_SCOUTING = {"multicast": {"enabled": False}, "gossip": {"enabled": False}}

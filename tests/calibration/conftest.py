@@ -11,8 +11,8 @@ from pathlib import Path
 import pytest
 from calibration_helpers import RecordingSink
 
-from antishuffle.bus_loop import run_over_bus
-from ecu.calibration import CalibrationSet
+from antishuffle.apps.bus_loop import run_over_bus
+from ecu.calibration.table import CalibrationSet
 from plant_sim.scenario import load_scenario
 
 REPO = Path(__file__).resolve().parents[2]

@@ -13,10 +13,10 @@ from pathlib import Path
 import pytest
 from calibration_helpers import client_config, ecu_config, free_port, write_json5
 
-from antishuffle import calib_cli
+from antishuffle.apps import calib as calib_cli
 from antishuffle.resources import config_file
 from antishuffle.telemetry.session import load_config
-from ecu.calibration_service import tls_file_overrides
+from ecu.calibration.service import tls_file_overrides
 from ecu.config import load_ecu_settings
 from ecu.service_config import load_ecu_service_config
 
@@ -26,7 +26,7 @@ CALIBRATION = REPO / "config" / "calibration"
 
 def calib(*args: str, timeout_s: float = 60.0) -> subprocess.CompletedProcess:
     """``antishuffle calib ARGS`` as its own process."""
-    return subprocess.run([sys.executable, "-m", "antishuffle.cli", "calib", *args],
+    return subprocess.run([sys.executable, "-m", "antishuffle.apps.cli", "calib", *args],
                           capture_output=True, text=True, timeout=timeout_s)
 
 
@@ -92,7 +92,7 @@ def test_calib_commands_against_a_running_ecu(tmp_path, certs, capsys):
         row = next(line for line in got.stdout.splitlines() if line.startswith("regimes/wet/R "))
         assert "0.04" in row and "1/(N m)^2" in row
 
-        watch = subprocess.Popen([sys.executable, "-m", "antishuffle.calib_cli", "watch", "--count", "1",
+        watch = subprocess.Popen([sys.executable, "-m", "antishuffle.apps.calib", "watch", "--count", "1",
                                   "--duration", "30", "--config", viewer],
                                  stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
         assert "watching" in watch.stderr.readline()
@@ -130,7 +130,7 @@ def test_calib_commands_against_a_running_ecu(tmp_path, certs, capsys):
 
 def test_the_ecu_refuses_to_start_with_writes_on_a_plain_endpoint(tmp_path, certs):
     plain = write_json5(tmp_path / "plain.json5", ecu_config(certs, free_port(), tls=False))
-    proc = subprocess.run([sys.executable, "-m", "antishuffle.cli", "ecu", "--config",
+    proc = subprocess.run([sys.executable, "-m", "antishuffle.apps.cli", "ecu", "--config",
                            str(service_config(tmp_path, plain)), "--no-telemetry", "--max-cycles", "1"],
                           capture_output=True, text=True, timeout=60)
     assert proc.returncode == 2 and "calibration writes need TLS on every endpoint" in proc.stderr

@@ -9,9 +9,9 @@ import tomllib
 import numpy as np
 import pytest
 
-from antishuffle.closed_loop import run_closed_loop
+from antishuffle.apps.closed_loop import run_closed_loop
 from antishuffle.config.loader import validate_model
-from ecu.calibration import (
+from ecu.calibration.table import (
     CalibrationError,
     CalibrationExchange,
     diff_documents,

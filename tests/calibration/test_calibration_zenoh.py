@@ -21,11 +21,11 @@ from calibration_helpers import (
 )
 
 from antishuffle.bus import open_bus
-from antishuffle.calib_cli import EcuLink, NoAnswer
+from antishuffle.apps.calib import EcuLink, NoAnswer
 from antishuffle.config.loader import ConfigError
 from antishuffle.telemetry.publisher import NullPublisher, TelemetryPublisher
 from antishuffle.telemetry.session import TelemetryConnectError, open_session
-from ecu.calibration_service import (
+from ecu.calibration.service import (
     CHANGES_KEY,
     DOCUMENT_KEY,
     PARAMS_PREFIX,

@@ -9,8 +9,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from antishuffle.closed_loop import run_closed_loop
-from antishuffle.metrics import compute_metrics
+from antishuffle.apps.closed_loop import run_closed_loop
+from antishuffle.apps.metrics import compute_metrics
 from ecu.controller import available_modes
 
 pytestmark = pytest.mark.slow

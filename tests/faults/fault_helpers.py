@@ -9,7 +9,7 @@ import can
 import numpy as np
 
 from antishuffle.bus import AscMode, FaultFlag, MessageCodec, load_database
-from antishuffle.bus_loop import BusRun, run_over_bus
+from antishuffle.apps.bus_loop import BusRun, run_over_bus
 from antishuffle.faults import parse_fault
 
 SAFE_MODES = (AscMode.RAMP_OUT, AscMode.SAFE)

@@ -19,7 +19,7 @@ import time
 from pathlib import Path
 
 from antishuffle.bus import require_loopback_only_namespace
-from antishuffle.crossprocess import _wait_ready
+from antishuffle.apps.crossprocess import _wait_ready
 from antishuffle.resources import config_file
 
 REPO = Path(__file__).resolve().parents[2]

@@ -98,5 +98,5 @@ def odd_frames(t0: float) -> list[can.Message]:
 
 def run_cli(args: list[str], timeout: float = 120.0, **kwargs) -> subprocess.CompletedProcess:
     """``antishuffle ARGS`` in a child process."""
-    return subprocess.run([PYTHON, "-m", "antishuffle.cli", *args], capture_output=True, text=True,
+    return subprocess.run([PYTHON, "-m", "antishuffle.apps.cli", *args], capture_output=True, text=True,
                           timeout=timeout, cwd=REPO, env=child_env(), **kwargs)

@@ -12,8 +12,8 @@ import pytest
 from logs_helpers import GOLDEN_LOG, periodic_frames, run_cli, write_log
 
 import antishuffle.bus as bus_module
-from antishuffle.cli import main as cli_main
-from antishuffle.replay import replay
+from antishuffle.apps.cli import main as cli_main
+from antishuffle.apps.replay import replay
 from antishuffle.timing import load_log
 
 

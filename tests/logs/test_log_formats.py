@@ -10,7 +10,7 @@ import can
 import pytest
 from logs_helpers import READABLE_FORMATS, odd_frames, periodic_frames, write_log
 
-from antishuffle.cli import main as cli_main
+from antishuffle.apps.cli import main as cli_main
 from antishuffle.timing import LogReadError, analyze, load_log
 
 CYCLES = 50

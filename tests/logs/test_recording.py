@@ -20,9 +20,9 @@ import pytest
 from logs_helpers import GOLDEN_LOG, PYTHON, REPO, child_env
 from netns_probe import NETNS, private_netns_problem
 
-import antishuffle.record as record_module
+import antishuffle.apps.record as record_module
 from antishuffle.bus import open_bus
-from antishuffle.cli import main as cli_main
+from antishuffle.apps.cli import main as cli_main
 from antishuffle.timing import load_log
 
 ECU_IDS = {0x120, 0x300}
@@ -279,7 +279,7 @@ def test_record_is_complete_after_sigint_and_sigterm(tmp_path):
         group, port = "239.74.163.2", 43220 + i
         cases.append({"name": f"{sig}{suffix}", "group": group, "port": port, "signal": sig, "feed": 400,
                       "ready": "recording",
-                      "cmd": [PYTHON, "-m", "antishuffle.cli", "record", "--interface", "udp_multicast",
+                      "cmd": [PYTHON, "-m", "antishuffle.apps.cli", "record", "--interface", "udp_multicast",
                               "--channel", group, "--port", str(port), str(tmp_path / f"rec{suffix}")]})
     runs = _run_in_netns(cases)
     for case in cases:

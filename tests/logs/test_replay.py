@@ -11,8 +11,8 @@ import pytest
 from logs_helpers import GOLDEN_LOG, run_cli, write_log
 
 from antishuffle.bus import FaultFlag, e2e, load_database, open_bus
-from antishuffle.cli import main as cli_main
-from antishuffle.replay import compare, replay
+from antishuffle.apps.cli import main as cli_main
+from antishuffle.apps.replay import compare, replay
 from antishuffle.timing import load_log
 
 ECU_IDS = {0x120, 0x300}

@@ -1,6 +1,6 @@
 """Frame-level timing requirements, checked on the logs of a realtime cross-process run:
 ECU and plant as two OS processes on udp_multicast in a private network namespace
-(``antishuffle.crossprocess``, as tests/services/test_crossprocess.py runs it), each
+(``antishuffle.apps.crossprocess``, as tests/services/test_crossprocess.py runs it), each
 recording its own log (plant.blf, ecu.blf).
 
 The bounds are measured, with margin (2-core machine, no real-time priority, 10 s runs,
@@ -106,7 +106,7 @@ def run(tmp_path_factory):
     sampler = _PressureSampler()
     sampler.start()
     try:
-        proc = subprocess.run([str(NETNS), PYTHON, "-m", "antishuffle.crossprocess", "--out", str(out),
+        proc = subprocess.run([str(NETNS), PYTHON, "-m", "antishuffle.apps.crossprocess", "--out", str(out),
                                "--pacing", "realtime"], capture_output=True, text=True, timeout=900,
                               env=child_env(), cwd=REPO)
     finally:

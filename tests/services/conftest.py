@@ -4,8 +4,8 @@ from __future__ import annotations
 
 import pytest
 
-from antishuffle.closed_loop import run_closed_loop
-from antishuffle.metrics import compute_metrics
+from antishuffle.apps.closed_loop import run_closed_loop
+from antishuffle.apps.metrics import compute_metrics
 from plant_sim.scenario import load_scenario
 
 

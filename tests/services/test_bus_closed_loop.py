@@ -7,10 +7,10 @@ import math
 import numpy as np
 
 from antishuffle.bus import AscMode, FaultFlag
-from antishuffle.bus_loop import run_over_bus
+from antishuffle.apps.bus_loop import run_over_bus
 from antishuffle.faults import parse_fault
-from antishuffle.metrics import compute_metrics
-from antishuffle.report import run_result
+from antishuffle.apps.metrics import compute_metrics
+from antishuffle.apps.report import run_result
 from service_helpers import assert_metrics_close, decode_log
 
 

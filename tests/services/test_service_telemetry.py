@@ -10,7 +10,7 @@ import subprocess
 import sys
 import time
 
-from antishuffle.bus_loop import run_over_bus
+from antishuffle.apps.bus_loop import run_over_bus
 from antishuffle.telemetry.publisher import TelemetryPublisher
 from antishuffle.telemetry.schema import validate_sample
 from antishuffle.telemetry.session import open_session
@@ -38,7 +38,7 @@ def test_independent_subscriber_receives_documented_telemetry(settings, paper, t
     record = tmp_path / "telemetry.jsonl"
     short = paper.__class__(**{**paper.__dict__, "duration_s": 2.0})
     with open_session(listen) as session, TelemetryPublisher(session) as publisher:
-        sub = subprocess.Popen([sys.executable, "-m", "antishuffle.cli", "telemetry", "--config", str(client),
+        sub = subprocess.Popen([sys.executable, "-m", "antishuffle.apps.cli", "telemetry", "--config", str(client),
                                 "--key", "antishuffle/**", "--record", str(record), "--duration", "60",
                                 "--count", "60", "--quiet"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
         deadline = time.monotonic() + 30

@@ -11,7 +11,7 @@ import time
 import pytest
 from telemetry_helpers import example_fields, free_port, wait_until
 
-from antishuffle.telemetry import cli
+from antishuffle.apps import telemetry as cli
 from antishuffle.telemetry.publisher import TelemetryPublisher
 from antishuffle.telemetry.schema import SCHEMA_VERSION, validate_sample
 from antishuffle.telemetry.subscriber import (

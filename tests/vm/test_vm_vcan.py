@@ -37,8 +37,8 @@ from pathlib import Path
 import pytest
 
 from antishuffle.bus import AscMode, load_database
-from antishuffle.closed_loop import run_closed_loop
-from antishuffle.metrics import compute_metrics
+from antishuffle.apps.closed_loop import run_closed_loop
+from antishuffle.apps.metrics import compute_metrics
 from antishuffle.resources import config_file
 from antishuffle.runtime import limit_blas_threads
 from antishuffle.timing import analyze, assert_cycle_time, assert_latency, assert_no_gaps, load_log

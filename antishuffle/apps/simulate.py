@@ -8,9 +8,9 @@ from pathlib import Path
 
 from tqdm import tqdm
 
-from antishuffle.closed_loop import Trace, run_closed_loop
-from antishuffle.metrics import compute_metrics
-from antishuffle.report import format_table, run_result, write_json
+from antishuffle.apps.closed_loop import Trace, run_closed_loop
+from antishuffle.apps.metrics import compute_metrics
+from antishuffle.apps.report import format_table, run_result, write_json
 from antishuffle.resources import config_file
 from ecu.config import EcuSettings, load_ecu_settings
 from ecu.controller import MODE_ADAPTIVE, available_modes
@@ -45,7 +45,7 @@ def simulate_runs(scenario: Scenario, settings: EcuSettings, controllers: list[s
 
 
 def write_figures(runs: list[tuple[Trace, dict]], scenario: Scenario, settings: EcuSettings, out_dir: Path) -> list[Path]:
-    from antishuffle.plots import plot_comparison, plot_friction_curves, plot_slope_estimate
+    from antishuffle.apps.plots import plot_comparison, plot_friction_curves, plot_slope_estimate
 
     traces = [trace for trace, _ in runs]
     written = plot_comparison(traces, scenario.roads, out_dir)

@@ -1,6 +1,6 @@
 """Soak: ECU and plant as two processes, realtime, for a long time; the scenario loops.
 
-    scripts/in-private-netns python bench/soak.py --duration 600 [--out DIR]
+    scripts/in-private-netns python -m antishuffle.apps.bench.soak --duration 600 [--out DIR]
 
 Runs the loopable ``soak`` scenario (12 s, the car returns to its initial speed) over
 udp_multicast in a private network namespace, as many loops as fit in ``--duration``,
@@ -26,7 +26,7 @@ import time
 from pathlib import Path
 
 from antishuffle.bus import require_loopback_only_namespace
-from antishuffle.crossprocess import _wait_ready, realtime_service_config
+from antishuffle.apps.crossprocess import _wait_ready, realtime_service_config
 from antishuffle.resources import config_file
 from plant_sim.scenario import load_scenario
 

@@ -1,6 +1,6 @@
 """Many closed-loop runs at once: scenarios x controllers x noise seeds over worker processes.
 
-    python -m antishuffle.batch [--scenario paper] [--seeds 100] [--controllers all] [--workers N]
+    python -m antishuffle.apps.batch [--scenario paper] [--seeds 100] [--controllers all] [--workers N]
 
 Each job is one ``run_closed_loop`` (the path of ``antishuffle simulate``) followed by its
 metrics; jobs go to a pool of ``spawn``-ed worker processes (one per core by default; spawn,
@@ -60,8 +60,8 @@ _WORKER: dict = {}
 
 
 def _init_worker(ecu_config: str | None, backend: str) -> None:
-    import antishuffle.closed_loop  # noqa: F401  (imports paid here, in the start-up, not by the first job)
-    import antishuffle.metrics  # noqa: F401
+    import antishuffle.apps.closed_loop  # noqa: F401  (imports paid here, in the start-up, not by the first job)
+    import antishuffle.apps.metrics  # noqa: F401
     from antishuffle.physics import _kernels as phys_kernels
     from antishuffle.resources import config_file
     from antishuffle.runtime import limit_blas_threads
@@ -84,8 +84,8 @@ def _ready(hold_s: float) -> int:
 
 def _run_job(job: BatchJob) -> tuple[dict, float, float, int]:
     """(metrics, simulated seconds, compute seconds, this worker's peak RSS in KiB)."""
-    from antishuffle.closed_loop import run_closed_loop
-    from antishuffle.metrics import compute_metrics
+    from antishuffle.apps.closed_loop import run_closed_loop
+    from antishuffle.apps.metrics import compute_metrics
     from plant_sim.scenario import load_scenario
 
     t0 = time.perf_counter()

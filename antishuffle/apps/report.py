@@ -6,7 +6,7 @@ import json
 import math
 from pathlib import Path
 
-from antishuffle.metrics import METRIC_NAMES
+from antishuffle.apps.metrics import METRIC_NAMES
 
 # (header, format) per metric, for the screen table
 _COLUMNS = {

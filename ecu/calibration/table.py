@@ -1,7 +1,7 @@
 """Online calibration: the parameter table, validation, and the hand-over to the 50 Hz task.
 
-No Zenoh and no file output here (``ecu/calibration_service.py`` is the Zenoh side,
-``antishuffle/calib_cli.py`` the command line), so all of it is tested directly.
+No Zenoh and no file output here (``ecu/calibration/service.py`` is the Zenoh side,
+``antishuffle/apps/calib.py`` the command line), so all of it is tested directly.
 
 The calibration state is a ``CalibrationSet``: the ECU's configuration *document* (the TOML
 tree of ``config/ecu.toml`` as plain data, the same format the ECU loads at start) and the

@@ -1,4 +1,4 @@
-"""Run every benchmark of bench/ and print the figures with the machine they were measured on:
+"""Run every benchmark of antishuffle/apps/bench/ and print the figures with the machine they were measured on:
 the ECU control step at N = 10, 25, 50, 100 (against scipy's DARE and python-control's dlqr),
 RX->TX latency and period jitter over the bus (idle / loaded, normal / SCHED_FIFO), the
 simulation speed (plant, one closed-loop run, a batch), and peak memory.
@@ -12,11 +12,11 @@ the load average at start and end is printed and stored with them.
 from __future__ import annotations
 
 import argparse
-import importlib
 import json
-import sys
 import time
 from pathlib import Path
+
+from antishuffle.apps.bench import bus_timing, common, control_step, sim_speed
 
 SECTIONS = ("control", "sim", "bus")
 
@@ -41,20 +41,6 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="run only this section (repeatable; default: all)")
     parser.add_argument("--no-start-up", action="store_true",
                         help="skip the ECU start-up measurement (two fresh processes, one compiling)")
-
-
-def _bench_modules():
-    """The bench/ package of the source checkout (it is not part of the wheel)."""
-    try:
-        return {name: importlib.import_module(f"bench.{module}") for name, module in
-                (("common", "common"), ("control", "control_step"), ("sim", "sim_speed"), ("bus", "bus_timing"))}
-    except ImportError:
-        from antishuffle.resources import _CHECKOUT
-
-        if not (_CHECKOUT / "bench" / "__init__.py").exists():
-            raise
-        sys.path.insert(0, str(_CHECKOUT))
-        return _bench_modules()
 
 
 def _lookup(results: dict, path: tuple[str, ...]):
@@ -82,13 +68,7 @@ def _format_value(value) -> str:
 
 
 def run(args: argparse.Namespace) -> int:
-    try:
-        mods = _bench_modules()
-    except ImportError as exc:
-        print(f"error: the benchmarks live in bench/ of the source checkout ({exc}); "
-              "install the package editable from a checkout (pip install -e .)", file=sys.stderr)
-        return 2
-    common = mods["common"]
+    mods = {"control": control_step, "sim": sim_speed, "bus": bus_timing}
     sections = args.only or list(SECTIONS)
     t_start = time.perf_counter()
     results: dict = {"machine": common.machine(), "quick": bool(args.quick), "sections": sections,

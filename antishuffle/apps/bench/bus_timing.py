@@ -1,9 +1,9 @@
 """Over the bus, cross-process: the ECU's RX->TX latency and TX period jitter, with and without
 a background CPU load, with and without SCHED_FIFO; peak RSS of the ECU process.
 
-    python -m bench.bus_timing [--quick] [--json FILE]
+    python -m antishuffle.apps.bench.bus_timing [--quick] [--json FILE]
 
-Each configuration is one ``antishuffle.crossprocess`` run (ECU and plant as two processes
+Each configuration is one ``antishuffle.apps.crossprocess`` run (ECU and plant as two processes
 on udp_multicast inside a private network namespace, realtime pacing; it writes
 timing.json).  ``load``: one busy-loop process per core, started here, bounded in time and
 stopped by its pid when the run ends.  ``fifo``: the ECU with ``realtime_priority = 50`` (a
@@ -28,10 +28,10 @@ import tempfile
 import time
 from pathlib import Path
 
-from bench.common import load_average, print_and_save
+from antishuffle.apps.bench.common import load_average, print_and_save
+from antishuffle.resources import script_file
 
-REPO = Path(__file__).resolve().parents[1]
-NETNS = REPO / "scripts" / "in-private-netns"
+NETNS = ["sh", str(script_file("in-private-netns"))]
 # (CPU load started by the bench, scheduling): "no-load" adds none -- what other jobs on the
 # machine do meanwhile is in the load average reported with each run
 CONFIGS = (("no-load", "normal"), ("no-load", "fifo"), ("load", "normal"), ("load", "fifo"))
@@ -46,11 +46,11 @@ def netns_problem() -> str | None:
     if shutil.which("unshare") is None or shutil.which("ip") is None:
         return "unshare or ip (iproute2) not installed"
     try:
-        probe = subprocess.run([str(NETNS), sys.executable, "-c",
+        probe = subprocess.run([*NETNS, sys.executable, "-c",
                                 "import socket; print([n for _, n in socket.if_nameindex()])"],
                                capture_output=True, text=True, timeout=60)
     except (OSError, subprocess.TimeoutExpired) as exc:
-        return f"cannot run {NETNS.name}: {exc}"
+        return f"cannot run {NETNS[-1]}: {exc}"
     if probe.returncode != 0:
         return f"cannot create a private network namespace: {probe.stderr.strip()[-200:]}"
     if probe.stdout.strip() != "['lo']":
@@ -110,7 +110,7 @@ def _ms(stats: dict | None) -> dict:
 
 
 def run_config(out: Path, scenario: str, load: bool, fifo: bool, timeout_s: float) -> dict:
-    cmd = [str(NETNS), sys.executable, "-m", "antishuffle.crossprocess", "--out", str(out),
+    cmd = [*NETNS, sys.executable, "-m", "antishuffle.apps.crossprocess", "--out", str(out),
            "--pacing", "realtime", "--scenario", scenario]
     if fifo:
         cmd += ["--realtime-priority", str(ECU_FIFO_PRIORITY), "--plant-realtime-priority", str(PLANT_FIFO_PRIORITY)]

@@ -12,12 +12,12 @@ from pathlib import Path
 
 from tqdm import tqdm
 
-from antishuffle.bus_loop import run_over_bus
+from antishuffle.apps.bus_loop import run_over_bus
 from antishuffle.faults import parse_fault
-from antishuffle.metrics import compute_metrics
-from antishuffle.report import format_table, run_result, write_json
+from antishuffle.apps.metrics import compute_metrics
+from antishuffle.apps.report import format_table, run_result, write_json
 from antishuffle.resources import config_file
-from antishuffle.simulate import write_figures
+from antishuffle.apps.simulate import write_figures
 from ecu.config import load_ecu_settings
 from ecu.controller import available_modes
 from plant_sim.scenario import load_scenario

@@ -1,7 +1,7 @@
 """How fast the receding-horizon gain converges with the horizon N: the numbers behind
 ``horizon_steps`` in config/ecu.toml.
 
-    python bench/gain_convergence.py [--closed-loop]
+    python -m antishuffle.apps.bench.gain_convergence [--closed-loop]
 
 For each Table I weight set, at the operating point of its road's tip-in in the `paper`
 scenario (quasi-static at 90 Nm; vehicle speed 5.0 / 9.2 / 12.7 m/s on dry / wet / cobble,
@@ -86,8 +86,8 @@ def print_gain_table(table) -> None:
 
 
 def closed_loop_table(settings, horizons=(10, 25, 100)) -> None:
-    from antishuffle.closed_loop import run_closed_loop
-    from antishuffle.metrics import compute_metrics
+    from antishuffle.apps.closed_loop import run_closed_loop
+    from antishuffle.apps.metrics import compute_metrics
     from plant_sim.scenario import load_scenario
 
     scenario = load_scenario("paper")

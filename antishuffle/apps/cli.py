@@ -13,16 +13,16 @@ from antishuffle.faults import FaultSpecError
 
 # (subcommand, module with add_arguments(parser) and run(args), one-line help)
 SUBCOMMANDS = (
-    ("simulate", "antishuffle.simulate", "the paper's experiment offline: plant + ECU core, no bus"),
-    ("demo", "antishuffle.demo", "both services over a CAN bus, the paper scenario for every controller"),
+    ("simulate", "antishuffle.apps.simulate", "the paper's experiment offline: plant + ECU core, no bus"),
+    ("demo", "antishuffle.apps.demo", "both services over a CAN bus, the paper scenario for every controller"),
     ("ecu", "ecu.main", "run the anti-shuffle ECU process on a bus"),
     ("plant", "plant_sim.main", "run the plant simulator process on a bus"),
-    ("telemetry", "antishuffle.telemetry.cli", "subscribe to the Zenoh telemetry; print or record it"),
-    ("record", "antishuffle.record", "record a live bus to a log file (any python-can format)"),
-    ("replay", "antishuffle.replay", "feed a log's input frames to the ECU; compare with its recorded frames"),
-    ("timing", "antishuffle.timing.cli", "frame timing of a log or a live bus: periods, gaps, counters, latency"),
-    ("calib", "antishuffle.calib_cli", "read and change a running ECU's calibration; save, load, diff files"),
-    ("bench", "antishuffle.bench", "benchmarks: control step, bus timing, simulation speed, memory"),
+    ("telemetry", "antishuffle.apps.telemetry", "subscribe to the Zenoh telemetry; print or record it"),
+    ("record", "antishuffle.apps.record", "record a live bus to a log file (any python-can format)"),
+    ("replay", "antishuffle.apps.replay", "feed a log's input frames to the ECU; compare with its recorded frames"),
+    ("timing", "antishuffle.apps.timing", "frame timing of a log or a live bus: periods, gaps, counters, latency"),
+    ("calib", "antishuffle.apps.calib", "read and change a running ECU's calibration; save, load, diff files"),
+    ("bench", "antishuffle.apps.bench.suite", "benchmarks: control step, bus timing, simulation speed, memory"),
 )
 
 

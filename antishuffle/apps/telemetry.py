@@ -53,7 +53,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     """Add the telemetry options to ``parser`` (a top-level parser or a subparser).
 
     Under the main CLI: ``add_arguments(sub.add_parser("telemetry"))`` then
-    ``set_defaults(handler=run)``; standalone: ``python -m antishuffle.telemetry.cli``.
+    ``set_defaults(handler=run)``; standalone: ``python -m antishuffle.apps.telemetry``.
     """
     parser.add_argument("--record", metavar="FILE", type=Path, default=None,
                         help="write every sample to FILE as JSON lines (overwritten)")

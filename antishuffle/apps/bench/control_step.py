@@ -1,7 +1,7 @@
 """The ECU's 20 ms control step: operating point, Jacobian, ZOH, N-step Riccati, Kalman, RLS,
 switch -- everything ``AntiShuffleController.step`` does -- timed step by step.
 
-    python -m bench.control_step [--quick] [--json FILE]
+    python -m antishuffle.apps.bench.control_step [--quick] [--json FILE]
 
 The inputs are those of the `paper` run (recorded once from a closed loop) replayed with a
 fresh controller each time.  Measured in the same run:
@@ -36,7 +36,7 @@ from pathlib import Path
 import numpy as np
 from scipy.linalg import solve_discrete_are
 
-from bench.common import fmt_stats, percentiles, print_and_save, ratio, time_calls_us
+from antishuffle.apps.bench.common import fmt_stats, percentiles, print_and_save, ratio, time_calls_us
 
 HORIZONS = (10, 25, 50, 100)
 
@@ -53,7 +53,7 @@ def _setup():
 
 def record_paper_inputs(settings, scenario, mode: str = "alqt"):
     """The ECU inputs of one closed-loop `paper` run (seeded sensor noise)."""
-    from antishuffle.closed_loop import periods_of, sensor_model
+    from antishuffle.apps.closed_loop import periods_of, sensor_model
     from ecu.controller import AntiShuffleController, EcuInputs
     from plant_sim.plant import Plant
 
@@ -235,11 +235,9 @@ def fifo_step_times(n_steps: int, priority: int = 50) -> dict:
     chrt = shutil.which("chrt")
     if chrt is None:
         return {"skipped": "chrt (util-linux) not installed"}
-    repo = Path(__file__).resolve().parents[1]
     try:
-        proc = subprocess.run([chrt, "-f", str(priority), sys.executable, "-m", "bench.control_step",
-                               "--fifo-child", str(n_steps)], cwd=repo, capture_output=True, text=True,
-                              timeout=600)
+        proc = subprocess.run([chrt, "-f", str(priority), sys.executable, "-m", "antishuffle.apps.bench.control_step",
+                               "--fifo-child", str(n_steps)], capture_output=True, text=True, timeout=600)
     except subprocess.TimeoutExpired:
         return {"skipped": "timed out"}
     if proc.returncode != 0:

@@ -91,7 +91,7 @@ class EcuLink:
 
     def __init__(self, config: Path, timeout_s: float) -> None:
         from antishuffle.telemetry.session import open_session
-        from ecu.calibration_service import tls_file_overrides
+        from ecu.calibration.service import tls_file_overrides
 
         self.timeout_s = timeout_s
         self.session = open_session(config, overrides=tls_file_overrides(config))
@@ -117,7 +117,7 @@ class EcuLink:
         return replies
 
     def document(self) -> dict[str, Any]:
-        from ecu.calibration_service import DOCUMENT_KEY
+        from ecu.calibration.service import DOCUMENT_KEY
 
         return self.query(DOCUMENT_KEY)[0]
 
@@ -125,7 +125,7 @@ class EcuLink:
         """Put the write, wait for its result (subscribed first, so it cannot be missed)."""
         import zenoh
 
-        from ecu.calibration_service import BATCH_KEY, PARAMS_PREFIX, RESULTS_KEY
+        from ecu.calibration.service import BATCH_KEY, PARAMS_PREFIX, RESULTS_KEY
 
         request_id = uuid.uuid4().hex
         if self._subscriber is None:
@@ -212,7 +212,7 @@ def _default_source() -> str:
 def _read_document(path: Path) -> dict[str, Any]:
     """A calibration file, validated, its file references made absolute (for comparisons)."""
     from antishuffle.config.loader import read_toml, validate_model
-    from ecu.calibration import with_absolute_files
+    from ecu.calibration.table import with_absolute_files
     from ecu.config import EcuConfig
 
     document = read_toml(path)
@@ -221,7 +221,7 @@ def _read_document(path: Path) -> dict[str, Any]:
 
 
 def _live_document(link: EcuLink) -> dict[str, Any]:
-    from ecu.calibration import with_absolute_files
+    from ecu.calibration.table import with_absolute_files
 
     answer = link.document()
     return with_absolute_files(answer["document"], Path(answer["source"]))
@@ -229,7 +229,7 @@ def _live_document(link: EcuLink) -> dict[str, Any]:
 
 def _watch(link: EcuLink, count: int | None, duration_s: float | None, as_json: bool) -> int:
     from antishuffle.shutdown import stop_on_signals
-    from ecu.calibration_service import CHANGES_KEY
+    from ecu.calibration.service import CHANGES_KEY
 
     records: queue.SimpleQueue = queue.SimpleQueue()
 
@@ -263,7 +263,7 @@ def _watch(link: EcuLink, count: int | None, duration_s: float | None, as_json: 
 
 
 def _save(link: EcuLink, target: Path) -> int:
-    from ecu.calibration import dumps_document, relocate_document
+    from ecu.calibration.table import dumps_document, relocate_document
 
     answer = link.document()
     document = relocate_document(answer["document"], Path(answer["source"]), target)
@@ -279,7 +279,7 @@ def _save(link: EcuLink, target: Path) -> int:
 
 
 def _load(link: EcuLink, path: Path, source: str, dry_run: bool) -> int:
-    from ecu.calibration import diff_documents
+    from ecu.calibration.table import diff_documents
 
     changes, others = diff_documents(_live_document(link), _read_document(path))
     for other in others:
@@ -305,7 +305,7 @@ def run(args: argparse.Namespace) -> int:
     from antishuffle.telemetry.session import TelemetryConfigError, TelemetryConnectError
 
     if args.action == "diff" and args.b is not None:  # two files: no ECU needed
-        from ecu.calibration import diff_documents
+        from ecu.calibration.table import diff_documents
 
         changes, others = diff_documents(_read_document(args.a), _read_document(args.b))
         _print_diff(changes, others, str(args.a), str(args.b))
@@ -328,7 +328,7 @@ def run(args: argparse.Namespace) -> int:
         return EXIT_FAILED
     try:
         if args.action == "get":
-            from ecu.calibration_service import PARAMS_PREFIX
+            from ecu.calibration.service import PARAMS_PREFIX
 
             params: list[dict[str, Any]] = []
             for key in args.keys or ["**"]:
@@ -353,7 +353,7 @@ def run(args: argparse.Namespace) -> int:
         if args.action == "watch":
             return _watch(link, args.count, args.duration, args.json)
         if args.action == "diff":
-            from ecu.calibration import diff_documents
+            from ecu.calibration.table import diff_documents
 
             changes, others = diff_documents(_read_document(args.a), _live_document(link))
             _print_diff(changes, others, str(args.a), "live")

@@ -10,7 +10,7 @@ matplotlib.use("Agg")  # files only; no display needed
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
-from antishuffle.trace import Trace  # noqa: E402
+from plant_sim.trace import Trace  # noqa: E402
 from antishuffle.config.physics import Road  # noqa: E402
 from ecu.regimes import Regime  # noqa: E402
 

@@ -1,5 +1,5 @@
 """ECU and plant as two OS processes on ``udp_multicast`` (run inside a private network
-namespace: ``scripts/in-private-netns python -m antishuffle.crossprocess ...``).
+namespace: ``scripts/in-private-netns python -m antishuffle.apps.crossprocess ...``).
 
 Starts the ECU, waits for its "ready" line (never a sleep: imports are slow on some
 machines), runs the plant over the scenario, stops the ECU with SIGTERM, and writes into

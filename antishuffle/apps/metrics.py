@@ -11,7 +11,7 @@ import math
 import numpy as np
 from scipy.signal import butter, sosfiltfilt
 
-from antishuffle.trace import Trace
+from plant_sim.trace import Trace
 from ecu.regimes import Regime, classify
 
 WINDOW_S = 1.8

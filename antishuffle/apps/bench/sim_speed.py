@@ -1,13 +1,13 @@
 """Simulation speed: simulated seconds per wall second of the plant alone, of one closed-loop
 `paper` run, and of a batch of runs over worker processes; peak memory of the batch.
 
-    python -m bench.sim_speed [--quick] [--json FILE]
+    python -m antishuffle.apps.bench.sim_speed [--quick] [--json FILE]
 
     plant_x_realtime          Plant (eq. 1 + rigid twin, RK4 at 0.5 ms) over the paper
                               scenario, one ``advance`` call per 20 ms ECU period, as the
                               closed loop calls it; ``..._single_call``: the whole run in one
     closed_loop_x_realtime    run_closed_loop(paper, alqt) with its trace, median of runs
-    batch_sim_s_per_s         antishuffle.batch: seeds x controllers on one worker per core,
+    batch_sim_s_per_s         antishuffle.apps.batch: seeds x controllers on one worker per core,
                               from workers ready to the last metrics (start-up apart)
     *_reference_*             the same with the readable backends, for the speed-up ratios
 """
@@ -21,7 +21,7 @@ from pathlib import Path
 
 import numpy as np
 
-from bench.common import print_and_save, ratio
+from antishuffle.apps.bench.common import print_and_save, ratio
 
 
 _BEST: dict[str, float] = {}
@@ -69,7 +69,7 @@ def plant_speed(scenario, repeats: int, reference_steps: int) -> dict:
 
 
 def closed_loop_speed(scenario, settings, repeats: int) -> dict:
-    from antishuffle.closed_loop import run_closed_loop
+    from antishuffle.apps.closed_loop import run_closed_loop
 
     run_closed_loop(scenario, settings, "alqt")
     fast = _median_x_realtime(lambda: run_closed_loop(scenario, settings, "alqt"), scenario.duration_s, repeats,
@@ -81,7 +81,7 @@ def closed_loop_speed(scenario, settings, repeats: int) -> dict:
 
 
 def batch_speed(settings, seeds: int) -> dict:
-    from antishuffle.batch import make_jobs, run_batch
+    from antishuffle.apps.batch import make_jobs, run_batch
     from ecu.controller import MODE_NONE, available_modes
 
     controllers = [m for m in available_modes(settings) if m != MODE_NONE]

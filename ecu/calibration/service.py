@@ -1,6 +1,6 @@
 """The Zenoh side of online calibration: reads, guarded writes, the change log.
 
-Keys (``P`` = ``antishuffle/ecu/params``; parameter keys as in ``ecu/calibration.py``)::
+Keys (``P`` = ``antishuffle/ecu/params``; parameter keys as in ``ecu/calibration/table.py``)::
 
     P/<key>        query: one reply per matching parameter, on its own key:
                    {"key", "value", "unit", "kind", "limits": [low, high], "description",
@@ -54,7 +54,7 @@ from antishuffle.telemetry.session import (
     load_config,
     open_session,
 )
-from ecu.calibration import (
+from ecu.calibration.table import (
     WRITABLE_GROUPS,
     Applied,
     CalibrationError,

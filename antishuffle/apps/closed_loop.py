@@ -9,7 +9,7 @@ from __future__ import annotations
 
 from collections.abc import Callable
 
-from antishuffle.trace import Trace, TraceRecorder
+from plant_sim.trace import Trace, TraceRecorder
 from ecu.config import EcuSettings
 from ecu.controller import AntiShuffleController, EcuInputs
 from ecu.regimes import NO_COMPENSATION

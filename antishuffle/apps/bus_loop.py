@@ -12,11 +12,11 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from antishuffle.closed_loop import regime_names_of
+from antishuffle.apps.closed_loop import regime_names_of
 from antishuffle.faults import FaultSpec, faults_for_node
 from antishuffle.service_support import enter_bus, enter_frame_log
 from antishuffle.telemetry.publisher import NullPublisher, TelemetrySink
-from antishuffle.trace import Trace
+from plant_sim.trace import Trace
 from ecu.config import EcuSettings
 from ecu.service import EcuRunStats, EcuService
 from ecu.service_config import TaskSection
