@@ -40,6 +40,7 @@ from dataclasses import dataclass
 import can
 
 from antishuffle.bus import e2e, load_database
+from antishuffle.errors import FaultSpecError
 
 DEFAULT_PARAM = {"drop": 1.0, "delay": 30.0, "jitter": 10.0, "corrupt": 30.0, "counter_skip": 3.0,
                  "wrong_dlc": 6.0, "babble": 20.0, "foreign": 100.0}
@@ -49,10 +50,6 @@ ANY_MESSAGE_KINDS = ("babble", "silence")
 _SPEC = re.compile(r"^(?P<kind>[a-z_]+):(?P<message>\*|[A-Za-z0-9_]+)(?::(?P<param>[^@]+))?"
                    r"(?:@(?P<start>[0-9.]+)(?:-(?P<end>[0-9.]+))?)?$")
 _UNKNOWN_ID_BASE = 0x7A0  # babble ids: above every DBC id, below 0x800
-
-
-class FaultSpecError(ValueError):
-    pass
 
 
 @dataclass(frozen=True, slots=True)

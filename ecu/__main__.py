@@ -1,5 +1,8 @@
+"""``python -m ecu``: the ECU process, the same as ``antishuffle ecu``."""
+
 import sys
 
-from antishuffle.apps.cli import main
+import ecu.main
+from antishuffle.command import run_module
 
-sys.exit(main(["ecu", *sys.argv[1:]]))
+sys.exit(run_module(ecu.main, "python -m ecu"))

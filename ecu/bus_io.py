@@ -14,21 +14,23 @@ from cantools.database.can import Database
 
 from antishuffle.bus import AscMode, FaultFlag, MessageCodec, ReceiveMonitor, RoadClass
 from antishuffle.bus.codec import EncodedFrame
+from antishuffle.bus.contract import (
+    COMPENSATION_MESSAGE,
+    ECU_NODE,
+    ENGINE_MESSAGE,
+    FRONT_WHEELS_MESSAGE,
+    RAD_S_PER_RPM,
+    REAR_WHEELS_MESSAGE,
+    ROAD_CLASS_BY_REGIME,
+    SENSOR_MESSAGES,
+    STATUS_MESSAGE,
+    TRIGGER_MESSAGE,
+)
 from antishuffle.physics import VehicleParams
 from ecu.controller import EcuInputs
-from ecu.plausibility import RPM_TO_RAD_S, PlausibilityLimits, PlausibilityMonitor
+from ecu.plausibility import PlausibilityLimits, PlausibilityMonitor
 
-ENGINE_MESSAGE = "EMS_EngineData"
-FRONT_WHEELS_MESSAGE = "ESC_WheelSpeedFront"   # the driven wheels; the 50 Hz task's trigger
-REAR_WHEELS_MESSAGE = "ESC_WheelSpeedRear"
-INPUT_MESSAGES = (ENGINE_MESSAGE, FRONT_WHEELS_MESSAGE, REAR_WHEELS_MESSAGE)
-COMPENSATION_MESSAGE = "ASC_TorqueComp"
-STATUS_MESSAGE = "ASC_Status"
-
-
-ROAD_CLASS_BY_REGIME = {"dry": RoadClass.DRY_ASPHALT, "wet": RoadClass.WET_ASPHALT,
-                        "cobble": RoadClass.COBBLE, "none": RoadClass.NONE_LOW_MU}
-REGIME_BY_ROAD_CLASS = {int(v): k for k, v in ROAD_CLASS_BY_REGIME.items()}
+INPUT_MESSAGES = SENSOR_MESSAGES
 
 
 @dataclass(frozen=True, slots=True)
@@ -48,8 +50,8 @@ class InputStage:
         self.monitor = ReceiveMonitor(database, INPUT_MESSAGES, timeout_cycles=timeout_cycles)
         self.plausibility = PlausibilityMonitor(plausibility, params.gear_ratio, params.wheel_radius_m)
         self._r = params.wheel_radius_m
-        self.trigger_id = database.get_message_by_name(FRONT_WHEELS_MESSAGE).frame_id
-        self._own_ids = {m.frame_id for m in database.messages if m.senders == ["ASC"]}
+        self.trigger_id = database.get_message_by_name(TRIGGER_MESSAGE).frame_id
+        self._own_ids = {m.frame_id for m in database.messages if m.senders == [ECU_NODE]}
         self._sent: collections.deque[tuple[int, bytes]] = collections.deque(maxlen=16)
         self._max_unknown = max_unknown_frames_per_cycle
         self._unknown = 0
@@ -97,12 +99,12 @@ class InputStage:
         front = self.monitor.values(FRONT_WHEELS_MESSAGE)
         rear = self.monitor.values(REAR_WHEELS_MESSAGE)
         faults |= self.plausibility.check_cycle(
-            engine["EngineSpeed"] * RPM_TO_RAD_S, front["WheelSpeedFL"], front["WheelSpeedFR"],
+            engine["EngineSpeed"] * RAD_S_PER_RPM, front["WheelSpeedFL"], front["WheelSpeedFR"],
             rear["WheelSpeedRL"], rear["WheelSpeedRR"])
         if faults:
             return InputSnapshot(None, (), faults)
         inputs = EcuInputs(
-            engine_speed_rad_s=engine["EngineSpeed"] * RPM_TO_RAD_S,
+            engine_speed_rad_s=engine["EngineSpeed"] * RAD_S_PER_RPM,
             wheel_speed_rad_s=0.5 * (front["WheelSpeedFL"] + front["WheelSpeedFR"]),
             vehicle_speed_m_s=0.5 * self._r * (rear["WheelSpeedRL"] + rear["WheelSpeedRR"]),
             demand_torque_nm=engine["DriverDemandTorque"],

@@ -17,17 +17,15 @@ wheel 33 rad/s^2, slip 0.08).
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass, field
 
 from antishuffle.bus import FaultFlag
-
-RPM_TO_RAD_S = 2.0 * math.pi / 60.0
+from antishuffle.bus.contract import ENGINE_MESSAGE, FRONT_WHEELS_MESSAGE, RAD_S_PER_RPM, REAR_WHEELS_MESSAGE
 
 # Signals with physical dynamics, and their unit conversion to rad/s.
-_RATE_SIGNALS = {"EMS_EngineData": {"EngineSpeed": RPM_TO_RAD_S},
-                 "ESC_WheelSpeedFront": {"WheelSpeedFL": 1.0, "WheelSpeedFR": 1.0},
-                 "ESC_WheelSpeedRear": {"WheelSpeedRL": 1.0, "WheelSpeedRR": 1.0}}
+_RATE_SIGNALS = {ENGINE_MESSAGE: {"EngineSpeed": RAD_S_PER_RPM},
+                 FRONT_WHEELS_MESSAGE: {"WheelSpeedFL": 1.0, "WheelSpeedFR": 1.0},
+                 REAR_WHEELS_MESSAGE: {"WheelSpeedRL": 1.0, "WheelSpeedRR": 1.0}}
 
 
 @dataclass(frozen=True, slots=True)

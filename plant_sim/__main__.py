@@ -1,5 +1,8 @@
+"""``python -m plant_sim``: the plant process alone (``antishuffle plant`` adds the metrics)."""
+
 import sys
 
-from antishuffle.apps.cli import main
+import plant_sim.main
+from antishuffle.command import run_module
 
-sys.exit(main(["plant", *sys.argv[1:]]))
+sys.exit(run_module(plant_sim.main, "python -m plant_sim"))

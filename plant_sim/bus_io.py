@@ -2,18 +2,22 @@
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 
 from cantools.database.can import Database
 
 from antishuffle.bus import AscMode, MessageCodec, ReceiveMonitor
 from antishuffle.bus.codec import EncodedFrame
+from antishuffle.bus.contract import (
+    COMPENSATION_MESSAGE,
+    ENGINE_MESSAGE,
+    FRONT_WHEELS_MESSAGE,
+    REAR_WHEELS_MESSAGE,
+    RPM_PER_RAD_S,
+    STATUS_MESSAGE,
+)
 from plant_sim.sensors import SensorReadings
 
-RAD_S_TO_RPM = 60.0 / (2.0 * math.pi)
-COMPENSATION_MESSAGE = "ASC_TorqueComp"
-STATUS_MESSAGE = "ASC_Status"
 APPLIED_MODES = (AscMode.ACTIVE, AscMode.RAMP_OUT)
 
 
@@ -25,12 +29,12 @@ def sensor_frames(codec: MessageCodec, reading: SensorReadings, demand_nm: float
     def frame(name: str, values: dict) -> EncodedFrame:
         return codec.encode(name, codec.saturate(name, values))
     return [
-        frame("ESC_WheelSpeedRear", {"WheelSpeedRL": reading.wheel_speed_rl_rad_s,
-                                     "WheelSpeedRR": reading.wheel_speed_rr_rad_s}),
-        frame("EMS_EngineData", {"EngineSpeed": reading.engine_speed_rad_s * RAD_S_TO_RPM,
-                                 "DriverDemandTorque": demand_nm, "ActualTorque": actual_nm}),
-        frame("ESC_WheelSpeedFront", {"WheelSpeedFL": reading.wheel_speed_fl_rad_s,
-                                      "WheelSpeedFR": reading.wheel_speed_fr_rad_s}),
+        frame(REAR_WHEELS_MESSAGE, {"WheelSpeedRL": reading.wheel_speed_rl_rad_s,
+                                    "WheelSpeedRR": reading.wheel_speed_rr_rad_s}),
+        frame(ENGINE_MESSAGE, {"EngineSpeed": reading.engine_speed_rad_s * RPM_PER_RAD_S,
+                               "DriverDemandTorque": demand_nm, "ActualTorque": actual_nm}),
+        frame(FRONT_WHEELS_MESSAGE, {"WheelSpeedFL": reading.wheel_speed_fl_rad_s,
+                                     "WheelSpeedFR": reading.wheel_speed_fr_rad_s}),
     ]
 
 

@@ -1,25 +1,28 @@
-"""``antishuffle plant`` / ``python -m plant_sim``: run the plant simulator on a bus."""
+"""``python -m plant_sim``: run the plant simulator on a bus.
+
+The plant knows the bus contract only: it runs on the DBC's cycle time and records the
+ECU's weight set as ``ASC_Status`` reports it.  ``antishuffle plant`` runs the same and then
+prints the run's metrics (they need the ECU's Table I, which the plant does not know).
+"""
 
 from __future__ import annotations
 
 import argparse
-import gc
 import contextlib
+import gc
 import json
+from dataclasses import dataclass
 from pathlib import Path
 
-from antishuffle.apps.closed_loop import regime_names_of
 from antishuffle.faults import parse_fault
-from antishuffle.apps.metrics import compute_metrics
-from antishuffle.apps.report import format_table, run_result, write_json
 from antishuffle.resources import config_file
 from antishuffle.service_support import (add_bus_arguments, bus_mapping, enter_bus, enter_frame_log, enter_telemetry,
                                          node_bus)
 from antishuffle.shutdown import stop_on_signals
-from ecu.config import load_ecu_settings
-from plant_sim.scenario import load_scenario
+from plant_sim.scenario import Scenario, load_scenario
 from plant_sim.service import PlantService
 from plant_sim.service_config import load_plant_service_config
+from plant_sim.trace import Trace
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -29,25 +32,29 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--pacing", choices=("realtime", "lockstep"), help="override [pacing] mode")
     parser.add_argument("--seed", type=int, default=None)
     parser.add_argument("--no-noise", action="store_true")
-    parser.add_argument("--label", default="bus", help="controller name written into the metrics JSON")
-    parser.add_argument("--ecu-config", type=Path, default=None,
-                        help="the ECU's Table I rows, for switch_ok (default: config/ecu.toml)")
-    parser.add_argument("--json", type=Path, metavar="FILE", help="write the metrics JSON (schema of simulate --json)")
     parser.add_argument("--stats-json", type=Path, metavar="FILE", help="write bus statistics on exit")
     parser.add_argument("--loops", type=int, default=1,
                         help="run the scenario this many times with the state carried over (e.g. the "
-                             "loopable 'soak' scenario); no metrics are computed then")
+                             "loopable 'soak' scenario); no trace (and no metrics) then")
     parser.add_argument("--fault", action="append", default=[], metavar="KIND:MESSAGE[:PARAM][@START-END]",
                         help="inject a fault into the frames this plant sends (repeatable), e.g. "
                              "drop:ESC_WheelSpeedRear@3.5-5")
     add_bus_arguments(parser)
 
 
-def run(args: argparse.Namespace) -> int:
+@dataclass
+class PlantRun:
+    scenario: Scenario
+    trace: Trace | None      # None for a looping run
+    stats: dict              # PlantRunStats.summary()
+    complete: bool           # every period of every loop ran
+
+
+def run_plant(args: argparse.Namespace) -> PlantRun:
+    """Run the plant service as ``args`` say; write ``--stats-json``."""
     path = args.config or config_file("services", "plant-virtual.toml")
     cfg = load_plant_service_config(path)
     scenario = load_scenario(args.scenario or cfg.scenario)
-    settings = load_ecu_settings(args.ecu_config or config_file("ecu.toml"))
     pacing = cfg.pacing if not args.pacing else cfg.pacing.model_copy(update={"mode": args.pacing})
     with stop_on_signals() as stop, contextlib.ExitStack() as stack:
         bus_cfg = bus_mapping(cfg.bus, args)
@@ -57,8 +64,7 @@ def run(args: argparse.Namespace) -> int:
         intruder = enter_bus(stack, bus_cfg) if any(f.kind == "foreign" for f in faults) else None
         telemetry = enter_telemetry(stack, cfg.telemetry, path.parent, args)
         service = PlantService(scenario=scenario, pacing=pacing, actuator=cfg.actuator, bus=bus,
-                               telemetry=telemetry, regime_names=regime_names_of(settings),
-                               period_s=settings.period_s, seed=args.seed,
+                               telemetry=telemetry, seed=args.seed,
                                noise=False if args.no_noise else None, frame_log=frame_log,
                                faults=faults, intruder=intruder, record=args.loops == 1)
         print(f"plant: scenario {scenario.name} on {bus_cfg['interface']}:{bus_cfg['channel']}, {pacing.mode}"
@@ -68,16 +74,21 @@ def run(args: argparse.Namespace) -> int:
         gc.collect()
         gc.freeze()
         trace = service.run(stop, loops=args.loops)
-    result = None
-    if trace is not None:
-        result = run_result(args.label, scenario.name, compute_metrics(trace, settings.regimes))
-        print(format_table([result]))
     stats = service.stats.summary()
-    print(f"plant: {stats['cycles']} cycles, {stats['answered']} answered ({stats['answered_late']} late), {stats['unanswered']} unanswered, "
-          f"{stats['fallback_cycles']} on demand torque alone", flush=True)
-    if args.json and result is not None:
-        write_json(args.json, result)
     if args.stats_json:
         args.stats_json.parent.mkdir(parents=True, exist_ok=True)
         args.stats_json.write_text(json.dumps(stats, indent=2) + "\n")
-    return 0 if stats["cycles"] == args.loops * round(scenario.duration_s / settings.period_s) else 1
+    return PlantRun(scenario=scenario, trace=trace, stats=stats,
+                    complete=stats["cycles"] == args.loops * service.n_periods)
+
+
+def print_summary(run: PlantRun) -> None:
+    s = run.stats
+    print(f"plant: {s['cycles']} cycles, {s['answered']} answered ({s['answered_late']} late), {s['unanswered']} "
+          f"unanswered, {s['fallback_cycles']} on demand torque alone", flush=True)
+
+
+def run(args: argparse.Namespace) -> int:
+    result = run_plant(args)
+    print_summary(result)
+    return 0 if result.complete else 1

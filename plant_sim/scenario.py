@@ -167,6 +167,15 @@ class Scenario:
     demand: DemandProfile
     noise: NoiseSection
 
+    def periods(self, period_s: float) -> tuple[int, int]:
+        """(periods of ``period_s`` in the run, plant steps per period); the period must be a
+        whole number of plant steps."""
+        h = self.plant_step_s
+        per_period = round(period_s / h)
+        if per_period < 1 or abs(per_period * h - period_s) > 1e-12:
+            raise ValueError(f"ECU period {period_s} s is not a multiple of the plant step {h} s")
+        return round(self.duration_s / period_s), per_period
+
 
 def scenario_path(name_or_path: str | Path) -> Path:
     """A scenario by name (``paper`` -> config/scenarios/paper.toml) or by path."""

@@ -8,6 +8,7 @@ import numpy as np
 
 from antishuffle.physics import VehicleParams
 from antishuffle.physics.driveline import DrivelineState
+from plant_sim.scenario import Scenario
 
 
 @dataclass(frozen=True, slots=True)
@@ -42,3 +43,10 @@ class SensorModel:
         rolling = state.vehicle_speed_m_s / self._r
         return SensorReadings(state.engine_speed_rad_s + noise[0], w + noise[1], w + noise[2],
                               rolling + noise[3], rolling + noise[4])
+
+
+def sensor_model(scenario: Scenario, seed: int | None = None, noise: bool | None = None) -> SensorModel:
+    """The scenario's sensors, with ``seed`` and ``noise`` overriding its noise section."""
+    n = scenario.noise
+    return SensorModel(scenario.params, n.engine_speed_sigma_rad_s, n.wheel_speed_sigma_rad_s,
+                       seed=n.seed if seed is None else seed, enabled=n.enabled if noise is None else noise)

@@ -23,18 +23,24 @@ from dataclasses import dataclass, field
 import can
 
 from antishuffle.bus import MessageCodec, load_database
-from antishuffle.apps.closed_loop import periods_of, sensor_model
+from antishuffle.bus.contract import (
+    COMPENSATION_MESSAGE,
+    NO_REGIME,
+    REGIME_NAMES,
+    control_period_s,
+    regime_of_road_class,
+)
 from antishuffle.faults import FaultInjectingBus, FaultSpec
 from antishuffle.histogram import LogHistogram
 from antishuffle.physics.driveline import slip_ratio
 from antishuffle.ratekeeper import Ratekeeper
 from antishuffle.telemetry.publisher import TelemetrySink
-from plant_sim.trace import Trace, TraceRecorder
-from ecu.bus_io import REGIME_BY_ROAD_CLASS
 from plant_sim.bus_io import EcuFrames, sensor_frames
 from plant_sim.plant import Plant
 from plant_sim.scenario import Scenario
+from plant_sim.sensors import sensor_model
 from plant_sim.service_config import ActuatorSection, PacingSection
+from plant_sim.trace import Trace, TraceRecorder
 
 log = logging.getLogger(__name__)
 
@@ -58,9 +64,12 @@ class PlantRunStats:
 
 
 class PlantService:
+    """The plant on the bus.  It knows the bus contract only: its period is the DBC's cycle
+    time of the sensor frames, and the trace records the ECU's weight set as the road class
+    ``ASC_Status`` reports (``REGIME_NAMES``)."""
+
     def __init__(self, *, scenario: Scenario, pacing: PacingSection, actuator: ActuatorSection,
-                 bus: can.BusABC, telemetry: TelemetrySink, regime_names: tuple[str, ...],
-                 period_s: float, seed: int | None = None, noise: bool | None = None,
+                 bus: can.BusABC, telemetry: TelemetrySink, seed: int | None = None, noise: bool | None = None,
                  frame_log: can.Listener | None = None, faults: list[FaultSpec] | None = None,
                  intruder: can.BusABC | None = None, record: bool = True) -> None:
         database = load_database()
@@ -75,9 +84,9 @@ class PlantService:
         self._codec = MessageCodec(database)
         self._ecu = EcuFrames(database, actuator.ecu_timeout_cycles)
         self._sensors = sensor_model(scenario, seed, noise)
-        self._period_s = period_s
-        self._n_periods, self._per_period = periods_of(scenario, period_s)
-        self._recorder = (TraceRecorder(self.plant, regime_names, self._n_periods, self._per_period)
+        self.period_s = control_period_s(database)
+        self.n_periods, self._per_period = scenario.periods(self.period_s)
+        self._recorder = (TraceRecorder(self.plant, REGIME_NAMES, self.n_periods, self._per_period)
                           if record else None)
         self._applied_nm = 0.0
         self._periods_run = 0          # over all loops: the lockstep time base
@@ -106,11 +115,11 @@ class PlantService:
 
     def _run_scenario(self, stop: threading.Event, progress) -> None:
         lockstep = self.pacing.mode == "lockstep"
-        rate = None if lockstep else Ratekeeper(self._period_s)
-        for k in range(self._n_periods):
+        rate = None if lockstep else Ratekeeper(self.period_s)
+        for k in range(self.n_periods):
             if stop.is_set():
                 break
-            sim_ns = round(self._periods_run * self._period_s * 1e9)
+            sim_ns = round(self._periods_run * self.period_s * 1e9)
             self._periods_run += 1
             sent_ns = self._send_cycle(sim_ns if lockstep else None)
             if lockstep:
@@ -121,12 +130,12 @@ class PlantService:
             else:
                 # Wait for the answer at most until half the period is left: the plant must
                 # integrate the period and be ready to send on time at the next deadline.
-                arrival_s = self._receive_realtime(rate, sent_ns, until_s=0.5 * self._period_s)
+                arrival_s = self._receive_realtime(rate, sent_ns, until_s=0.5 * self.period_s)
                 command = self._ecu.command(time.monotonic_ns())
             self.stats.fallback_cycles += not command.valid
             new_nm = command.compensation_nm
             status = self._ecu.status()
-            regime = REGIME_BY_ROAD_CLASS.get(int(status["RoadClass"]), "none") if status else "none"
+            regime = regime_of_road_class(status["RoadClass"]) if status else NO_REGIME
             slope = float(status["SlopeEstimate"]) if status else math.nan
             if self._recorder is not None:
                 self._recorder.ecu_sample(new_nm, slope, regime)
@@ -165,7 +174,7 @@ class PlantService:
         if msg.is_error_frame or msg.is_remote_frame:
             return False
         accepted = self._ecu.feed(msg.arbitration_id, bytes(msg.data), stamp_ns, msg.dlc, msg.is_extended_id)
-        last = self._ecu.monitor.status("ASC_TorqueComp").last_status
+        last = self._ecu.monitor.status(COMPENSATION_MESSAGE).last_status
         if msg.arbitration_id == self._ecu.compensation_id and not accepted and last is not None:
             self.stats.rejected_frames[last.name] = self.stats.rejected_frames.get(last.name, 0) + 1
         return accepted

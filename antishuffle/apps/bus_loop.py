@@ -12,7 +12,6 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from antishuffle.apps.closed_loop import regime_names_of
 from antishuffle.faults import FaultSpec, faults_for_node
 from antishuffle.service_support import enter_bus, enter_frame_log
 from antishuffle.telemetry.publisher import NullPublisher, TelemetrySink
@@ -55,7 +54,6 @@ def run_over_bus(scenario: Scenario, settings: EcuSettings, controller: str, bus
         plant = PlantService(scenario=scenario, pacing=PacingSection(mode=pacing, answer_timeout_s=answer_timeout_s),
                              actuator=ActuatorSection(),
                              bus=plant_bus, telemetry=plant_telemetry or NullPublisher(),
-                             regime_names=regime_names_of(settings), period_s=settings.period_s,
                              seed=seed, noise=noise, frame_log=frame_log,
                              faults=faults_for_node(faults, "EMS"), intruder=intruder)
 

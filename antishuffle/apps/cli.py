@@ -7,8 +7,7 @@ import importlib
 import sys
 
 from antishuffle import __version__
-from antishuffle.config.loader import ConfigError
-from antishuffle.faults import FaultSpecError
+from antishuffle.command import execute
 
 
 # (subcommand, module with add_arguments(parser) and run(args), one-line help)
@@ -16,7 +15,7 @@ SUBCOMMANDS = (
     ("simulate", "antishuffle.apps.simulate", "the paper's experiment offline: plant + ECU core, no bus"),
     ("demo", "antishuffle.apps.demo", "both services over a CAN bus, the paper scenario for every controller"),
     ("ecu", "ecu.main", "run the anti-shuffle ECU process on a bus"),
-    ("plant", "plant_sim.main", "run the plant simulator process on a bus"),
+    ("plant", "antishuffle.apps.plant", "run the plant simulator process on a bus; print its metrics"),
     ("telemetry", "antishuffle.apps.telemetry", "subscribe to the Zenoh telemetry; print or record it"),
     ("record", "antishuffle.apps.record", "record a live bus to a log file (any python-can format)"),
     ("replay", "antishuffle.apps.replay", "feed a log's input frames to the ECU; compare with its recorded frames"),
@@ -40,21 +39,8 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
-    from antishuffle.runtime import limit_blas_threads
-
     args = build_parser().parse_args(argv)
-    limit_blas_threads()
-    try:
-        return args.handler(args)
-    except ConfigError as exc:
-        print(f"configuration error: {exc}", file=sys.stderr)
-        return 2
-    except FaultSpecError as exc:
-        print(f"error: {exc}", file=sys.stderr)
-        return 2
-    except KeyboardInterrupt:
-        print("interrupted", file=sys.stderr)
-        return 130
+    return execute(args.handler, args)
 
 
 if __name__ == "__main__":

@@ -9,35 +9,19 @@ from __future__ import annotations
 
 from collections.abc import Callable
 
-from plant_sim.trace import Trace, TraceRecorder
 from ecu.config import EcuSettings
 from ecu.controller import AntiShuffleController, EcuInputs
 from ecu.regimes import NO_COMPENSATION
 from plant_sim.plant import Plant
 from plant_sim.scenario import Scenario
-from plant_sim.sensors import SensorModel
+from plant_sim.sensors import sensor_model
+from plant_sim.trace import Trace, TraceRecorder
 
-__all__ = ["Trace", "periods_of", "regime_names_of", "run_closed_loop"]
+__all__ = ["Trace", "regime_names_of", "run_closed_loop"]
 
 
 def regime_names_of(settings: EcuSettings) -> tuple[str, ...]:
     return (NO_COMPENSATION, *(r.name for r in settings.regimes))
-
-
-def periods_of(scenario: Scenario, period_s: float) -> tuple[int, int]:
-    """(ECU periods in the run, plant steps per period); the period must be a whole number of steps."""
-    h = scenario.plant_step_s
-    per_period = round(period_s / h)
-    if per_period < 1 or abs(per_period * h - period_s) > 1e-12:
-        raise ValueError(f"ECU period {period_s} s is not a multiple of the plant step {h} s")
-    return round(scenario.duration_s / period_s), per_period
-
-
-def sensor_model(scenario: Scenario, seed: int | None, noise: bool | None) -> SensorModel:
-    """The scenario's sensors, with ``seed`` and ``noise`` overriding its noise section."""
-    n = scenario.noise
-    return SensorModel(scenario.params, n.engine_speed_sigma_rad_s, n.wheel_speed_sigma_rad_s,
-                       seed=n.seed if seed is None else seed, enabled=n.enabled if noise is None else noise)
 
 
 def run_closed_loop(scenario: Scenario, settings: EcuSettings, mode: str, *,
@@ -53,7 +37,7 @@ def run_closed_loop(scenario: Scenario, settings: EcuSettings, mode: str, *,
     controller = AntiShuffleController(settings, mode, backend=backend)
     plant = Plant(scenario, backend=backend)
     sensors = sensor_model(scenario, seed, noise)
-    n_periods, per_period = periods_of(scenario, settings.period_s)
+    n_periods, per_period = scenario.periods(settings.period_s)
     recorder = TraceRecorder(plant, regime_names_of(settings), n_periods, per_period)
     for _ in range(n_periods):
         reading = sensors.read(plant.state)

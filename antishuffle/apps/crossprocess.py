@@ -107,7 +107,7 @@ def main(argv: list[str] | None = None) -> int:
                "--stats-json", str(out / "ecu-stats.json"), "--no-telemetry"]
     if args.pacing == "lockstep":
         ecu_cmd += ["--time-base", "frames"]
-    plant_cmd = [py, "-m", "plant_sim", "--config", str(config_file("services", "plant-udp.toml")),
+    plant_cmd = [py, "-m", "antishuffle.apps.cli", "plant", "--config", str(config_file("services", "plant-udp.toml")),
                  "--pacing", args.pacing, "--scenario", args.scenario, "--label", args.controller,
                  "--json", str(out / "metrics.json"), "--stats-json", str(out / "plant-stats.json"),
                  "--log", str(out / "plant.blf"), "--no-telemetry"]

@@ -54,11 +54,16 @@ def segment_bounds(trace: Trace) -> list[tuple[str, float, float]]:
 def _correct_regime(road: str, true_slope: np.ndarray, trace: Trace,
                     regimes: tuple[Regime, ...]) -> np.ndarray:
     """Index of the weight set designed for ``road``; for a road no set is designed for, the
-    Table I row its true slope falls in, sample by sample."""
+    Table I row its true slope falls in, sample by sample.  A weight set the trace cannot
+    name (a bus trace knows the names ``ASC_Status.RoadClass`` carries) is index -1: never
+    matched."""
+    def index(name: str) -> int:
+        return trace.regime_names.index(name) if name in trace.regime_names else -1
+
     for regime in regimes:
         if regime.road_model == road:
-            return np.full(true_slope.shape, trace.regime_names.index(regime.name))
-    return np.array([trace.regime_names.index(classify(s, regimes)) for s in true_slope], dtype=int)
+            return np.full(true_slope.shape, index(regime.name))
+    return np.array([index(classify(s, regimes)) for s in true_slope], dtype=int)
 
 
 def compute_metrics(trace: Trace, regimes: tuple[Regime, ...]) -> dict[str, dict[str, float | None]]:

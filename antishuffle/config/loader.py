@@ -8,22 +8,11 @@ from typing import Any, TypeVar
 
 from pydantic import BaseModel, ValidationError
 
+from antishuffle.errors import ConfigError
+
 ModelT = TypeVar("ModelT", bound=BaseModel)
 
-
-class ConfigError(ValueError):
-    """A configuration file is unreadable, malformed or invalid.
-
-    ``path`` is the file, ``key`` the dotted key path (empty for a syntax error),
-    ``reason`` what is wrong.
-    """
-
-    def __init__(self, path: Path | str, key: str, reason: str) -> None:
-        self.path = Path(path)
-        self.key = key
-        self.reason = reason
-        where = f"{self.path}: key '{key}'" if key else f"{self.path}"
-        super().__init__(f"{where}: {reason}")
+__all__ = ["ConfigError", "load_model", "read_toml", "validate_model"]
 
 
 def read_toml(path: Path | str) -> dict[str, Any]:

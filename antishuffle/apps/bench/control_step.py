@@ -53,14 +53,14 @@ def _setup():
 
 def record_paper_inputs(settings, scenario, mode: str = "alqt"):
     """The ECU inputs of one closed-loop `paper` run (seeded sensor noise)."""
-    from antishuffle.apps.closed_loop import periods_of, sensor_model
     from ecu.controller import AntiShuffleController, EcuInputs
     from plant_sim.plant import Plant
+    from plant_sim.sensors import sensor_model
 
     plant = Plant(scenario)
     sensors = sensor_model(scenario, None, None)
     ctrl = AntiShuffleController(settings, mode)
-    n_periods, per_period = periods_of(scenario, settings.period_s)
+    n_periods, per_period = scenario.periods(settings.period_s)
     r = scenario.params.wheel_radius_m
     inputs = []
     for _ in range(n_periods):
