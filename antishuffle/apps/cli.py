@@ -1,46 +1,70 @@
-"""The ``antishuffle`` command: one subcommand per job."""
+"""The ``antishuffle`` command: one subcommand per job.
+
+``antishuffle COMMAND --help`` describes each.  ``antishuffle --help`` loads no subcommand:
+the table below names each one's module and help line, and only the chosen module is
+imported (with the numerics, Zenoh or plotting it needs).
+"""
 
 from __future__ import annotations
 
 import argparse
 import importlib
 import sys
+from collections.abc import Sequence
+from typing import NamedTuple
 
 from antishuffle import __version__
-from antishuffle.command import execute
+from antishuffle.command import command_parser, execute
 
 
-# (subcommand, module with add_arguments(parser) and run(args), one-line help)
+class Subcommand(NamedTuple):
+    name: str
+    module: str     # has add_arguments(parser) and run(args); its docstring is the --help text
+    help: str
+
+
 SUBCOMMANDS = (
-    ("simulate", "antishuffle.apps.simulate", "the paper's experiment offline: plant + ECU core, no bus"),
-    ("demo", "antishuffle.apps.demo", "both services over a CAN bus, the paper scenario for every controller"),
-    ("ecu", "ecu.main", "run the anti-shuffle ECU process on a bus"),
-    ("plant", "antishuffle.apps.plant", "run the plant simulator process on a bus; print its metrics"),
-    ("telemetry", "antishuffle.apps.telemetry", "subscribe to the Zenoh telemetry; print or record it"),
-    ("record", "antishuffle.apps.record", "record a live bus to a log file (any python-can format)"),
-    ("replay", "antishuffle.apps.replay", "feed a log's input frames to the ECU; compare with its recorded frames"),
-    ("timing", "antishuffle.apps.timing", "frame timing of a log or a live bus: periods, gaps, counters, latency"),
-    ("calib", "antishuffle.apps.calib", "read and change a running ECU's calibration; save, load, diff files"),
-    ("bench", "antishuffle.apps.bench.suite", "benchmarks: control step, bus timing, simulation speed, memory"),
+    Subcommand("simulate", "antishuffle.apps.simulate", "the paper's experiment offline: plant + ECU core, no bus"),
+    Subcommand("demo", "antishuffle.apps.demo",
+               "both services over a CAN bus, the paper scenario for every controller"),
+    Subcommand("ecu", "ecu.main", "run the anti-shuffle ECU process on a bus"),
+    Subcommand("plant", "antishuffle.apps.plant", "run the plant simulator process on a bus; print its metrics"),
+    Subcommand("telemetry", "antishuffle.apps.telemetry", "subscribe to the Zenoh telemetry; print or record it"),
+    Subcommand("record", "antishuffle.apps.record", "record a live bus to a log file (any python-can format)"),
+    Subcommand("replay", "antishuffle.apps.replay",
+               "feed a log's input frames to the ECU; compare with its recorded frames"),
+    Subcommand("timing", "antishuffle.apps.timing",
+               "frame timing of a log or a live bus: periods, gaps, counters, latency"),
+    Subcommand("calib", "antishuffle.apps.calib",
+               "read and change a running ECU's calibration; save, load, diff files"),
+    Subcommand("bench", "antishuffle.apps.bench.suite",
+               "benchmarks: control step, bus timing, simulation speed, memory, start-up"),
 )
+_BY_NAME = {command.name: command for command in SUBCOMMANDS}
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="antishuffle", description=__doc__)
+    """The top-level parser: ``--version`` and the list of subcommands, none of them loaded."""
+    parser = argparse.ArgumentParser(prog="antishuffle", description=__doc__,
+                                     formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--version", action="version", version=f"antishuffle {__version__}")
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
-    for name, module_name, help_text in SUBCOMMANDS:
-        module = importlib.import_module(module_name)
-        p = sub.add_parser(name, help=help_text, description=module.__doc__,
-                           formatter_class=argparse.RawDescriptionHelpFormatter)
-        module.add_arguments(p)
-        p.set_defaults(handler=module.run)
+    for command in SUBCOMMANDS:
+        sub.add_parser(command.name, help=command.help, add_help=False)
     return parser
 
 
-def main(argv: list[str] | None = None) -> int:
-    args = build_parser().parse_args(argv)
-    return execute(args.handler, args)
+def main(argv: Sequence[str] | None = None) -> int:
+    argv = list(sys.argv[1:] if argv is None else argv)
+    command = _BY_NAME.get(argv[0]) if argv else None
+    if command is None:  # --help, --version, nothing, or an unknown command: argparse answers and exits
+        parser = build_parser()
+        parser.parse_args(argv)
+        parser.print_usage(sys.stderr)  # reached only for oddities such as "-- simulate"
+        return 2
+    module = importlib.import_module(command.module)  # the one lazy import: the chosen subcommand
+    args = command_parser(module, f"antishuffle {command.name}").parse_args(argv[1:])
+    return execute(module.run, args)
 
 
 if __name__ == "__main__":

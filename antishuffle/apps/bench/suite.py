@@ -1,7 +1,9 @@
 """Run every benchmark of antishuffle/apps/bench/ and print the figures with the machine they were measured on:
 the ECU control step at N = 10, 25, 50, 100 (against scipy's DARE and python-control's dlqr),
 RX->TX latency and period jitter over the bus (idle / loaded, normal / SCHED_FIFO), the
-simulation speed (plant, one closed-loop run, a batch), and peak memory.
+simulation speed (plant, one closed-loop run, a batch), peak memory, and the start-up of the
+command line (``antishuffle --help`` and ``antishuffle simulate --help`` against ``python -c
+pass``, in the same run).
 
 --quick: small sizes (CI smoke, well under 3 minutes); every key of --json is kept.
 It never fails on a timing: each figure is printed next to its target as "met" or "not met",
@@ -16,9 +18,9 @@ import json
 import time
 from pathlib import Path
 
-from antishuffle.apps.bench import bus_timing, common, control_step, sim_speed
+from antishuffle.apps.bench import bus_timing, cli_start, common, control_step, sim_speed
 
-SECTIONS = ("control", "sim", "bus")
+SECTIONS = ("control", "sim", "bus", "cli")
 
 # (label, where in the results, comparison, target, unit)
 TARGETS = (
@@ -31,6 +33,7 @@ TARGETS = (
     ("plant alone", ("sim", "plant_x_realtime"), ">=", 1000.0, "x real time"),
     ("closed loop, one paper run", ("sim", "closed_loop_x_realtime"), ">=", 100.0, "x real time"),
     ("batch (2 cores)", ("sim", "batch_sim_s_per_s"), ">=", 300.0, "sim s / s"),
+    ("antishuffle --help start / python -c pass", ("cli", "help_ratio"), "<=", 5.0, "x"),
 )
 
 
@@ -68,13 +71,14 @@ def _format_value(value) -> str:
 
 
 def run(args: argparse.Namespace) -> int:
-    mods = {"control": control_step, "sim": sim_speed, "bus": bus_timing}
+    mods = {"control": control_step, "sim": sim_speed, "bus": bus_timing, "cli": cli_start}
     sections = args.only or list(SECTIONS)
     t_start = time.perf_counter()
     results: dict = {"machine": common.machine(), "quick": bool(args.quick), "sections": sections,
                      "control_step_us": None, "dare_step_us": None, "control": None,
                      "sim": {"plant_x_realtime": None, "closed_loop_x_realtime": None, "batch_sim_s_per_s": None},
                      "bus": {"rx_tx_p99_ms": None, "jitter_p99_ms": None},
+                     "cli": {"help_ratio": None, "simulate_help_ratio": None},
                      "memory": {"ecu_peak_rss_mib": None, "batch_parent_peak_rss_mib": None,
                                 "batch_worker_peak_rss_mib": None}}
     print("machine: " + common.describe_machine(results["machine"]), flush=True)
@@ -95,6 +99,10 @@ def run(args: argparse.Namespace) -> int:
         results["bus"] = r
         results["memory"]["ecu_peak_rss_mib"] = r.get("ecu_peak_rss_mib")
         print("\n".join(mods["bus"].report(r)), flush=True)
+    if "cli" in sections:
+        r = mods["cli"].run(args.quick)
+        results["cli"] = r
+        print("\n".join(mods["cli"].report(r)), flush=True)
     mem = results["memory"]
     print("Memory (peak RSS): ECU process " + _format_value(mem["ecu_peak_rss_mib"]) + " MiB; largest batch worker "
           + _format_value(mem["batch_worker_peak_rss_mib"]) + " MiB (the bench process itself: "
