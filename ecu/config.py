@@ -9,20 +9,16 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
-from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
+from pydantic import Field, field_validator, model_validator
 
 from antishuffle.config.loader import ConfigError, read_toml, validate_model
 from antishuffle.config.physics import Road, load_roads, load_vehicle
+from antishuffle.config.schema import StrictModel
 from antishuffle.physics import VehicleParams
 from ecu import DT_ECU_S
 from ecu.regimes import NO_COMPENSATION, Regime
 
 OUTPUT_NAMES = ("engine_speed_at_wheel", "wheel_speed", "twist_rate")  # rows of C (eq. 1)
-
-
-class _Strict(BaseModel):
-    # strict: TOML values are typed, so no coercion (else `true` or "25" would pass as a number)
-    model_config = ConfigDict(extra="forbid", frozen=True, strict=True)
 
 
 def _weight_matrix(value: list, name: str) -> np.ndarray:
@@ -41,7 +37,7 @@ def _weight_matrix(value: list, name: str) -> np.ndarray:
     return arr
 
 
-class RegimeEntry(_Strict):
+class RegimeEntry(StrictModel):
     name: str = Field(min_length=1)
     road_model: str = Field(min_length=1)
     min_slope: float = Field(gt=0.0)
@@ -70,19 +66,19 @@ class RegimeEntry(_Strict):
         return value
 
 
-class ControllerSection(_Strict):
+class ControllerSection(StrictModel):
     period_s: float = Field(DT_ECU_S, gt=0.0, le=0.1)
     horizon_steps: int = Field(ge=1, le=500)
     vehicle_file: str = "vehicle.toml"
     roads_file: str = "roads.toml"
 
 
-class ReferenceSection(_Strict):
+class ReferenceSection(StrictModel):
     speed_anchor_time_constant_s: float = Field(ge=0.0)
     substeps: int = Field(2, ge=1, le=100)
 
 
-class StateSigmas(_Strict):
+class StateSigmas(StrictModel):
     engine_speed_rad_s: float = Field(gt=0.0)
     wheel_speed_rad_s: float = Field(gt=0.0)
     shaft_twist_rad: float = Field(gt=0.0)
@@ -93,7 +89,7 @@ class StateSigmas(_Strict):
                                   self.shaft_twist_rad, self.vehicle_speed_m_s]))
 
 
-class MeasurementSigmas(_Strict):
+class MeasurementSigmas(StrictModel):
     engine_speed_rad_s: float = Field(gt=0.0)
     wheel_speed_rad_s: float = Field(gt=0.0, description="mean of the driven wheels")
     vehicle_speed_m_s: float = Field(gt=0.0, description="from the non-driven wheels")
@@ -103,17 +99,17 @@ class MeasurementSigmas(_Strict):
                                   self.vehicle_speed_m_s]))
 
 
-class KalmanSection(_Strict):
+class KalmanSection(StrictModel):
     measurement_sigma: MeasurementSigmas
     process_sigma: StateSigmas
     initial_sigma: StateSigmas
 
 
-class FrictionSection(_Strict):
+class FrictionSection(StrictModel):
     filter_time_constant_s: float = Field(gt=0.0)
 
 
-class RlsSection(_Strict):
+class RlsSection(StrictModel):
     forgetting: float = Field(gt=0.0, le=1.0)
     initial_slope: float = Field(gt=0.0)
     initial_covariance: float = Field(gt=0.0)
@@ -132,17 +128,17 @@ class RlsSection(_Strict):
         return self
 
 
-class SwitchSection(_Strict):
+class SwitchSection(StrictModel):
     hysteresis: float = Field(ge=0.0, lt=0.5, description="relative to each threshold")
     dwell_s: float = Field(ge=0.0)
 
 
-class EnvelopeSection(_Strict):
+class EnvelopeSection(StrictModel):
     max_abs_nm: float = Field(gt=0.0)
     max_rate_nm_s: float = Field(gt=0.0)
 
 
-class EcuConfig(_Strict):
+class EcuConfig(StrictModel):
     controller: ControllerSection
     reference: ReferenceSection
     kalman: KalmanSection

@@ -5,18 +5,15 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Literal
 
-from pydantic import BaseModel, ConfigDict, Field, model_validator
+from pydantic import Field, model_validator
 
 from antishuffle.config.loader import load_model
+from antishuffle.config.schema import StrictModel
 from antishuffle.config.services import BusSection, TelemetrySection
 from ecu.plausibility import PlausibilityLimits
 
 
-class _Strict(BaseModel):
-    model_config = ConfigDict(extra="forbid", frozen=True)
-
-
-class TaskSection(_Strict):
+class TaskSection(StrictModel):
     trigger: Literal["frame", "timer"] = Field(
         description="frame: run on the arrival of ESC_WheelSpeedFront; timer: on the ECU's own 20 ms clock")
     time_base: Literal["monotonic", "frames"] = Field(
@@ -29,7 +26,7 @@ class TaskSection(_Strict):
     realtime_priority: int = Field(0, ge=0, le=99, description="SCHED_FIFO priority; 0 = normal scheduling")
 
 
-class PlausibilitySection(_Strict):
+class PlausibilitySection(StrictModel):
     """``[plausibility]``: limits of ecu/plausibility.py (defaults there)."""
 
     max_twist_rate_rad_s: float = Field(5.0, gt=0.0)
@@ -44,7 +41,7 @@ class PlausibilitySection(_Strict):
         return PlausibilityLimits(**self.model_dump())
 
 
-class CalibrationSection(_Strict):
+class CalibrationSection(StrictModel):
     """``[calibration]``: online calibration over Zenoh (ecu/calibration/service.py).
 
     Off unless ``enabled``; read-only unless ``writes`` too.  Writes need a Zenoh config that
@@ -55,8 +52,8 @@ class CalibrationSection(_Strict):
     enabled: bool = False
     writes: bool = Field(False, description="accept validated writes (printed at start)")
     zenoh_config: str = Field("../calibration/ecu-mtls.json5", description="relative to this file")
-    writer_cert_common_names: tuple[str, ...] = Field((), description="TLS client CNs allowed to write")
-    interfaces: tuple[str, ...] = Field(("lo",), min_length=1,
+    writer_cert_common_names: tuple[str, ...] = Field((), strict=False, description="TLS client CNs allowed to write")
+    interfaces: tuple[str, ...] = Field(("lo",), min_length=1, strict=False,
                                         description="network interfaces calibration clients may come in on")
 
     @model_validator(mode="after")
@@ -71,7 +68,7 @@ class CalibrationSection(_Strict):
         return (base / self.zenoh_config).resolve()
 
 
-class EcuServiceConfig(_Strict):
+class EcuServiceConfig(StrictModel):
     controller: str = Field("alqt", description="none | flqt-<regime> | alqt")
     ecu_config: str = Field("ecu.toml", description="controller tuning, relative to this file")
     bus: BusSection

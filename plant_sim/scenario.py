@@ -12,20 +12,16 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Literal
 
-from pydantic import BaseModel, ConfigDict, Field, model_validator
+from pydantic import Field, model_validator
 
 from antishuffle.config.loader import ConfigError, read_toml, validate_model
 from antishuffle.config.physics import Road, load_roads, load_vehicle
+from antishuffle.config.schema import StrictModel
 from antishuffle.physics import VehicleParams
 from antishuffle.resources import config_file
 
 
-class _Strict(BaseModel):
-    # strict: TOML values are typed, so no coercion (else `true` or "25" would pass as a number)
-    model_config = ConfigDict(extra="forbid", frozen=True, strict=True)
-
-
-class RoadSegmentEntry(_Strict):
+class RoadSegmentEntry(StrictModel):
     road: str = Field(min_length=1)
     from_s: float | None = Field(None, ge=0.0)
     from_m: float | None = Field(None, ge=0.0)
@@ -37,7 +33,7 @@ class RoadSegmentEntry(_Strict):
         return self
 
 
-class DemandEvent(_Strict):
+class DemandEvent(StrictModel):
     kind: Literal["step", "ramp", "raised_cosine"]
     at_s: float = Field(ge=0.0)
     to_nm: float
@@ -52,7 +48,7 @@ class DemandEvent(_Strict):
         return self
 
 
-class DemandSection(_Strict):
+class DemandSection(StrictModel):
     initial_nm: float
     events: list[DemandEvent] = Field(default_factory=list)
 
@@ -66,14 +62,14 @@ class DemandSection(_Strict):
         return self
 
 
-class NoiseSection(_Strict):
+class NoiseSection(StrictModel):
     enabled: bool = True
     seed: int = 1
     engine_speed_sigma_rad_s: float = Field(0.1, ge=0.0)
     wheel_speed_sigma_rad_s: float = Field(0.02, ge=0.0)
 
 
-class ScenarioConfig(_Strict):
+class ScenarioConfig(StrictModel):
     name: str = Field(min_length=1)
     description: str = ""
     duration_s: float = Field(gt=0.0)

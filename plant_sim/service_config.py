@@ -5,17 +5,14 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Literal
 
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import Field
 
 from antishuffle.config.loader import load_model
+from antishuffle.config.schema import StrictModel
 from antishuffle.config.services import BusSection, TelemetrySection
 
 
-class _Strict(BaseModel):
-    model_config = ConfigDict(extra="forbid", frozen=True)
-
-
-class PacingSection(_Strict):
+class PacingSection(StrictModel):
     mode: Literal["realtime", "lockstep"] = Field(
         description="realtime: wall clock; lockstep: as fast as possible, waiting for each answer")
     answer_timeout_s: float = Field(1.0, gt=0.0, le=60.0,
@@ -24,13 +21,13 @@ class PacingSection(_Strict):
                                    description="lockstep: longest wait for the ECU's first answer")
 
 
-class ActuatorSection(_Strict):
+class ActuatorSection(StrictModel):
     delay_s: float = Field(0.0, ge=0.0, le=0.1, description="transport + actuator delay of the compensation")
     ecu_timeout_cycles: float = Field(3.0, ge=1.0, le=50.0,
                                       description="no valid ASC_TorqueComp for this long: demand torque alone")
 
 
-class PlantServiceConfig(_Strict):
+class PlantServiceConfig(StrictModel):
     scenario: str = "paper"
     bus: BusSection
     pacing: PacingSection

@@ -77,6 +77,13 @@ BROKEN = [
     ("scenarios/paper.toml", lambda t: t.replace('road = "wet"', 'road = "snow"'), "road_sequence[1].road", "unknown road"),
     ("services/ecu-virtual.toml", lambda t: t.replace('trigger = "frame"', 'trigger = "sometimes"'), "task.trigger", "frame"),
     ("services/plant-virtual.toml", lambda t: t.replace('mode = "lockstep"', "mode = 3"), "pacing.mode", "realtime"),
+    # strict like every schema (one StrictModel): a quoted number or a true is no number
+    ("services/ecu-virtual.toml", lambda t: t.replace("input_timeout_cycles = 3", 'input_timeout_cycles = "3"'),
+     "task.input_timeout_cycles", "number"),
+    ("services/plant-virtual.toml", lambda t: t.replace("answer_timeout_s = 1.0", "answer_timeout_s = true"),
+     "pacing.answer_timeout_s", "number"),
+    ("services/ecu-virtual.toml", lambda t: t.replace("enabled = false", 'enabled = "no"'), "telemetry.enabled",
+     "boolean"),
 ]
 
 
@@ -89,3 +96,26 @@ def test_broken_config_names_file_key_and_reason(tmp_path, rel, edit, key, reaso
     assert str(target) in message
     assert (f"key '{key}'" in message) if key else ("key" not in message.split(":")[1])
     assert reason in message, message
+
+
+def test_every_schema_is_a_strict_model():
+    """One base for every configuration schema: closed, strict and frozen."""
+    import inspect
+
+    from pydantic import BaseModel
+
+    import antishuffle.config.physics
+    import antishuffle.config.services
+    import ecu.config
+    import ecu.service_config
+    import plant_sim.scenario
+    import plant_sim.service_config
+    from antishuffle.config.schema import StrictModel
+
+    modules = (antishuffle.config.physics, antishuffle.config.services, ecu.config, ecu.service_config,
+               plant_sim.scenario, plant_sim.service_config)
+    schemas = {cls for module in modules for _, cls in inspect.getmembers(module, inspect.isclass)
+               if issubclass(cls, BaseModel) and cls is not StrictModel}
+    assert len(schemas) >= 20
+    assert all(issubclass(cls, StrictModel) for cls in schemas), sorted(c.__name__ for c in schemas)
+    assert StrictModel.model_config == {"extra": "forbid", "frozen": True, "strict": True}

@@ -5,21 +5,17 @@ from __future__ import annotations
 from dataclasses import dataclass
 from pathlib import Path
 
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import Field
 
 from antishuffle.config.loader import ConfigError, load_model
+from antishuffle.config.schema import StrictModel
 from antishuffle.physics import MagicFormula, VehicleParams
 
 Positive = Field(gt=0.0)
 NonNegative = Field(ge=0.0)
 
 
-class _Strict(BaseModel):
-    # strict: TOML values are typed, so no coercion (else `true` or "25" would pass as a number)
-    model_config = ConfigDict(extra="forbid", frozen=True, strict=True)
-
-
-class VehicleConfig(_Strict):
+class VehicleConfig(StrictModel):
     """config/vehicle.toml: Table II of the paper plus the values of plant-spec.md."""
 
     mass_kg: float = Positive
@@ -42,7 +38,7 @@ class VehicleConfig(_Strict):
         return VehicleParams(**self.model_dump())
 
 
-class RoadEntry(_Strict):
+class RoadEntry(StrictModel):
     name: str = Field(min_length=1, description="human-readable name, e.g. 'dry asphalt'")
     b: float = Positive
     c: float = Positive
@@ -50,7 +46,7 @@ class RoadEntry(_Strict):
     e: float = Field(le=1.0)
 
 
-class RoadsConfig(_Strict):
+class RoadsConfig(StrictModel):
     """config/roads.toml: ``[roads.<id>]`` tables of magic-formula coefficients."""
 
     roads: dict[str, RoadEntry] = Field(min_length=1)

@@ -5,14 +5,12 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Any, Literal
 
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import Field
+
+from antishuffle.config.schema import StrictModel
 
 
-class _Strict(BaseModel):
-    model_config = ConfigDict(extra="forbid", frozen=True)
-
-
-class BusSection(_Strict):
+class BusSection(StrictModel):
     """``[bus]``: passed to ``antishuffle.bus.open_bus`` (python-can's own keys)."""
 
     interface: Literal["socketcan", "udp_multicast", "virtual"]
@@ -26,7 +24,7 @@ class BusSection(_Strict):
         return cfg
 
 
-class TelemetrySection(_Strict):
+class TelemetrySection(StrictModel):
     """``[telemetry]``: Zenoh publishing; off unless enabled."""
 
     enabled: bool = False
