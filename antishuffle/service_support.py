@@ -17,6 +17,7 @@ import can
 
 from antishuffle.bus import open_bus
 from antishuffle.config.services import BusSection, TelemetrySection
+from antishuffle.telemetry.sink import NullPublisher
 
 
 def add_bus_arguments(parser: argparse.ArgumentParser) -> None:
@@ -140,13 +141,12 @@ def enter_frame_log(stack: contextlib.ExitStack, path: Path | None) -> can.Liste
 def enter_telemetry(stack: contextlib.ExitStack, section: TelemetrySection, base: Path,
                     args: argparse.Namespace):
     """A Zenoh publisher, or a publisher that drops everything when telemetry is off."""
-    from antishuffle.telemetry.publisher import NullPublisher
-
     if getattr(args, "no_telemetry", False):
         return NullPublisher()
     path = getattr(args, "telemetry", None) or (section.config_path(base) if section.enabled else None)
     if path is None:
         return NullPublisher()
+    # Zenoh (~0.6 s of imports) only when telemetry is on
     from antishuffle.telemetry.publisher import TelemetryPublisher
     from antishuffle.telemetry.session import open_session
 

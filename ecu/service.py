@@ -25,7 +25,7 @@ from antishuffle.bus import AscMode, FaultFlag, load_database
 from antishuffle.histogram import LogHistogram
 from antishuffle.bus.enums import INPUT_REJECTING_FAULTS
 from antishuffle.faults import FaultInjectingBus, FaultSpec
-from antishuffle.telemetry.publisher import TelemetrySink
+from antishuffle.telemetry.sink import TelemetrySink
 from ecu.bus_io import INPUT_MESSAGES, InputGate, InputStage, OutputStage
 from ecu.calibration.table import CalibrationExchange, recalibrated
 from ecu.config import EcuSettings

@@ -34,7 +34,7 @@ from antishuffle.faults import FaultInjectingBus, FaultSpec
 from antishuffle.histogram import LogHistogram
 from antishuffle.physics.driveline import slip_ratio
 from antishuffle.ratekeeper import Ratekeeper
-from antishuffle.telemetry.publisher import TelemetrySink
+from antishuffle.telemetry.sink import TelemetrySink
 from plant_sim.bus_io import EcuFrames, sensor_frames
 from plant_sim.plant import Plant
 from plant_sim.scenario import Scenario

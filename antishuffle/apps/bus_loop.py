@@ -14,7 +14,7 @@ from typing import Any
 
 from antishuffle.faults import FaultSpec, faults_for_node
 from antishuffle.service_support import enter_bus, enter_frame_log
-from antishuffle.telemetry.publisher import NullPublisher, TelemetrySink
+from antishuffle.telemetry.sink import NullPublisher, TelemetrySink
 from plant_sim.trace import Trace
 from ecu.config import EcuSettings
 from ecu.service import EcuRunStats, EcuService

@@ -57,6 +57,7 @@ from cantools.database.can import Database
 from antishuffle.bus import FaultFlag, load_database
 from antishuffle.bus.e2e import CRC_SIGNAL
 from antishuffle.resources import config_file
+from antishuffle.telemetry.sink import RecordingSink
 from antishuffle.timing.loading import FrameLog, LogReadError, load_log
 
 ECU_NODE = "ASC"
@@ -70,32 +71,6 @@ class SentFrame:
     message: can.Message
     cycle: int
     final: bool = False
-
-
-class _Capture:
-    """A ``TelemetrySink`` that keeps the ECU's per-cycle telemetry (what the ECU computed,
-    also in listen-only mode where it sends nothing)."""
-
-    def __init__(self) -> None:
-        self.telemetry: list[dict] = []
-        self.status: list[dict] = []
-
-    def publish(self, stream: str, t_s: float, fields) -> bool:
-        return True
-
-    def publish_telemetry(self, t_s: float, fields) -> bool:
-        self.telemetry.append({"t_s": t_s, **fields})
-        return True
-
-    def publish_status(self, t_s: float, fields) -> bool:
-        self.status.append({"t_s": t_s, **fields})
-        return True
-
-    def publish_truth(self, t_s: float, fields) -> bool:
-        return True
-
-    def close(self) -> None:
-        pass
 
 
 class ReplayBus:
@@ -213,7 +188,7 @@ def replay(log: FrameLog | Iterable[can.Message], *, controller: str = "alqt", r
     # before its first input (recorded in its own log) have their time here too
     start_s = min((m.timestamp for m in messages), default=None)
     bus = ReplayBus(frames, trigger_id, stop, realtime=realtime, start_s=start_s)
-    sink = _Capture()
+    sink = RecordingSink()
     # the live ECU's configuration (ecu/main.py), less what a replay cannot have: injected
     # faults and online calibration
     extra = {}

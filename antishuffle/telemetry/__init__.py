@@ -3,9 +3,9 @@
     schema.py      the contract: keys, payload fields (name, type, unit), validate_sample,
                    render_markdown (no Zenoh import)
     session.py     open_session(path, overrides=...): scouting forced off, endpoints must be loopback
-    publisher.py   TelemetryPublisher (DROP, express, never waits) and NullPublisher
+    sink.py        the TelemetrySink protocol; NullPublisher (off), RecordingSink (keeps samples)
+    publisher.py   TelemetryPublisher (DROP, express, never waits): the Zenoh sink
     subscriber.py  subscribe, SampleQueue, JsonLinesRecorder, SamplePrinter, receive_loop
-    cli.py         `antishuffle telemetry`: add_arguments(parser), run(args), main(argv)
 
 Configurations live in config/zenoh/.  Names are imported lazily, so ``import
 antishuffle.telemetry`` does not pay for ``import zenoh`` (~0.6 s) until Zenoh is needed.
@@ -27,7 +27,9 @@ _EXPORTS = {
     "load_config": "session",
     "open_session": "session",
     "shipped_config": "session",
-    "NullPublisher": "publisher",
+    "NullPublisher": "sink",
+    "RecordingSink": "sink",
+    "TelemetrySink": "sink",
     "TelemetryPublisher": "publisher",
     "JsonLinesRecorder": "subscriber",
     "SamplePrinter": "subscriber",

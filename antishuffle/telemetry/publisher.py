@@ -6,7 +6,7 @@ rather than waited for (the shipped configs also set ``wait_before_drop`` to 0 a
 the data queue room for a step's burst, see
 ``config/zenoh/``).  A ``put`` that raises is counted in ``stats`` and the task goes on.
 
-``NullPublisher`` has the same interface and does nothing: use it when telemetry is off.
+``NullPublisher`` (sink.py) has the same interface and does nothing: use it when telemetry is off.
 
 Neither is thread-safe: publish from one thread (the control task).
 
@@ -24,21 +24,19 @@ import logging
 import math
 from collections.abc import Mapping
 from dataclasses import dataclass
-from typing import Any, Protocol
+from typing import Any
 
 import zenoh
 
 from antishuffle.telemetry.schema import (
     DEFAULT_KEY_PREFIX,
-    ECU_STATUS,
-    ECU_TELEMETRY,
-    PLANT_TRUTH,
     SCHEMA_VERSION,
     STREAMS,
     check_key_prefix,
     validate_sample,
 )
 from antishuffle.telemetry.session import TelemetrySession
+from antishuffle.telemetry.sink import SinkBase
 
 log = logging.getLogger(__name__)
 
@@ -85,16 +83,6 @@ def encode_payload(payload: Mapping[str, Any]) -> bytes:
     return text.encode()
 
 
-class TelemetrySink(Protocol):
-    """What the ECU and the plant publish to; ``TelemetryPublisher`` and ``NullPublisher``."""
-
-    def publish(self, stream: str, t_s: float, fields: Mapping[str, Any]) -> bool: ...
-    def publish_telemetry(self, t_s: float, fields: Mapping[str, Any]) -> bool: ...
-    def publish_status(self, t_s: float, fields: Mapping[str, Any]) -> bool: ...
-    def publish_truth(self, t_s: float, fields: Mapping[str, Any]) -> bool: ...
-    def close(self) -> None: ...
-
-
 class _Slot:
     __slots__ = ("stream", "key", "publisher", "stats")
 
@@ -105,7 +93,7 @@ class _Slot:
         self.stats = PublishStats()
 
 
-class TelemetryPublisher:
+class TelemetryPublisher(SinkBase):
     """Publishes the telemetry streams on one session, without ever waiting.
 
     Parameters
@@ -197,18 +185,6 @@ class TelemetryPublisher:
         level = logging.WARNING if stats.errors == 1 else logging.DEBUG
         log.log(level, "telemetry %s: sample %d lost (%d so far): %s", slot.key, seq, stats.errors, stats.last_error)
 
-    def publish_telemetry(self, t_s: float, fields: Mapping[str, Any]) -> bool:
-        """``publish("ecu/telemetry", ...)``: the ECU's per-step sample."""
-        return self.publish(ECU_TELEMETRY.name, t_s, fields)
-
-    def publish_status(self, t_s: float, fields: Mapping[str, Any]) -> bool:
-        """``publish("ecu/status", ...)``: the ECU's slow summary."""
-        return self.publish(ECU_STATUS.name, t_s, fields)
-
-    def publish_truth(self, t_s: float, fields: Mapping[str, Any]) -> bool:
-        """``publish("plant/truth", ...)``: the plant's true state."""
-        return self.publish(PLANT_TRUTH.name, t_s, fields)
-
     # -- inspection ----------------------------------------------------------------------
 
     @property
@@ -259,44 +235,3 @@ class TelemetryPublisher:
 
     def __exit__(self, *_exc: object) -> None:
         self.close()
-
-
-class NullPublisher:
-    """The ``TelemetryPublisher`` interface with telemetry switched off: every call does nothing."""
-
-    key_prefix = DEFAULT_KEY_PREFIX
-    strict = False
-    closed = False
-    error_count = 0
-
-    def publish(self, stream: str, t_s: float, fields: Mapping[str, Any]) -> bool:
-        return False
-
-    def publish_telemetry(self, t_s: float, fields: Mapping[str, Any]) -> bool:
-        return False
-
-    def publish_status(self, t_s: float, fields: Mapping[str, Any]) -> bool:
-        return False
-
-    def publish_truth(self, t_s: float, fields: Mapping[str, Any]) -> bool:
-        return False
-
-    @property
-    def keys(self) -> dict[str, str]:
-        return {}
-
-    @property
-    def stats(self) -> dict[str, PublishStats]:
-        return {}
-
-    def has_subscribers(self, stream: str) -> bool:
-        return False
-
-    def close(self) -> None:
-        pass
-
-    def __enter__(self) -> NullPublisher:
-        return self
-
-    def __exit__(self, *_exc: object) -> None:
-        pass

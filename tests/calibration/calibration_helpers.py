@@ -1,5 +1,4 @@
-"""Helpers of the calibration tests: Zenoh configs on free ports, a recording telemetry sink,
-and the in-process bus loop with a calibration exchange attached to the ECU."""
+"""Helpers of the calibration tests: Zenoh configs on free ports, and the in-process bus loop with a calibration exchange attached to the ECU."""
 
 from __future__ import annotations
 
@@ -52,30 +51,6 @@ def client_config(certs: Path, port: int, identity: str | None, *, tls: bool = T
                         connect_private_key=str(certs / f"{identity}-key.pem"), enable_mtls=True)
         config["transport"] = {"link": {"tls": link}}
     return config
-
-
-class RecordingSink:
-    """A ``TelemetrySink`` that keeps every sample's fields (and passes them on to ``then``)."""
-
-    def __init__(self, then=None) -> None:
-        self.samples: dict[str, list[dict[str, Any]]] = {"ecu/telemetry": [], "ecu/status": [], "plant/truth": []}
-        self._then = then
-
-    def publish(self, stream: str, t_s: float, fields: Mapping[str, Any]) -> bool:
-        self.samples[stream].append({"t_s": t_s, **fields})
-        return self._then.publish(stream, t_s, fields) if self._then is not None else True
-
-    def publish_telemetry(self, t_s: float, fields: Mapping[str, Any]) -> bool:
-        return self.publish("ecu/telemetry", t_s, fields)
-
-    def publish_status(self, t_s: float, fields: Mapping[str, Any]) -> bool:
-        return self.publish("ecu/status", t_s, fields)
-
-    def publish_truth(self, t_s: float, fields: Mapping[str, Any]) -> bool:
-        return self.publish("plant/truth", t_s, fields)
-
-    def close(self) -> None:
-        pass
 
 
 def run_with_calibration(monkeypatch, exchange, *args, on_service: Callable[[EcuService], None] | None = None,

@@ -9,9 +9,9 @@ import sys
 from pathlib import Path
 
 import pytest
-from calibration_helpers import RecordingSink
 
 from antishuffle.apps.bus_loop import run_over_bus
+from antishuffle.telemetry.sink import RecordingSink
 from ecu.calibration.table import CalibrationSet
 from plant_sim.scenario import load_scenario
 

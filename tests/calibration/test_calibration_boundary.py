@@ -3,8 +3,9 @@
 
 from __future__ import annotations
 
-from calibration_helpers import RecordingSink, run_with_calibration
+from calibration_helpers import run_with_calibration
 
+from antishuffle.telemetry.sink import RecordingSink
 from ecu.calibration.table import CalibrationExchange
 
 WRITE_DURING_CYCLE = 60   # 0-based; the tip-in is at 1.0 s = cycle 50

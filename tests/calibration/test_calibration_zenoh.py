@@ -23,7 +23,8 @@ from calibration_helpers import (
 from antishuffle.bus import open_bus
 from antishuffle.apps.calib import EcuLink, NoAnswer
 from antishuffle.config.loader import ConfigError
-from antishuffle.telemetry.publisher import NullPublisher, TelemetryPublisher
+from antishuffle.telemetry.publisher import TelemetryPublisher
+from antishuffle.telemetry.sink import NullPublisher
 from antishuffle.telemetry.session import TelemetryConnectError, open_session
 from ecu.calibration.service import (
     CHANGES_KEY,

@@ -11,33 +11,9 @@ import numpy as np
 from antishuffle.bus import AscMode, FaultFlag, MessageCodec, load_database
 from antishuffle.apps.bus_loop import BusRun, run_over_bus
 from antishuffle.faults import parse_fault
+from antishuffle.telemetry.sink import RecordingSink
 
 SAFE_MODES = (AscMode.RAMP_OUT, AscMode.SAFE)
-
-
-class ListSink:
-    """A telemetry sink that keeps what it is given (the TelemetrySink interface)."""
-
-    def __init__(self) -> None:
-        self.telemetry: list[tuple[float, dict]] = []
-        self.status: list[tuple[float, dict]] = []
-
-    def publish_telemetry(self, t_s, fields):
-        self.telemetry.append((t_s, dict(fields)))
-        return True
-
-    def publish_status(self, t_s, fields):
-        self.status.append((t_s, dict(fields)))
-        return True
-
-    def publish_truth(self, t_s, fields):
-        return True
-
-    def publish(self, stream, t_s, fields):
-        return True
-
-    def close(self):
-        pass
 
 
 @dataclasses.dataclass
@@ -47,7 +23,7 @@ class FaultRun:
     torque_nm: np.ndarray
     mode: np.ndarray
     status: list[tuple[float, int]]   # (t, FaultFlags) of ASC_Status frames
-    telemetry: ListSink
+    telemetry: RecordingSink
     log: Path
 
 
@@ -68,7 +44,7 @@ def decode(log: Path, name: str) -> list[tuple[float, dict]]:
 
 def fault_run(scenario, settings, tmp_path: Path, faults: list[str], pacing: str = "lockstep",
               channel: str = "faults") -> FaultRun:
-    sink = ListSink()
+    sink = RecordingSink()
     log = tmp_path / "bus.blf"
     run = run_over_bus(scenario, settings, "alqt", {"interface": "virtual", "channel": f"{channel}-{tmp_path.name}"},
                        pacing=pacing, log_path=log, faults=[parse_fault(f) for f in faults],

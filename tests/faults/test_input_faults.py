@@ -56,7 +56,7 @@ def test_input_fault(fault, dry_tip_in, settings, tmp_path):
     assert np.all(np.isin(mode[during], SAFE_MODES))
     # reported with its code: status frames and telemetry
     assert any(flags & flag for ts, flags in fr.status if ONSET_S <= ts <= END_S + 0.1), fr.status
-    names = {name for ts, s in fr.telemetry.telemetry if ONSET_S <= ts <= END_S + 0.02 for name in s["faults"]}
+    names = {name for s in fr.telemetry.telemetry if ONSET_S <= s["t_s"] <= END_S + 0.02 for name in s["faults"]}
     assert flag.name in names, names
     # resumes after the recovery time once the inputs are valid again
     recovered = (t >= END_S + settings.period_s * 4 + 0.1 + 0.05)

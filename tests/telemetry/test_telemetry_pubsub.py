@@ -7,7 +7,8 @@ import time
 import pytest
 from telemetry_helpers import connecting_session, example_fields, free_port, wait_until
 
-from antishuffle.telemetry.publisher import NullPublisher, TelemetryPublisher, encode_payload
+from antishuffle.telemetry.publisher import TelemetryPublisher, encode_payload
+from antishuffle.telemetry.sink import NullPublisher, RecordingSink, SinkBase
 from antishuffle.telemetry.schema import SCHEMA_VERSION, STREAMS, validate_sample
 from antishuffle.telemetry.subscriber import SampleQueue, subscribe
 
@@ -199,6 +200,28 @@ def test_null_publisher_does_nothing():
 def test_null_publisher_has_the_publisher_interface():
     public = {n for n in dir(TelemetryPublisher) if not n.startswith("_")}
     assert public <= set(dir(NullPublisher))
+
+
+def test_every_sink_has_the_per_stream_methods_of_one_base():
+    for sink in (TelemetryPublisher, NullPublisher, RecordingSink):
+        assert issubclass(sink, SinkBase)
+        for method in ("publish_telemetry", "publish_status", "publish_truth"):
+            assert getattr(sink, method) is getattr(SinkBase, method), (sink, method)
+
+
+def test_a_recording_sink_keeps_every_sample_and_passes_it_on():
+    inner = RecordingSink()
+    outer = RecordingSink(then=inner)
+    fields = example_fields()
+    assert outer.publish_telemetry(0.02, fields["ecu/telemetry"]) is True
+    assert outer.publish_status(0.1, fields["ecu/status"]) is True
+    assert outer.publish_truth(0.1, fields["plant/truth"]) is True
+    assert outer.telemetry == [{"t_s": 0.02, **fields["ecu/telemetry"]}]
+    assert outer.status == [{"t_s": 0.1, **fields["ecu/status"]}]
+    assert outer.truth == [{"t_s": 0.1, **fields["plant/truth"]}]
+    assert inner.samples == outer.samples
+    muted = RecordingSink(then=NullPublisher())
+    assert muted.publish_telemetry(0.0, {}) is False and muted.telemetry == [{"t_s": 0.0}]
 
 
 def test_an_undecodable_payload_reaches_the_callback_with_an_error(listening, connecting):
