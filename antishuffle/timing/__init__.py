@@ -1,13 +1,13 @@
 """Frame-level timing of CAN logs and live captures: figures, reports and test assertions.
 
     loading.py     ``load_log(path)`` / ``capture(bus, ...)`` -> ``FrameLog``; damaged files
-                   raise ``LogReadError`` naming file and position, with what was read
+                   raise ``LogReadError`` naming file and position, with what was read;
+                   ``decoded_frames(log, message)``: its signals, E2E-checked
     analysis.py    pure functions on timestamp arrays: periods, deviations, gaps, counter
                    jumps, trigger -> response matching, latency percentiles
     summary.py     ``analyze(log)`` -> ``TimingReport`` (per DBC message, plus latency),
                    its JSON and its screen tables
     assertions.py  ``assert_cycle_time``, ``assert_latency``, ``assert_no_gaps`` for tests
-    cli.py         ``antishuffle timing``
 """
 
 from antishuffle.timing.analysis import Gap, LatencyStats, PeriodStats
@@ -17,7 +17,7 @@ from antishuffle.timing.assertions import (
     assert_latency,
     assert_no_gaps,
 )
-from antishuffle.timing.loading import FrameLog, LogReadError, as_frame_log, capture, load_log
+from antishuffle.timing.loading import FrameLog, LogReadError, as_frame_log, capture, decoded_frames, load_log
 from antishuffle.timing.summary import TimingReport, analyze
 
 __all__ = [
@@ -34,5 +34,6 @@ __all__ = [
     "assert_latency",
     "assert_no_gaps",
     "capture",
+    "decoded_frames",
     "load_log",
 ]

@@ -22,6 +22,9 @@ differences matter to the timing analysis.
 
 ``capture(bus, duration_s=..., count=...)`` collects frames from an open bus, for a test
 that checks a live bus with the same helpers.
+
+``decoded_frames(log, message)`` is the one decoder of a log's signals: through the DBC's
+codec, so a frame that fails its length, E2E CRC or range check is left out.
 """
 
 from __future__ import annotations
@@ -40,6 +43,8 @@ import can
 import numpy as np
 from can.io.generic import BinaryIOMessageReader, TextIOMessageReader
 from can.io.player import MESSAGE_READERS
+
+from antishuffle.bus import MessageCodec, load_database
 
 _BLF_HEADER = struct.Struct("<4sLBBBBBBBBQQLL8H8H")
 """The first fields of a BLF file header (python-can's ``FILE_HEADER_STRUCT``):
@@ -339,3 +344,24 @@ def capture(bus: can.BusABC, *, duration_s: float | None = None, count: int | No
         if msg is not None:
             messages.append(msg)
     return FrameLog(messages, f"<bus {getattr(bus, 'channel_info', 'capture')}>")
+
+
+def decoded_frames(log: LogLike, message: str, *,
+                   codec: MessageCodec | None = None) -> list[tuple[float, dict[str, float]]]:
+    """(timestamp, signals) of every frame of ``message`` in ``log`` that passes the
+    receive checks of the DBC codec (length, E2E CRC, signal ranges), in log order.
+
+    The alive-counter sequence is not checked (a log may hold several runs or senders);
+    the signals are physical values without CRC and counter.  A frame that fails is left
+    out -- a corrupted frame, or a forged one made without the data id -- so a test that
+    needs every frame should count them."""
+    codec = codec if codec is not None else MessageCodec(load_database())
+    frame_id = codec.frame_id(message)
+    out = []
+    for msg in as_frame_log(log):
+        if msg.arbitration_id != frame_id or msg.is_extended_id or msg.is_error_frame or msg.is_remote_frame:
+            continue
+        result = codec.decode(frame_id, bytes(msg.data), dlc=msg.dlc)
+        if result.ok:
+            out.append((msg.timestamp, dict(result.signals)))
+    return out

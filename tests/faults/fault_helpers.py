@@ -5,13 +5,13 @@ from __future__ import annotations
 import dataclasses
 from pathlib import Path
 
-import can
 import numpy as np
 
-from antishuffle.bus import AscMode, FaultFlag, MessageCodec, load_database
 from antishuffle.apps.bus_loop import BusRun, run_over_bus
+from antishuffle.bus import AscMode, FaultFlag
 from antishuffle.faults import parse_fault
 from antishuffle.telemetry.sink import RecordingSink
+from antishuffle.timing import decoded_frames
 
 SAFE_MODES = (AscMode.RAMP_OUT, AscMode.SAFE)
 
@@ -27,21 +27,6 @@ class FaultRun:
     log: Path
 
 
-def decode(log: Path, name: str) -> list[tuple[float, dict]]:
-    """(t, signals) of every frame of ``name`` in the log that passes its E2E CRC: the
-    genuine sender's frames (a forged frame, made without the data id, fails it)."""
-    codec = MessageCodec(load_database())
-    frame_id = codec.frame_id(name)
-    out = []
-    with can.LogReader(str(log)) as reader:
-        for msg in reader:
-            if msg.arbitration_id == frame_id:
-                result = codec.decode(frame_id, bytes(msg.data), dlc=msg.dlc)
-                if result.ok:
-                    out.append((msg.timestamp, dict(result.signals)))
-    return out
-
-
 def fault_run(scenario, settings, tmp_path: Path, faults: list[str], pacing: str = "lockstep",
               channel: str = "faults") -> FaultRun:
     sink = RecordingSink()
@@ -49,10 +34,10 @@ def fault_run(scenario, settings, tmp_path: Path, faults: list[str], pacing: str
     run = run_over_bus(scenario, settings, "alqt", {"interface": "virtual", "channel": f"{channel}-{tmp_path.name}"},
                        pacing=pacing, log_path=log, faults=[parse_fault(f) for f in faults],
                        ecu_telemetry=sink, answer_timeout_s=0.2)
-    comps = decode(log, "ASC_TorqueComp")
+    comps = decoded_frames(log, "ASC_TorqueComp")
     return FaultRun(run=run, t_s=np.array([t for t, _ in comps]), torque_nm=np.array([s["TorqueComp"] for _, s in comps]),
                     mode=np.array([s["Mode"] for _, s in comps]),
-                    status=[(t, int(s["FaultFlags"])) for t, s in decode(log, "ASC_Status")],
+                    status=[(t, int(s["FaultFlags"])) for t, s in decoded_frames(log, "ASC_Status")],
                     telemetry=sink, log=log)
 
 

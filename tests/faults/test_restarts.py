@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 
 from antishuffle.bus import AscMode, FaultFlag
-from fault_helpers import decode
+from antishuffle.timing import decoded_frames
 
 from netns_probe import NETNS, private_netns_problem
 
@@ -36,7 +36,7 @@ def test_ecu_killed_and_restarted(tmp_path):
     # while no ECU runs, the engine applies the demand alone, and counts it
     assert stats["fallback_cycles"] >= 10
     assert stats["cycles"] == 500
-    comps = decode(tmp_path / "plant-1.blf", "ASC_TorqueComp")
+    comps = decoded_frames(tmp_path / "plant-1.blf", "ASC_TorqueComp")
     t = np.array([ts for ts, _ in comps])
     mode = np.array([s["Mode"] for _, s in comps])
     gap = np.diff(t).max()
@@ -49,8 +49,8 @@ def test_ecu_killed_and_restarted(tmp_path):
 def test_plant_restarted(tmp_path):
     summary = _drive("plant", tmp_path)
     assert summary["plant2_rc"] == 0 and summary["ecu_rc"] == 0
-    comps = decode(tmp_path / "ecu-1.blf", "ASC_TorqueComp")
-    statuses = decode(tmp_path / "ecu-1.blf", "ASC_Status")
+    comps = decoded_frames(tmp_path / "ecu-1.blf", "ASC_TorqueComp")
+    statuses = decoded_frames(tmp_path / "ecu-1.blf", "ASC_Status")
     mode = np.array([s["Mode"] for _, s in comps])
     torque = np.array([s["TorqueComp"] for _, s in comps])
     # the plant's death: inputs time out -> safe state, flagged in the status frame

@@ -4,11 +4,6 @@ from two test directories at once)."""
 from __future__ import annotations
 
 import math
-from pathlib import Path
-
-import can
-
-from antishuffle.bus import load_database
 
 # The bus quantizes (wheel speed 0.005 rad/s, engine speed 0.25 rpm, torques 0.05-0.1 Nm):
 # a bus run may differ from offline by this much relative, plus an absolute floor per metric.
@@ -28,18 +23,3 @@ def assert_metrics_close(bus: dict, offline: dict, rel: float) -> None:
             if not math.isclose(a, b, rel_tol=rel, abs_tol=floor):
                 problems.append(f"{road}.{name}: bus {a:.4f} vs offline {b:.4f} (rel {rel}, abs {floor})")
     assert not problems, "bus metrics differ from offline:\n" + "\n".join(problems)
-
-
-
-
-
-def decode_log(path: Path, message_name: str) -> list[tuple[float, dict]]:
-    """(timestamp, signals) of every frame of ``message_name`` in a log file."""
-    db = load_database()
-    frame_id = db.get_message_by_name(message_name).frame_id
-    out = []
-    with can.LogReader(str(path)) as reader:
-        for msg in reader:
-            if msg.arbitration_id == frame_id and not msg.is_error_frame:
-                out.append((msg.timestamp, db.decode_message(frame_id, bytes(msg.data), decode_choices=False)))
-    return out

@@ -41,7 +41,8 @@ from antishuffle.apps.closed_loop import run_closed_loop
 from antishuffle.apps.metrics import compute_metrics
 from antishuffle.resources import config_file
 from antishuffle.runtime import limit_blas_threads
-from antishuffle.timing import analyze, assert_cycle_time, assert_latency, assert_no_gaps, load_log
+from antishuffle.timing import (analyze, assert_cycle_time, assert_latency, assert_no_gaps, decoded_frames,
+                                load_log)
 from ecu.config import load_ecu_settings
 from plant_sim.scenario import load_scenario
 
@@ -182,8 +183,8 @@ def test_vm_ran_the_containers_commands_on_vcan0(vm):
 
 
 def test_ecu_sends_a_final_frame_on_sigterm(vm):
-    frames = service_helpers.decode_log(vm.out / "candump.log", "ASC_TorqueComp")
-    last_trigger = service_helpers.decode_log(vm.out / "candump.log", "ESC_WheelSpeedFront")[-1][0]
+    frames = decoded_frames(vm.out / "candump.log", "ASC_TorqueComp")
+    last_trigger = decoded_frames(vm.out / "candump.log", "ESC_WheelSpeedFront")[-1][0]
     t, last = frames[-1]
     assert t > last_trigger
     assert last["Mode"] == AscMode.OFF and last["TorqueComp"] == 0.0 and last["Active"] == 0
