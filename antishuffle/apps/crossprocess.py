@@ -26,9 +26,8 @@ import sys
 import time
 from pathlib import Path
 
-import numpy as np
-
 from antishuffle.bus import require_loopback_only_namespace
+from antishuffle.memory import rss_kib
 from antishuffle.resources import config_file
 
 
@@ -68,17 +67,6 @@ def realtime_service_config(source: Path, priority: int, out_dir: Path) -> Path:
     target.write_text(text)
     load_ecu_service_config(target)   # validated before use, as the ECU will
     return target
-
-
-def _peak_rss_kb(pid: int) -> int | None:
-    """VmHWM of a live process (its peak resident set so far), in KiB."""
-    try:
-        for line in Path(f"/proc/{pid}/status").read_text().splitlines():
-            if line.startswith("VmHWM:"):
-                return int(line.split()[1])
-    except OSError:
-        pass
-    return None
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -126,7 +114,7 @@ def main(argv: list[str] | None = None) -> int:
         plant = subprocess.run(plant_cmd, timeout=args.run_timeout)
         plant_peak_rss_kb = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss  # the only child waited for
     finally:
-        ecu_peak_rss_kb = _peak_rss_kb(ecu.pid)
+        ecu_peak_rss_kb = rss_kib(ecu.pid, peak=True)
         ecu.send_signal(signal.SIGTERM)
         try:
             rest, _ = ecu.communicate(timeout=30)

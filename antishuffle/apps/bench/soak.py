@@ -27,6 +27,7 @@ from pathlib import Path
 
 from antishuffle.bus import require_loopback_only_namespace
 from antishuffle.apps.crossprocess import _wait_ready, realtime_service_config
+from antishuffle.memory import rss_kib
 from antishuffle.resources import config_file
 from plant_sim.scenario import load_scenario
 
@@ -34,13 +35,8 @@ SETTLE_S = 10.0   # the "start" memory is read after this much running (imports,
 
 
 def rss_mb(pid: int) -> float | None:
-    try:
-        for line in Path(f"/proc/{pid}/status").read_text().splitlines():
-            if line.startswith("VmRSS:"):
-                return int(line.split()[1]) / 1024.0
-    except OSError:
-        return None
-    return None
+    kib = rss_kib(pid)
+    return None if kib is None else kib / 1024.0
 
 
 def main(argv: list[str] | None = None) -> int:
