@@ -5,6 +5,7 @@ Validated once, at load; the 20 ms step then only reads plain numbers and arrays
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -17,24 +18,9 @@ from antishuffle.config.schema import StrictModel
 from antishuffle.physics import VehicleParams
 from ecu import DT_ECU_S
 from ecu.regimes import NO_COMPENSATION, Regime
+from ecu.weights import as_weight_matrix, weight_problem
 
 OUTPUT_NAMES = ("engine_speed_at_wheel", "wheel_speed", "twist_rate")  # rows of C (eq. 1)
-
-
-def _weight_matrix(value: list, name: str) -> np.ndarray:
-    """A 3x3 weight given as its diagonal [a, b, c] or as a full nested list."""
-    arr = np.asarray(value, dtype=float)
-    if arr.shape == (3,):
-        arr = np.diag(arr)
-    if arr.shape != (3, 3):
-        raise ValueError(f"{name} must be a diagonal [a, b, c] or a 3x3 matrix, got shape {arr.shape}")
-    if not np.all(np.isfinite(arr)):
-        raise ValueError(f"{name} has a non-finite entry")
-    if not np.allclose(arr, arr.T):
-        raise ValueError(f"{name} must be symmetric")
-    if np.linalg.eigvalsh(arr).min() < -1e-12:
-        raise ValueError(f"{name} must be positive semidefinite")
-    return arr
 
 
 class RegimeEntry(StrictModel):
@@ -48,7 +34,9 @@ class RegimeEntry(StrictModel):
     @field_validator("F", "Q")
     @classmethod
     def _psd(cls, value: list, info) -> list:
-        _weight_matrix(value, info.field_name)
+        problem = weight_problem(as_weight_matrix(value, info.field_name))
+        if problem:
+            raise ValueError(f"{info.field_name} {problem}")
         return value
 
     @field_validator("R")
@@ -186,6 +174,26 @@ class EcuSettings:
         raise KeyError(name)
 
 
+def build_regimes(cfg: EcuConfig, roads: dict[str, Road], source: Path | str) -> tuple[Regime, ...]:
+    """The Table I rows of ``cfg`` as ``Regime`` objects, sorted by falling ``min_slope``;
+    a road model that ``roads`` lacks is a ``ConfigError`` of ``source``."""
+    regimes = []
+    for index, entry in enumerate(cfg.regimes):
+        if entry.road_model not in roads:
+            raise ConfigError(source, f"regimes[{index}].road_model",
+                              f"unknown road '{entry.road_model}' (known: {', '.join(sorted(roads))})")
+        regimes.append(Regime(
+            name=entry.name,
+            road_model=entry.road_model,
+            min_slope=entry.min_slope,
+            terminal_weight=as_weight_matrix(entry.F, "F"),
+            output_weight=as_weight_matrix(entry.Q, "Q"),
+            input_weight=np.array([[entry.R]]),
+        ))
+    regimes.sort(key=lambda r: -r.min_slope)
+    return tuple(regimes)
+
+
 def load_ecu_settings(path: Path | str) -> EcuSettings:
     """Load config/ecu.toml (and the vehicle and roads files it names, relative to it)."""
     path = Path(path)
@@ -193,33 +201,40 @@ def load_ecu_settings(path: Path | str) -> EcuSettings:
     base = path.parent
     params = load_vehicle(base / cfg.controller.vehicle_file)
     roads = load_roads(base / cfg.controller.roads_file)
-    regimes = []
-    for index, entry in enumerate(cfg.regimes):
-        if entry.road_model not in roads:
-            raise ConfigError(path, f"regimes[{index}].road_model",
-                              f"unknown road '{entry.road_model}' (known: {', '.join(sorted(roads))})")
-        regimes.append(Regime(
-            name=entry.name,
-            road_model=entry.road_model,
-            min_slope=entry.min_slope,
-            terminal_weight=_weight_matrix(entry.F, "F"),
-            output_weight=_weight_matrix(entry.Q, "Q"),
-            input_weight=np.array([[entry.R]]),
-        ))
-    regimes.sort(key=lambda r: -r.min_slope)
     return EcuSettings(
         source=path,
         params=params,
         roads=roads,
         period_s=cfg.controller.period_s,
         horizon_steps=cfg.controller.horizon_steps,
-        regimes=tuple(regimes),
+        regimes=build_regimes(cfg, roads, path),
         speed_anchor_time_constant_s=cfg.reference.speed_anchor_time_constant_s,
         reference_substeps=cfg.reference.substeps,
         measurement_cov=cfg.kalman.measurement_sigma.variances(),
         process_cov=cfg.kalman.process_sigma.variances(),
         initial_cov=cfg.kalman.initial_sigma.variances(),
         friction_filter_time_constant_s=cfg.friction_estimator.filter_time_constant_s,
+        rls=cfg.rls,
+        switch=cfg.switch,
+        envelope=cfg.envelope,
+    )
+
+
+def settings_from_config(cfg: EcuConfig, base: EcuSettings, source: Path | None = None) -> EcuSettings:
+    """``base`` with every field that online calibration may change taken from the validated
+    ``cfg`` (ecu/calibration/table.py lists them).
+
+    The vehicle model, the roads, the period and the estimator structure stay those of
+    ``base`` (they need a restart); the result is what ``load_ecu_settings`` builds from a
+    file holding ``cfg`` (tested).
+    """
+    return dataclasses.replace(
+        base,
+        source=source or base.source,
+        horizon_steps=cfg.controller.horizon_steps,
+        regimes=build_regimes(cfg, base.roads, source or base.source),
+        measurement_cov=cfg.kalman.measurement_sigma.variances(),
+        process_cov=cfg.kalman.process_sigma.variances(),
         rls=cfg.rls,
         switch=cfg.switch,
         envelope=cfg.envelope,

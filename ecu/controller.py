@@ -29,7 +29,7 @@ from antishuffle.physics.driveline import RigidState, derivative, slip_ratio
 from ecu import _kernels as kernels
 from ecu.config import EcuSettings
 from ecu.envelope import TorqueEnvelope
-from ecu.friction import FrictionEstimator
+from ecu.friction import FrictionEstimator, FrictionState
 from ecu.kalman import measurement_update, time_update
 from ecu.linearize import input_matrix, jacobian, output_matrix, zero_order_hold
 from ecu.operating_point import RigidReference
@@ -67,6 +67,25 @@ class EcuInputs:
     wheel_speed_rad_s: float     # mean of the driven wheels
     vehicle_speed_m_s: float     # r times the mean of the non-driven wheels
     demand_torque_nm: float      # the driver's demand u0
+
+
+@dataclass(frozen=True)
+class ControllerState:
+    """What a controller has learnt while it ran (``export_state``, ``with_state``): the
+    estimate and its covariance, the road estimate, the switch, the reference, the last
+    command.  Everything else a controller holds is derived from its settings when it is
+    built (weights, limits, packed vectors, caches), so none of it is carried."""
+
+    rls: RlsState
+    switch: SwitchState
+    road_model_id: str
+    compensation_nm: float
+    previous_demand_nm: float
+    initialized: bool
+    friction: FrictionState
+    reference: RigidState | None
+    x_prior: np.ndarray | None      # copies: the fast backend updates the live arrays in place
+    s_prior: np.ndarray | None
 
 
 @dataclass(frozen=True, slots=True)
@@ -138,7 +157,47 @@ class AntiShuffleController:
         self._compensation_nm = 0.0
         self._previous_demand_nm = 0.0
         self._initialized = False
+        self._x_prior: np.ndarray | None = None   # set by the first valid step (_initialize)
+        self._s_prior: np.ndarray | None = None
         self._friction.reset()
+
+    def export_state(self) -> ControllerState:
+        """A snapshot of what this controller has learnt (its arrays copied)."""
+        return ControllerState(
+            rls=self._rls, switch=self._switch, road_model_id=self._road_model_id,
+            compensation_nm=self._compensation_nm, previous_demand_nm=self._previous_demand_nm,
+            initialized=self._initialized, friction=self._friction.state, reference=self._reference.state,
+            x_prior=None if self._x_prior is None else self._x_prior.copy(),
+            s_prior=None if self._s_prior is None else self._s_prior.copy())
+
+    def with_state(self, state: ControllerState) -> AntiShuffleController:
+        """Carry on from ``state`` (of this controller or another one of the same vehicle and
+        roads); returns this controller."""
+        if state.road_model_id not in self._tyres:
+            raise ValueError(f"road model '{state.road_model_id}' is not one of this controller's roads")
+        self._rls = state.rls
+        self._switch = state.switch
+        self._road_model_id = state.road_model_id
+        self._compensation_nm = state.compensation_nm
+        self._previous_demand_nm = state.previous_demand_nm
+        self._initialized = state.initialized
+        self._friction.state = state.friction
+        self._reference.state = state.reference
+        # float64, C-contiguous, our own: the fast backend's kernel updates them in place
+        self._x_prior = None if state.x_prior is None else np.array(state.x_prior, dtype=np.float64, order="C")
+        self._s_prior = None if state.s_prior is None else np.array(state.s_prior, dtype=np.float64, order="C")
+        return self
+
+    def recalibrated(self, settings: EcuSettings) -> AntiShuffleController:
+        """A controller like this one (class, mode, backend) built on ``settings``, that
+        carries on from this one's state: a calibration write on a running ECU.
+
+        No re-initialization, no jump beyond what the new values ask for, and the output
+        envelope still bounds the rate; everything derived from the settings is built afresh,
+        so no cache of the old weights survives.  Costs one construction (~0.2 ms with the
+        compiled backend).  Tests: ``test_recalibrated_controller_matches_a_fresh_one``
+        (nothing stale) and ``test_recalibrating_to_the_same_settings_changes_nothing``."""
+        return type(self)(settings, self.mode, backend=self.backend).with_state(self.export_state())
 
     def _regime_road(self, name: str) -> str:
         if name == NO_COMPENSATION:

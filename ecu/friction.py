@@ -31,6 +31,14 @@ class FrictionSample:
     friction: float  # filtered friction coefficient mu = Fx / Fz
 
 
+@dataclass(frozen=True, slots=True)
+class FrictionState:
+    """What the estimator carries from one period to the next."""
+
+    previous: tuple[float, float, float] | None   # last period's engine, wheel, vehicle speed
+    filtered: FrictionSample | None
+
+
 class FrictionEstimator:
     """Filtered (slip, mu) pairs, one per ECU period."""
 
@@ -43,6 +51,14 @@ class FrictionEstimator:
     def reset(self) -> None:
         self._previous: tuple[float, float, float] | None = None
         self._filtered: FrictionSample | None = None
+
+    @property
+    def state(self) -> FrictionState:
+        return FrictionState(self._previous, self._filtered)
+
+    @state.setter
+    def state(self, value: FrictionState) -> None:
+        self._previous, self._filtered = value.previous, value.filtered
 
     def update(self, engine_speed_rad_s: float, wheel_speed_rad_s: float, vehicle_speed_m_s: float,
                applied_torque_nm: float) -> FrictionSample | None:

@@ -18,6 +18,8 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.linalg import solve
 
+from ecu.weights import weight_problem
+
 
 @dataclass(frozen=True, slots=True)
 class FirstMove:
@@ -29,17 +31,15 @@ class FirstMove:
 
 
 def check_weights(c: np.ndarray, q: np.ndarray, r: np.ndarray, f: np.ndarray) -> None:
-    """Shapes and definiteness: Q, F symmetric positive semidefinite, R symmetric positive definite."""
+    """Shapes and definiteness: Q, F symmetric positive semidefinite, R symmetric positive
+    definite (``ecu.weights.weight_problem``); ``ValueError`` naming the weight otherwise."""
     n_out = c.shape[0]
-    for name, w, size in (("Q", q, n_out), ("F", f, n_out), ("R", r, r.shape[0])):
+    for name, w, size, definite in (("Q", q, n_out, False), ("F", f, n_out, False), ("R", r, r.shape[0], True)):
         if w.shape != (size, size):
             raise ValueError(f"{name} must be {size}x{size}, got {w.shape}")
-        if not np.allclose(w, w.T):
-            raise ValueError(f"{name} must be symmetric")
-    if np.linalg.eigvalsh(q).min() < -1e-12 or np.linalg.eigvalsh(f).min() < -1e-12:
-        raise ValueError("Q and F must be positive semidefinite")
-    if np.linalg.eigvalsh(r).min() <= 0.0:
-        raise ValueError("R must be positive definite")
+        problem = weight_problem(w, definite=definite)
+        if problem:
+            raise ValueError(f"{name} {problem}")
 
 
 def first_move(

@@ -27,7 +27,7 @@ from antishuffle.bus.enums import INPUT_REJECTING_FAULTS
 from antishuffle.faults import FaultInjectingBus, FaultSpec
 from antishuffle.telemetry.sink import TelemetrySink
 from ecu.bus_io import INPUT_MESSAGES, InputGate, InputStage, OutputStage
-from ecu.calibration.table import CalibrationExchange, recalibrated
+from ecu.calibration.exchange import CalibrationExchange
 from ecu.config import EcuSettings
 from ecu.controller import MODE_NONE, AntiShuffleController, EcuOutput
 from ecu.plausibility import PlausibilityLimits
@@ -89,7 +89,7 @@ class EcuService:
         self._bus = FaultInjectingBus(bus, faults, self._t_s) if faults else bus
         self._telemetry = telemetry
         self._frame_log = frame_log
-        self._calibration = calibration  # online calibration (ecu/calibration/table.py), or None
+        self._calibration = calibration  # online calibration (ecu/calibration/), or None
         self._period_ns = round(settings.period_s * 1e9)
         self.inputs = InputStage(database, settings.params, task.input_timeout_cycles, plausibility)
         self.outputs = OutputStage(database, settings.period_s)
@@ -207,7 +207,7 @@ class EcuService:
         if update is None:
             return
         self.settings = update.settings
-        self.controller = recalibrated(self.controller, update.settings)
+        self.controller = self.controller.recalibrated(update.settings)
         self._calibration.applied(update, cycle=self.stats.cycles, t_s=self._t_s())
 
     def _mode(self, out: EcuOutput, usable: bool) -> tuple[AscMode, bool]:

@@ -212,7 +212,7 @@ def _default_source() -> str:
 def _read_document(path: Path) -> dict[str, Any]:
     """A calibration file, validated, its file references made absolute (for comparisons)."""
     from antishuffle.config.loader import read_toml, validate_model
-    from ecu.calibration.table import with_absolute_files
+    from ecu.calibration.documents import with_absolute_files
     from ecu.config import EcuConfig
 
     document = read_toml(path)
@@ -221,7 +221,7 @@ def _read_document(path: Path) -> dict[str, Any]:
 
 
 def _live_document(link: EcuLink) -> dict[str, Any]:
-    from ecu.calibration.table import with_absolute_files
+    from ecu.calibration.documents import with_absolute_files
 
     answer = link.document()
     return with_absolute_files(answer["document"], Path(answer["source"]))
@@ -263,7 +263,8 @@ def _watch(link: EcuLink, count: int | None, duration_s: float | None, as_json: 
 
 
 def _save(link: EcuLink, target: Path) -> int:
-    from ecu.calibration.table import dumps_document, relocate_document
+    from antishuffle.config.toml_writer import dumps_toml
+    from ecu.calibration.documents import relocate_document
 
     answer = link.document()
     document = relocate_document(answer["document"], Path(answer["source"]), target)
@@ -272,7 +273,7 @@ def _save(link: EcuLink, target: Path) -> int:
               f"from the ECU running {answer['source']} ({answer['change_count']} online change(s) since start).\n"
               "A complete ecu.toml: name it in a service config's ecu_config to start the ECU with it.")
     target.parent.mkdir(parents=True, exist_ok=True)
-    target.write_text(dumps_document(document, header))
+    target.write_text(dumps_toml(document, header))
     _read_document(target)  # what was written loads
     print(f"saved {target}")
     return EXIT_OK

@@ -54,13 +54,10 @@ from antishuffle.telemetry.session import (
     load_config,
     open_session,
 )
-from ecu.calibration.table import (
-    WRITABLE_GROUPS,
-    Applied,
-    CalibrationError,
-    CalibrationExchange,
-    CalibrationSet,
-)
+from ecu.calibration.checks import CalibrationError
+from ecu.calibration.exchange import Applied, CalibrationExchange
+from ecu.calibration.parameter_set import CalibrationSet
+from ecu.calibration.table import WRITABLE_GROUPS
 from ecu.config import EcuSettings
 from ecu.service_config import CalibrationSection
 

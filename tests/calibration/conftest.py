@@ -12,7 +12,7 @@ import pytest
 
 from antishuffle.apps.bus_loop import run_over_bus
 from antishuffle.telemetry.sink import RecordingSink
-from ecu.calibration.table import CalibrationSet
+from ecu.calibration.parameter_set import CalibrationSet
 from plant_sim.scenario import load_scenario
 
 REPO = Path(__file__).resolve().parents[2]

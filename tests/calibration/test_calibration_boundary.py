@@ -6,7 +6,7 @@ from __future__ import annotations
 from calibration_helpers import run_with_calibration
 
 from antishuffle.telemetry.sink import RecordingSink
-from ecu.calibration.table import CalibrationExchange
+from ecu.calibration.exchange import CalibrationExchange
 
 WRITE_DURING_CYCLE = 60   # 0-based; the tip-in is at 1.0 s = cycle 50
 

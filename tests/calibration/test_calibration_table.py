@@ -11,16 +11,12 @@ import pytest
 
 from antishuffle.apps.closed_loop import run_closed_loop
 from antishuffle.config.loader import validate_model
-from ecu.calibration.table import (
-    CalibrationError,
-    CalibrationExchange,
-    diff_documents,
-    dumps_document,
-    recalibrated,
-    relocate_document,
-    settings_from_config,
-)
-from ecu.config import EcuConfig, load_ecu_settings
+from antishuffle.config.toml_writer import dumps_toml
+from ecu.calibration.checks import CalibrationError
+from ecu.calibration.documents import relocate_document
+from ecu.calibration.exchange import CalibrationExchange
+from ecu.calibration.table import diff_documents
+from ecu.config import EcuConfig, load_ecu_settings, settings_from_config
 from ecu.controller import AntiShuffleController, EcuInputs, resolve_backend
 
 REQUIRED = [
@@ -168,7 +164,7 @@ def test_recalibrated_controller_matches_a_fresh_one(initial, bus_inputs, mode, 
     used = AntiShuffleController(initial.settings, mode, backend=backend)
     for inputs in bus_inputs[:60]:
         used.step(inputs)
-    used = recalibrated(used, new.settings)
+    used = used.recalibrated(new.settings)
     used.reset()
     fresh = AntiShuffleController(new.settings, mode, backend=backend)
     old = AntiShuffleController(initial.settings, mode, backend=backend)
@@ -191,7 +187,7 @@ def test_recalibrating_to_the_same_settings_changes_nothing(initial, bus_inputs,
     a, b = [], []
     for k, inputs in enumerate(bus_inputs):
         if k in (30, 61, 62, 100):
-            swapped = recalibrated(swapped, initial.settings)
+            swapped = swapped.recalibrated(initial.settings)
         a.append(steady.step(inputs))
         b.append(swapped.step(inputs))
     assert a == b
@@ -200,12 +196,12 @@ def test_recalibrating_to_the_same_settings_changes_nothing(initial, bus_inputs,
 
 def test_dumped_document_reads_back_and_loads_as_the_same_settings(settings, initial, tmp_path):
     new, _ = initial.with_changes({"regimes/wet/R": 0.4, "regimes/dry/Q": [[25, 1, 0], [1, 200, 0], [0, 0, 50]]})
-    text = dumps_document(new.document, "saved by a test\nsecond line")
+    text = dumps_toml(new.document, "saved by a test\nsecond line")
     assert text.startswith("# saved by a test\n# second line\n")
     assert tomllib.loads(text) == new.document
     target = tmp_path / "elsewhere" / "my-wet.toml"
     target.parent.mkdir()
-    target.write_text(dumps_document(relocate_document(new.document, settings.source, target)))
+    target.write_text(dumps_toml(relocate_document(new.document, settings.source, target)))
     assert_settings_equal(dataclasses.replace(load_ecu_settings(target), source=settings.source), new.settings)
 
 

@@ -124,3 +124,26 @@ def test_outputs_are_finite_and_enveloped_for_any_inputs(settings, mode, steps):
         if out.active:
             assert all(math.isfinite(v) for v in out.estimated_state)
         previous = out.compensation_nm
+
+
+@pytest.mark.parametrize("backend", ["fast", "reference"])
+def test_an_exported_state_is_a_snapshot_that_another_controller_carries_on_from(settings, backend):
+    """export_state copies what the controller learnt; a fresh controller given it with
+    with_state continues exactly like the original, which itself goes on unaffected."""
+    from ecu.controller import resolve_backend
+
+    if backend == "fast" and resolve_backend("auto") != "fast":
+        pytest.skip("the fast backend needs numba")
+    original = AntiShuffleController(settings, "alqt", backend=backend)
+    original.step(_cruise_inputs(settings))
+    for k in range(8):
+        original.step(_cruise_inputs(settings, engine_offset=float(k)))
+    state = original.export_state()
+    prior = state.x_prior.copy()
+    twin = AntiShuffleController(settings, "alqt", backend=backend).with_state(state)
+    for k in range(20):
+        inputs = _cruise_inputs(settings, engine_offset=4.0 - 0.5 * k)
+        assert original.step(inputs) == twin.step(inputs)
+    assert (state.x_prior == prior).all()          # the snapshot did not move with the controllers
+    with pytest.raises(ValueError, match="road model"):
+        AntiShuffleController(settings, "alqt").with_state(dataclasses.replace(state, road_model_id="snow"))
