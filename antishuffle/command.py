@@ -27,7 +27,7 @@ def command_parser(module: ModuleType, prog: str) -> argparse.ArgumentParser:
 
 def execute(handler: Callable[[argparse.Namespace], int], args: argparse.Namespace) -> int:
     """``handler(args)`` with BLAS pinned to one thread; user errors as one line."""
-    # threadpoolctl costs ~40 ms of imports: paid once a command runs, never for --help
+    # threadpoolctl: 25-40 ms of imports (2-3x python -c pass), paid when a command runs, not for --help
     from antishuffle.runtime import limit_blas_threads
 
     limit_blas_threads()

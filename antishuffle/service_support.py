@@ -9,14 +9,18 @@ from __future__ import annotations
 import argparse
 import collections
 import contextlib
+import importlib.util
 import time
 from pathlib import Path
 from typing import Any
 
 import can
+from can.io.logger import MESSAGE_WRITERS
 
 from antishuffle.bus import open_bus
 from antishuffle.config.services import BusSection, TelemetrySection
+from antishuffle.telemetry.publisher import TelemetryPublisher
+from antishuffle.telemetry.session import open_session
 from antishuffle.telemetry.sink import NullPublisher
 
 
@@ -34,8 +38,6 @@ def add_bus_arguments(parser: argparse.ArgumentParser) -> None:
 def log_path_argument(text: str) -> Path:
     """argparse ``type`` of a frame-log path: refuses, at parse time, an extension python-can
     cannot write (and ``.mf4`` without its optional ``asammdf``)."""
-    from can.io.logger import MESSAGE_WRITERS
-
     path = Path(text)
     suffixes = [s.lower() for s in path.suffixes]
     suffix = suffixes[-2] if len(suffixes) >= 2 and suffixes[-1] == ".gz" else path.suffix.lower()
@@ -43,8 +45,6 @@ def log_path_argument(text: str) -> Path:
         raise argparse.ArgumentTypeError(
             f"{text}: no writer for '{suffix or 'no extension'}'; use one of {', '.join(sorted(MESSAGE_WRITERS))}")
     if suffix == ".mf4":
-        import importlib.util
-
         if importlib.util.find_spec("asammdf") is None:
             raise argparse.ArgumentTypeError(f"{text}: MF4 needs the optional package asammdf (python-can[mf4])")
     return path
@@ -146,10 +146,6 @@ def enter_telemetry(stack: contextlib.ExitStack, section: TelemetrySection, base
     path = getattr(args, "telemetry", None) or (section.config_path(base) if section.enabled else None)
     if path is None:
         return NullPublisher()
-    # Zenoh (~0.6 s of imports) only when telemetry is on
-    from antishuffle.telemetry.publisher import TelemetryPublisher
-    from antishuffle.telemetry.session import open_session
-
     session = open_session(path)
     stack.callback(session.close)
     publisher = TelemetryPublisher(session)

@@ -26,6 +26,7 @@ import time
 
 import numpy as np
 
+from antishuffle.physics import VehicleParams
 from antishuffle.physics import _kernels as phys
 from antishuffle.physics._kernels import AVAILABLE, jit
 
@@ -595,8 +596,6 @@ def ensure_compiled() -> float:
     if _compiled_s is not None or not AVAILABLE:
         return 0.0
     t0 = time.perf_counter()
-    from antishuffle.physics import VehicleParams
-
     p = phys.pack_params(VehicleParams())
     tyre = np.array([10.0, 1.9, 1.0, 0.97])
     ws = Workspace()

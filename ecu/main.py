@@ -14,6 +14,7 @@ from antishuffle.resources import config_file
 from antishuffle.service_support import (add_bus_arguments, bus_mapping, enter_bus, enter_frame_log, enter_telemetry,
                                          node_bus)
 from antishuffle.shutdown import stop_on_signals
+from ecu.calibration.service import enter_calibration
 from ecu.config import load_ecu_settings
 from ecu.controller import available_modes
 from ecu.realtime import apply_realtime_priority
@@ -54,9 +55,7 @@ def run(args: argparse.Namespace) -> int:
         bus = node_bus(bus, bus_cfg, frame_log=frame_log)  # log own frames, drop udp echoes
         telemetry = enter_telemetry(stack, cfg.telemetry, path.parent, args)
         calibration = None
-        if cfg.calibration.enabled:  # Zenoh is imported only then
-            from ecu.calibration.service import enter_calibration
-
+        if cfg.calibration.enabled:
             calibration = enter_calibration(stack, cfg.calibration, path.parent, settings)
             print(f"ecu: {calibration.banner}", flush=True)
         service = EcuService(settings=settings, task=task, mode=mode, bus=bus, telemetry=telemetry,

@@ -24,6 +24,7 @@ from antishuffle.physics.driveline import (
     quasi_static_state,
     rigid_derivative,
     rk4_step,
+    slip_ratio,
 )
 from plant_sim.scenario import Scenario
 
@@ -146,8 +147,6 @@ class Plant:
 
     def _python_record(self, compensation_nm: float, record: np.ndarray, road_record: np.ndarray,
                        row: int) -> None:
-        from antishuffle.physics.driveline import slip_ratio
-
         sc = self.scenario
         state = self.state
         reference = self.reference

@@ -25,6 +25,16 @@ from pathlib import Path
 
 import numpy as np
 
+from antishuffle.apps.closed_loop import run_closed_loop
+from antishuffle.apps.metrics import compute_metrics
+from antishuffle.physics import _kernels as phys_kernels
+from antishuffle.resources import config_file
+from antishuffle.runtime import limit_blas_threads
+from ecu import _kernels as ecu_kernels
+from ecu.config import load_ecu_settings
+from ecu.controller import available_modes
+from plant_sim.scenario import load_scenario
+
 
 @dataclass(frozen=True)
 class BatchJob:
@@ -60,14 +70,8 @@ _WORKER: dict = {}
 
 
 def _init_worker(ecu_config: str | None, backend: str) -> None:
-    import antishuffle.apps.closed_loop  # noqa: F401  (imports paid here, in the start-up, not by the first job)
-    import antishuffle.apps.metrics  # noqa: F401
-    from antishuffle.physics import _kernels as phys_kernels
-    from antishuffle.resources import config_file
-    from antishuffle.runtime import limit_blas_threads
-    from ecu import _kernels as ecu_kernels
-    from ecu.config import load_ecu_settings
-
+    # A spawned worker imported this module to find this function: the imports are paid in
+    # the start-up, not by the first job.
     limit_blas_threads()
     _WORKER["settings"] = load_ecu_settings(Path(ecu_config) if ecu_config else config_file("ecu.toml"))
     _WORKER["backend"] = backend
@@ -84,10 +88,6 @@ def _ready(hold_s: float) -> int:
 
 def _run_job(job: BatchJob) -> tuple[dict, float, float, int]:
     """(metrics, simulated seconds, compute seconds, this worker's peak RSS in KiB)."""
-    from antishuffle.apps.closed_loop import run_closed_loop
-    from antishuffle.apps.metrics import compute_metrics
-    from plant_sim.scenario import load_scenario
-
     t0 = time.perf_counter()
     scenarios = _WORKER["scenarios"]
     if job.scenario not in scenarios:
@@ -113,9 +113,6 @@ def run_batch(jobs: list[BatchJob], *, workers: int | None = None, ecu_config: P
     workers = max(1, min(workers, len(jobs))) if jobs else 1
     if backend != "reference":
         # compile once here (or find the cache): workers then load the kernels, none compiles
-        from antishuffle.physics import _kernels as phys_kernels
-        from ecu import _kernels as ecu_kernels
-
         ecu_kernels.ensure_compiled()
         phys_kernels.ensure_compiled()
     context = multiprocessing.get_context("spawn")
@@ -153,10 +150,6 @@ def summarize(result: BatchResult, metric: str = "residual_rms") -> dict[str, di
 
 
 def main(argv: list[str] | None = None) -> int:
-    from antishuffle.resources import config_file
-    from ecu.config import load_ecu_settings
-    from ecu.controller import available_modes
-
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--scenario", default="paper")
     parser.add_argument("--controllers", default="all", help="comma-separated, or all (default)")

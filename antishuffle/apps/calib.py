@@ -37,6 +37,25 @@ import uuid
 from pathlib import Path
 from typing import Any
 
+import zenoh
+
+from antishuffle.config.loader import ConfigError, read_toml, validate_model
+from antishuffle.config.toml_writer import dumps_toml
+from antishuffle.resources import config_file
+from antishuffle.shutdown import stop_on_signals
+from antishuffle.telemetry.session import TelemetryConfigError, TelemetryConnectError, open_session
+from ecu.calibration.documents import relocate_document, with_absolute_files
+from ecu.calibration.service import (
+    BATCH_KEY,
+    CHANGES_KEY,
+    DOCUMENT_KEY,
+    PARAMS_PREFIX,
+    RESULTS_KEY,
+    tls_file_overrides,
+)
+from ecu.calibration.table import diff_documents
+from ecu.config import EcuConfig
+
 DEFAULT_CONFIG = ("calibration", "writer-client.json5")
 EXIT_OK, EXIT_FAILED, EXIT_USAGE = 0, 1, 2
 
@@ -90,9 +109,6 @@ class EcuLink:
     """A client session to the ECU's calibration endpoint."""
 
     def __init__(self, config: Path, timeout_s: float) -> None:
-        from antishuffle.telemetry.session import open_session
-        from ecu.calibration.service import tls_file_overrides
-
         self.timeout_s = timeout_s
         self.session = open_session(config, overrides=tls_file_overrides(config))
         self._results: queue.SimpleQueue = queue.SimpleQueue()
@@ -117,16 +133,10 @@ class EcuLink:
         return replies
 
     def document(self) -> dict[str, Any]:
-        from ecu.calibration.service import DOCUMENT_KEY
-
         return self.query(DOCUMENT_KEY)[0]
 
     def write(self, changes: dict[str, Any], source: str) -> dict[str, Any]:
         """Put the write, wait for its result (subscribed first, so it cannot be missed)."""
-        import zenoh
-
-        from ecu.calibration.service import BATCH_KEY, PARAMS_PREFIX, RESULTS_KEY
-
         request_id = uuid.uuid4().hex
         if self._subscriber is None:
             def on_result(sample: zenoh.Sample) -> None:  # Zenoh's thread: decode and queue only
@@ -211,26 +221,17 @@ def _default_source() -> str:
 
 def _read_document(path: Path) -> dict[str, Any]:
     """A calibration file, validated, its file references made absolute (for comparisons)."""
-    from antishuffle.config.loader import read_toml, validate_model
-    from ecu.calibration.documents import with_absolute_files
-    from ecu.config import EcuConfig
-
     document = read_toml(path)
     validate_model(EcuConfig, document, path)
     return with_absolute_files(document, path)
 
 
 def _live_document(link: EcuLink) -> dict[str, Any]:
-    from ecu.calibration.documents import with_absolute_files
-
     answer = link.document()
     return with_absolute_files(answer["document"], Path(answer["source"]))
 
 
 def _watch(link: EcuLink, count: int | None, duration_s: float | None, as_json: bool) -> int:
-    from antishuffle.shutdown import stop_on_signals
-    from ecu.calibration.service import CHANGES_KEY
-
     records: queue.SimpleQueue = queue.SimpleQueue()
 
     def on_change(sample) -> None:  # Zenoh's thread: decode and queue only
@@ -263,9 +264,6 @@ def _watch(link: EcuLink, count: int | None, duration_s: float | None, as_json: 
 
 
 def _save(link: EcuLink, target: Path) -> int:
-    from antishuffle.config.toml_writer import dumps_toml
-    from ecu.calibration.documents import relocate_document
-
     answer = link.document()
     document = relocate_document(answer["document"], Path(answer["source"]), target)
     stamp = time.strftime("%Y-%m-%d %H:%M:%S %z")
@@ -280,8 +278,6 @@ def _save(link: EcuLink, target: Path) -> int:
 
 
 def _load(link: EcuLink, path: Path, source: str, dry_run: bool) -> int:
-    from ecu.calibration.table import diff_documents
-
     changes, others = diff_documents(_live_document(link), _read_document(path))
     for other in others:
         print(f"{other}: differs, not calibratable online (takes a restart): skipped", file=sys.stderr)
@@ -301,13 +297,7 @@ def _load(link: EcuLink, path: Path, source: str, dry_run: bool) -> int:
 
 
 def run(args: argparse.Namespace) -> int:
-    from antishuffle.config.loader import ConfigError
-    from antishuffle.resources import config_file
-    from antishuffle.telemetry.session import TelemetryConfigError, TelemetryConnectError
-
     if args.action == "diff" and args.b is not None:  # two files: no ECU needed
-        from ecu.calibration.table import diff_documents
-
         changes, others = diff_documents(_read_document(args.a), _read_document(args.b))
         _print_diff(changes, others, str(args.a), str(args.b))
         return EXIT_OK if not (changes or others) else EXIT_FAILED
@@ -329,8 +319,6 @@ def run(args: argparse.Namespace) -> int:
         return EXIT_FAILED
     try:
         if args.action == "get":
-            from ecu.calibration.service import PARAMS_PREFIX
-
             params: list[dict[str, Any]] = []
             for key in args.keys or ["**"]:
                 params += link.query(f"{PARAMS_PREFIX}/{key.strip('/')}")
@@ -354,8 +342,6 @@ def run(args: argparse.Namespace) -> int:
         if args.action == "watch":
             return _watch(link, args.count, args.duration, args.json)
         if args.action == "diff":
-            from ecu.calibration.table import diff_documents
-
             changes, others = diff_documents(_read_document(args.a), _live_document(link))
             _print_diff(changes, others, str(args.a), "live")
             return EXIT_OK if not (changes or others) else EXIT_FAILED

@@ -17,7 +17,7 @@ from plant_sim.scenario import Scenario
 from plant_sim.sensors import sensor_model
 from plant_sim.trace import Trace, TraceRecorder
 
-__all__ = ["Trace", "regime_names_of", "run_closed_loop"]
+__all__ = ["regime_names_of", "run_closed_loop"]
 
 
 def regime_names_of(settings: EcuSettings) -> tuple[str, ...]:

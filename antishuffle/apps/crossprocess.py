@@ -29,6 +29,7 @@ from pathlib import Path
 from antishuffle.bus import require_loopback_only_namespace
 from antishuffle.memory import rss_kib
 from antishuffle.resources import config_file
+from ecu.service_config import load_ecu_service_config
 
 
 def _wait_ready(proc: subprocess.Popen, timeout_s: float) -> list[str]:
@@ -48,8 +49,6 @@ def _wait_ready(proc: subprocess.Popen, timeout_s: float) -> list[str]:
 def realtime_service_config(source: Path, priority: int, out_dir: Path) -> Path:
     """A copy of the service config ``source`` with ``[task] realtime_priority = priority``,
     written to ``out_dir``; relative paths in it that exist next to ``source`` become absolute."""
-    from ecu.service_config import load_ecu_service_config
-
     def absolute(match: re.Match) -> str:
         value = match.group(2)
         candidate = source.parent / value

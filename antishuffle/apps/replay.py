@@ -55,10 +55,16 @@ import numpy as np
 from cantools.database.can import Database
 
 from antishuffle.bus import FaultFlag, load_database
+from antishuffle.bus.dbc import messages_received_by, messages_sent_by
 from antishuffle.bus.e2e import CRC_SIGNAL
 from antishuffle.resources import config_file
+from antishuffle.service_support import log_path_argument
 from antishuffle.telemetry.sink import RecordingSink
 from antishuffle.timing.loading import FrameLog, LogReadError, load_log
+from ecu.config import load_ecu_settings
+from ecu.controller import available_modes
+from ecu.service import EcuService
+from ecu.service_config import load_ecu_service_config
 
 ECU_NODE = "ASC"
 
@@ -142,8 +148,6 @@ class ReplayResult:
 def input_frames(log: Iterable[can.Message], database: Database) -> list[can.Message]:
     """The frames the ECU would receive, in timestamp order (stable: file order among equal
     times): data frames of the DBC messages the ASC node receives."""
-    from antishuffle.bus.dbc import messages_received_by
-
     ids = {(m.frame_id, bool(m.is_extended_frame)) for m in messages_received_by(database, ECU_NODE)}
     frames = [m for m in log if not (m.is_error_frame or m.is_remote_frame)
               and (m.arbitration_id, bool(m.is_extended_id)) in ids]
@@ -153,8 +157,6 @@ def input_frames(log: Iterable[can.Message], database: Database) -> list[can.Mes
 
 def recorded_outputs(log: Iterable[can.Message], database: Database) -> dict[str, list[can.Message]]:
     """The ECU's own frames in the file, by message name, in file order."""
-    from antishuffle.bus.dbc import messages_sent_by
-
     by_id = {(m.frame_id, bool(m.is_extended_frame)): m.name for m in messages_sent_by(database, ECU_NODE)}
     out: dict[str, list[can.Message]] = {name: [] for name in by_id.values()}
     for msg in log:
@@ -167,11 +169,6 @@ def recorded_outputs(log: Iterable[can.Message], database: Database) -> dict[str
 def replay(log: FrameLog | Iterable[can.Message], *, controller: str = "alqt", realtime: bool = False,
            listen_only: bool = False, service_config: Path | None = None) -> ReplayResult:
     """Run the ECU service over the input frames of ``log``; see the module doc."""
-    from ecu.config import load_ecu_settings
-    from ecu.controller import available_modes
-    from ecu.service import EcuService
-    from ecu.service_config import load_ecu_service_config
-
     database = load_database()
     messages = list(log)
     path = service_config or config_file("services", "ecu-virtual.toml")
@@ -399,8 +396,6 @@ _TELEMETRY_KEYS = ("t_s", "compensation_nm", "mode", "active", "regime", "slope_
 # -- the command -----------------------------------------------------------------------------
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    from antishuffle.service_support import log_path_argument
-
     parser.add_argument("file", type=Path, help="a recorded log (.blf .asc .log .trc .csv ...)")
     pace = parser.add_mutually_exclusive_group()
     pace.add_argument("--fast", dest="realtime", action="store_false",

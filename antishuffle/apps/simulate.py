@@ -8,13 +8,14 @@ from pathlib import Path
 
 from tqdm import tqdm
 
-from antishuffle.apps.closed_loop import Trace, run_closed_loop
+from antishuffle.apps.closed_loop import run_closed_loop
 from antishuffle.apps.metrics import compute_metrics
 from antishuffle.apps.report import format_table, run_result, write_json
 from antishuffle.resources import config_file
 from ecu.config import EcuSettings, load_ecu_settings
 from ecu.controller import MODE_ADAPTIVE, available_modes
 from plant_sim.scenario import Scenario, load_scenario
+from plant_sim.trace import Trace
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -45,6 +46,7 @@ def simulate_runs(scenario: Scenario, settings: EcuSettings, controllers: list[s
 
 
 def write_figures(runs: list[tuple[Trace, dict]], scenario: Scenario, settings: EcuSettings, out_dir: Path) -> list[Path]:
+    # matplotlib (0.3-0.6 s of imports) only when figures are asked for
     from antishuffle.apps.plots import plot_comparison, plot_friction_curves, plot_slope_estimate
 
     traces = [trace for trace, _ in runs]

@@ -12,12 +12,17 @@ a usage error.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import sys
 from pathlib import Path
 
-from antishuffle.bus import load_database
-from antishuffle.timing.loading import LogReadError, load_log
+import can
+import numpy as np
+
+from antishuffle.bus import load_database, open_bus
+from antishuffle.shutdown import stop_on_signals
+from antishuffle.timing.loading import LogReadError, capture, load_log
 from antishuffle.timing.summary import DEFAULT_RESPONSE, DEFAULT_TRIGGER, TimingReport, analyze
 
 
@@ -82,14 +87,6 @@ def run(args: argparse.Namespace) -> int:
 
 
 def _capture(args: argparse.Namespace):
-    import contextlib
-
-    import can
-
-    from antishuffle.bus import open_bus
-    from antishuffle.shutdown import stop_on_signals
-    from antishuffle.timing.loading import capture
-
     cfg = {"interface": args.interface}
     if args.channel:
         cfg["channel"] = args.channel
@@ -110,7 +107,7 @@ def _capture(args: argparse.Namespace):
 def write_histogram(report: TimingReport, path: Path) -> None:
     """Signed period deviation (period - cycle) per message with a cycle time, and the
     trigger -> response latency; one panel each, counts on a log scale."""
-    import numpy as np
+    # matplotlib (0.3-0.6 s of imports) only for --histogram
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.figure import Figure
 

@@ -26,6 +26,7 @@ from pathlib import Path
 
 import numpy as np
 
+from antishuffle.physics.driveline import MIN_ROLLING_SPEED_M_S
 from antishuffle.physics.tyre import MagicFormula
 from antishuffle.physics.vehicle import VehicleParams
 
@@ -84,8 +85,6 @@ _DEMAND_KINDS = {"step": DEMAND_STEP, "ramp": DEMAND_RAMP, "raised_cosine": DEMA
 def pack_params(p: VehicleParams) -> np.ndarray:
     """VehicleParams as the float64 vector the kernels index with M, CD, ... (derived values
     are computed here, by the same Python properties the reference uses)."""
-    from antishuffle.physics.driveline import MIN_ROLLING_SPEED_M_S
-
     values = {name: getattr(p, name) for name in PARAMS_FIELDS[:-1]}
     values["min_rolling_speed_m_s"] = MIN_ROLLING_SPEED_M_S
     return np.array([values[name] for name in PARAMS_FIELDS], dtype=np.float64)

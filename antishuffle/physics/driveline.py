@@ -14,7 +14,6 @@ floats (the plant integrates 2000 steps per simulated second in pure Python) and
 
 from __future__ import annotations
 
-import math
 from typing import NamedTuple
 
 from antishuffle.physics.tyre import MagicFormula

@@ -7,8 +7,9 @@
     publisher.py   TelemetryPublisher (DROP, express, never waits): the Zenoh sink
     subscriber.py  subscribe, SampleQueue, JsonLinesRecorder, SamplePrinter, receive_loop
 
-Configurations live in config/zenoh/.  Names are imported lazily, so ``import
-antishuffle.telemetry`` does not pay for ``import zenoh`` (~0.6 s) until Zenoh is needed.
+Configurations live in config/zenoh/.  The names below are imported lazily (on first use), so
+that a module that needs only the schema or a sink (the README generator, a service with
+telemetry off) loads neither Zenoh nor the session code.
 """
 
 from __future__ import annotations

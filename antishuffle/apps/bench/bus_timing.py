@@ -29,7 +29,7 @@ import time
 from pathlib import Path
 
 from antishuffle.apps.bench.common import load_average, print_and_save
-from antishuffle.resources import script_file
+from antishuffle.resources import config_file, script_file
 
 NETNS = ["sh", str(script_file("in-private-netns"))]
 # (CPU load started by the bench, scheduling): "no-load" adds none -- what other jobs on the
@@ -60,8 +60,6 @@ def netns_problem() -> str | None:
 
 def short_scenario(directory: Path, duration_s: float) -> Path:
     """A `paper`-like scenario of ``duration_s``: dry asphalt, one tip-in to 90 Nm at 0.3 s."""
-    from antishuffle.resources import config_file
-
     path = directory / "bench-bus.toml"
     path.write_text(f'''name = "bench-bus"
 description = "bus benchmark: dry asphalt, one tip-in"

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import importlib.metadata
 import json
 import os
 import platform
@@ -10,6 +11,7 @@ from collections.abc import Callable, Sequence
 from pathlib import Path
 
 import numpy as np
+from threadpoolctl import threadpool_info
 
 
 def cpu_model() -> str:
@@ -29,18 +31,16 @@ def load_average() -> list[float] | None:
         return None
 
 
+def _version(distribution: str) -> str | None:
+    try:
+        return importlib.metadata.version(distribution)
+    except importlib.metadata.PackageNotFoundError:
+        return None
+
+
 def machine() -> dict:
     """CPU model, cores (online and usable by this process), BLAS (threadpoolctl), versions,
     and the load average: the load other jobs put on the machine while this one measured."""
-    import numpy
-    import scipy
-    from threadpoolctl import threadpool_info
-
-    try:
-        import numba
-        numba_version = numba.__version__
-    except ImportError:
-        numba_version = None
     blas = [{"library": i.get("internal_api"), "version": i.get("version"), "threads": i.get("num_threads"),
              "kernel": i.get("architecture"), "threading_layer": i.get("threading_layer")}
             for i in threadpool_info() if i.get("user_api") == "blas"]
@@ -48,8 +48,8 @@ def machine() -> dict:
     return {
         "cpu": cpu_model(), "cores": os.cpu_count(), "usable_cores": affinity,
         "arch": platform.machine(), "kernel": platform.release(),
-        "python": platform.python_version(), "numpy": numpy.__version__, "scipy": scipy.__version__,
-        "numba": numba_version, "blas": blas, "load_average_1_5_15": load_average(),
+        "python": platform.python_version(), "numpy": _version("numpy"), "scipy": _version("scipy"),
+        "numba": _version("numba"), "blas": blas, "load_average_1_5_15": load_average(),
     }
 
 

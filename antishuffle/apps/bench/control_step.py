@@ -28,35 +28,38 @@ import argparse
 import dataclasses
 import json
 import os
+import shutil
 import subprocess
 import sys
 import tempfile
+import time
 from pathlib import Path
 
 import numpy as np
 from scipy.linalg import solve_discrete_are
 
 from antishuffle.apps.bench.common import fmt_stats, percentiles, print_and_save, ratio, time_calls_us
+from antishuffle.resources import config_file
+from antishuffle.runtime import limit_blas_threads
+from ecu import _kernels as kern
+from ecu.config import load_ecu_settings
+from ecu.controller import AntiShuffleController, EcuInputs
+from ecu.linearize import output_matrix
+from ecu.rhlqt import first_move
+from plant_sim.plant import Plant
+from plant_sim.scenario import load_scenario
+from plant_sim.sensors import sensor_model
 
 HORIZONS = (10, 25, 50, 100)
 
 
 def _setup():
-    from antishuffle.resources import config_file
-    from antishuffle.runtime import limit_blas_threads
-    from ecu.config import load_ecu_settings
-    from plant_sim.scenario import load_scenario
-
     limit_blas_threads()
     return load_ecu_settings(config_file("ecu.toml")), load_scenario("paper")
 
 
 def record_paper_inputs(settings, scenario, mode: str = "alqt"):
     """The ECU inputs of one closed-loop `paper` run (seeded sensor noise)."""
-    from ecu.controller import AntiShuffleController, EcuInputs
-    from plant_sim.plant import Plant
-    from plant_sim.sensors import sensor_model
-
     plant = Plant(scenario)
     sensors = sensor_model(scenario, None, None)
     ctrl = AntiShuffleController(settings, mode)
@@ -79,7 +82,7 @@ def scipy_dare_gain(ad, bd, q_state, r):
 
 
 def dlqr_gain_or_none():
-    try:
+    try:  # python-control is optional (a test extra): the peer is skipped without it
         import control
     except ImportError:
         return None
@@ -91,8 +94,6 @@ def dlqr_gain_or_none():
 
 
 def _infinite_horizon_controller(settings, mode, solver):
-    from ecu.controller import AntiShuffleController
-
     class InfiniteHorizonController(AntiShuffleController):
         """The reference step, its N-step recursion replaced by an infinite-horizon solver."""
 
@@ -106,8 +107,6 @@ def _infinite_horizon_controller(settings, mode, solver):
 def step_times_us(make_controller, inputs, n_steps: int) -> list[float]:
     """Time ``n_steps`` calls of step(): the recorded inputs replayed, a fresh controller per
     replay; one untimed replay first (first calls, caches)."""
-    import time
-
     ctrl = make_controller()
     for x in inputs[: min(len(inputs), 50)]:
         ctrl.step(x)
@@ -126,8 +125,6 @@ def step_times_us(make_controller, inputs, n_steps: int) -> list[float]:
 
 def linearizations(settings, inputs, limit: int):
     """(Ad, Bd, regime) of the steps that computed a gain, from one reference replay."""
-    from ecu.controller import AntiShuffleController
-
     seen = []
 
     class Recording(AntiShuffleController):
@@ -146,10 +143,6 @@ def linearizations(settings, inputs, limit: int):
 
 def gain_times_us(settings, models) -> dict:
     """The gain alone, every method on the same linearizations."""
-    from ecu import _kernels as kern
-    from ecu.linearize import output_matrix
-    from ecu.rhlqt import first_move
-
     c = output_matrix(settings.params)
     ws = kern.Workspace()
     prepared = [(np.ascontiguousarray(ad), np.ascontiguousarray(bd[:, 0]), bd, reg,
@@ -218,8 +211,6 @@ def start_up_cost() -> dict:
 
 
 def fast_step_times(settings, inputs, n_steps: int) -> dict:
-    from ecu.controller import AntiShuffleController
-
     out = {}
     for n in HORIZONS:
         s = dataclasses.replace(settings, horizon_steps=n)
@@ -230,8 +221,6 @@ def fast_step_times(settings, inputs, n_steps: int) -> dict:
 
 def fifo_step_times(n_steps: int, priority: int = 50) -> dict:
     """fast_step_times in a child process under SCHED_FIFO ``priority`` (chrt)."""
-    import shutil
-
     chrt = shutil.which("chrt")
     if chrt is None:
         return {"skipped": "chrt (util-linux) not installed"}
@@ -246,8 +235,6 @@ def fifo_step_times(n_steps: int, priority: int = 50) -> dict:
 
 
 def run(quick: bool = False, *, startup: bool = True) -> dict:
-    from ecu.controller import AntiShuffleController
-
     settings, scenario = _setup()
     inputs = record_paper_inputs(settings, scenario)
     n_fast = 1000 if quick else 5000

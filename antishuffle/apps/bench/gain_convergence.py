@@ -26,12 +26,15 @@ import time
 import numpy as np
 from scipy.linalg import solve_discrete_are
 
+from antishuffle.apps.closed_loop import run_closed_loop
+from antishuffle.apps.metrics import compute_metrics
 from antishuffle.physics.driveline import quasi_static_state, slip_ratio
 from antishuffle.resources import config_file
 from antishuffle.runtime import limit_blas_threads
 from ecu.config import load_ecu_settings
 from ecu.linearize import input_matrix, jacobian, output_matrix, zero_order_hold
 from ecu.rhlqt import first_move
+from plant_sim.scenario import load_scenario
 
 HORIZONS = (5, 10, 15, 20, 25, 30, 50, 100)
 PAPER_TIP_IN_SPEED_M_S = {"dry": 5.0, "wet": 9.2, "cobble": 12.7}
@@ -86,10 +89,6 @@ def print_gain_table(table) -> None:
 
 
 def closed_loop_table(settings, horizons=(10, 25, 100)) -> None:
-    from antishuffle.apps.closed_loop import run_closed_loop
-    from antishuffle.apps.metrics import compute_metrics
-    from plant_sim.scenario import load_scenario
-
     scenario = load_scenario("paper")
     print("\nALQT on `paper` (seed of the scenario): residual_rms [m/s^2] / speed_err_rms [m/s]")
     for n in horizons:

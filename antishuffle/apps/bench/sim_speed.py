@@ -21,7 +21,15 @@ from pathlib import Path
 
 import numpy as np
 
+from antishuffle.apps.batch import make_jobs, run_batch
 from antishuffle.apps.bench.common import print_and_save, ratio
+from antishuffle.apps.closed_loop import run_closed_loop
+from antishuffle.resources import config_file
+from antishuffle.runtime import limit_blas_threads
+from ecu.config import load_ecu_settings
+from ecu.controller import MODE_NONE, available_modes
+from plant_sim.plant import Plant
+from plant_sim.scenario import load_scenario
 
 
 _BEST: dict[str, float] = {}
@@ -41,8 +49,6 @@ def _median_x_realtime(fn, simulated_s: float, repeats: int, name: str = "") -> 
 
 
 def plant_speed(scenario, repeats: int, reference_steps: int) -> dict:
-    from plant_sim.plant import Plant
-
     h = scenario.plant_step_s
     n_steps = round(scenario.duration_s / h)
     per_period = round(0.02 / h)
@@ -69,8 +75,6 @@ def plant_speed(scenario, repeats: int, reference_steps: int) -> dict:
 
 
 def closed_loop_speed(scenario, settings, repeats: int) -> dict:
-    from antishuffle.apps.closed_loop import run_closed_loop
-
     run_closed_loop(scenario, settings, "alqt")
     fast = _median_x_realtime(lambda: run_closed_loop(scenario, settings, "alqt"), scenario.duration_s, repeats,
                               "closed_loop_x_realtime")
@@ -81,9 +85,6 @@ def closed_loop_speed(scenario, settings, repeats: int) -> dict:
 
 
 def batch_speed(settings, seeds: int) -> dict:
-    from antishuffle.apps.batch import make_jobs, run_batch
-    from ecu.controller import MODE_NONE, available_modes
-
     controllers = [m for m in available_modes(settings) if m != MODE_NONE]
     result = run_batch(make_jobs("paper", controllers, list(range(1, seeds + 1))))
     return {"batch_sim_s_per_s": result.sim_s_per_s,
@@ -97,11 +98,6 @@ def batch_speed(settings, seeds: int) -> dict:
 
 
 def run(quick: bool = False) -> dict:
-    from antishuffle.resources import config_file
-    from antishuffle.runtime import limit_blas_threads
-    from ecu.config import load_ecu_settings
-    from plant_sim.scenario import load_scenario
-
     limit_blas_threads()
     settings = load_ecu_settings(config_file("ecu.toml"))
     scenario = load_scenario("paper")
