@@ -18,7 +18,6 @@ namespace (no root, no ``unshare``) every figure is None and the reason is given
 
 from __future__ import annotations
 
-import argparse
 import json
 import os
 import shutil
@@ -28,7 +27,7 @@ import tempfile
 import time
 from pathlib import Path
 
-from antishuffle.apps.bench.common import load_average, print_and_save
+from antishuffle.apps.bench.common import load_average, standalone_main
 from antishuffle.resources import config_file, script_file
 
 NETNS = ["sh", str(script_file("in-private-netns"))]
@@ -188,13 +187,7 @@ def report(r: dict) -> list[str]:
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--quick", action="store_true")
-    parser.add_argument("--json", type=Path, default=None)
-    args = parser.parse_args(argv)
-    r = run(args.quick)
-    print_and_save(r, report(r), args.json)
-    return 0
+    return standalone_main(__doc__, run, report, argv)
 
 
 if __name__ == "__main__":

@@ -13,7 +13,6 @@ the medians of the wall times and their ratios to ``python -c pass``:
 
 from __future__ import annotations
 
-import argparse
 import shutil
 import statistics
 import subprocess
@@ -21,7 +20,7 @@ import sys
 import time
 from pathlib import Path
 
-from antishuffle.apps.bench.common import percentiles, print_and_save, ratio
+from antishuffle.apps.bench.common import percentiles, ratio, standalone_main
 
 
 def commands() -> dict[str, list[str]]:
@@ -71,13 +70,7 @@ def report(r: dict) -> list[str]:
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--quick", action="store_true")
-    parser.add_argument("--json", type=Path, default=None)
-    args = parser.parse_args(argv)
-    r = run(args.quick)
-    print_and_save(r, report(r), args.json)
-    return 0
+    return standalone_main(__doc__, run, report, argv)
 
 
 if __name__ == "__main__":

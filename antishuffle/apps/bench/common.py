@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import argparse
 import importlib.metadata
 import json
 import os
@@ -67,6 +68,19 @@ def print_and_save(result: dict, report_lines: list[str], json_path: Path | None
     print("\n".join(report_lines))
     if json_path:
         json_path.write_text(json.dumps(result, indent=2) + "\n")
+
+
+def standalone_main(doc: str, run: Callable[[bool], dict], report: Callable[[dict], list[str]],
+                    argv: Sequence[str] | None = None) -> int:
+    """The command line of a benchmark run alone (``python -m antishuffle.apps.bench.<name>``):
+    ``--quick`` (small sizes) and ``--json FILE``; prints the machine and the report."""
+    parser = argparse.ArgumentParser(description=doc.splitlines()[0])
+    parser.add_argument("--quick", action="store_true", help="small sizes (the CI smoke)")
+    parser.add_argument("--json", type=Path, default=None, metavar="FILE", help="write every figure as JSON")
+    args = parser.parse_args(argv)
+    result = run(args.quick)
+    print_and_save(result, report(result), args.json)
+    return 0
 
 
 def percentiles(samples: Sequence[float]) -> dict:

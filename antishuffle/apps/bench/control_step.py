@@ -24,7 +24,6 @@ Nothing is asserted; ratios compare medians measured here, now.
 
 from __future__ import annotations
 
-import argparse
 import dataclasses
 import json
 import os
@@ -33,12 +32,11 @@ import subprocess
 import sys
 import tempfile
 import time
-from pathlib import Path
 
 import numpy as np
 from scipy.linalg import solve_discrete_are
 
-from antishuffle.apps.bench.common import fmt_stats, percentiles, print_and_save, ratio, time_calls_us
+from antishuffle.apps.bench.common import fmt_stats, percentiles, ratio, standalone_main, time_calls_us
 from antishuffle.resources import config_file
 from antishuffle.runtime import limit_blas_threads
 from ecu import _kernels as kern
@@ -225,8 +223,9 @@ def fifo_step_times(n_steps: int, priority: int = 50) -> dict:
     if chrt is None:
         return {"skipped": "chrt (util-linux) not installed"}
     try:
-        proc = subprocess.run([chrt, "-f", str(priority), sys.executable, "-m", "antishuffle.apps.bench.control_step",
-                               "--fifo-child", str(n_steps)], capture_output=True, text=True, timeout=600)
+        proc = subprocess.run([chrt, "-f", str(priority), sys.executable, "-c",
+                               f"from antishuffle.apps.bench.control_step import fifo_child; fifo_child({int(n_steps)})"],
+                              capture_output=True, text=True, timeout=600)
     except subprocess.TimeoutExpired:
         return {"skipped": "timed out"}
     if proc.returncode != 0:
@@ -308,19 +307,14 @@ def report(r: dict) -> list[str]:
     return lines
 
 
+def fifo_child(n_steps: int) -> None:
+    """The child process of ``fifo_step_times``: its figures as JSON on stdout."""
+    settings, scenario = _setup()
+    print(json.dumps(fast_step_times(settings, record_paper_inputs(settings, scenario), n_steps)))
+
+
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--quick", action="store_true")
-    parser.add_argument("--json", type=Path, default=None)
-    parser.add_argument("--fifo-child", type=int, default=None, metavar="STEPS", help=argparse.SUPPRESS)
-    args = parser.parse_args(argv)
-    if args.fifo_child is not None:      # the child of fifo_step_times: JSON on stdout
-        settings, scenario = _setup()
-        print(json.dumps(fast_step_times(settings, record_paper_inputs(settings, scenario), args.fifo_child)))
-        return 0
-    r = run(args.quick)
-    print_and_save(r, report(r), args.json)
-    return 0
+    return standalone_main(__doc__, run, report, argv)
 
 
 if __name__ == "__main__":

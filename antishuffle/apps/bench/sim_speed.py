@@ -14,15 +14,13 @@
 
 from __future__ import annotations
 
-import argparse
 import sys
 import time
-from pathlib import Path
 
 import numpy as np
 
 from antishuffle.apps.batch import make_jobs, run_batch
-from antishuffle.apps.bench.common import print_and_save, ratio
+from antishuffle.apps.bench.common import ratio, standalone_main
 from antishuffle.apps.closed_loop import run_closed_loop
 from antishuffle.resources import config_file
 from antishuffle.runtime import limit_blas_threads
@@ -131,13 +129,7 @@ def report(r: dict) -> list[str]:
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--quick", action="store_true")
-    parser.add_argument("--json", type=Path, default=None)
-    args = parser.parse_args(argv)
-    r = run(args.quick)
-    print_and_save(r, report(r), args.json)
-    return 0
+    return standalone_main(__doc__, run, report, argv)
 
 
 if __name__ == "__main__":
