@@ -14,7 +14,7 @@ import pytest
 from antishuffle.bus import AscMode, FaultFlag
 from antishuffle.timing import decoded_frames
 
-from netns_probe import NETNS, private_netns_problem
+from netns_probe import NETNS_COMMAND, private_netns_problem
 
 HERE = Path(__file__).resolve().parent
 
@@ -23,7 +23,7 @@ pytestmark = pytest.mark.skipif(_problem is not None, reason=f"no private networ
 
 
 def _drive(which: str, out: Path) -> dict:
-    proc = subprocess.run([str(NETNS), sys.executable, str(HERE / "restart_driver.py"), which, str(out)],
+    proc = subprocess.run([*NETNS_COMMAND, sys.executable, str(HERE / "restart_driver.py"), which, str(out)],
                           capture_output=True, text=True, timeout=300)
     assert proc.returncode == 0, proc.stdout[-2000:] + proc.stderr[-2000:]
     return json.loads(proc.stdout.strip().splitlines()[-1])

@@ -18,7 +18,7 @@ import time
 import can
 import pytest
 from logs_helpers import GOLDEN_LOG, PYTHON, REPO, child_env
-from netns_probe import NETNS, private_netns_problem
+from netns_probe import NETNS_COMMAND, private_netns_problem
 
 import antishuffle.apps.record as record_module
 from antishuffle.bus import open_bus
@@ -34,7 +34,7 @@ needs_netns = pytest.mark.skipif(_netns_problem is not None, reason=f"no private
 
 
 def _run_in_netns(cases: list[dict]) -> dict:
-    proc = subprocess.run([str(NETNS), PYTHON, str(REPO / "tests" / "logs" / "netns_driver.py")],
+    proc = subprocess.run([*NETNS_COMMAND, PYTHON, str(REPO / "tests" / "logs" / "netns_driver.py")],
                           input=json.dumps(cases), capture_output=True, text=True, timeout=180, env=child_env())
     assert proc.returncode == 0, proc.stderr[-3000:]
     return json.loads(proc.stdout)

@@ -37,7 +37,7 @@ from pathlib import Path
 
 import pytest
 from logs_helpers import PYTHON, REPO, child_env
-from netns_probe import NETNS, private_netns_problem
+from netns_probe import NETNS_COMMAND, private_netns_problem
 
 from antishuffle.timing import (
     TimingRequirementError,
@@ -106,7 +106,7 @@ def run(tmp_path_factory):
     sampler = _PressureSampler()
     sampler.start()
     try:
-        proc = subprocess.run([str(NETNS), PYTHON, "-m", "antishuffle.apps.crossprocess", "--out", str(out),
+        proc = subprocess.run([*NETNS_COMMAND, PYTHON, "-m", "antishuffle.apps.crossprocess", "--out", str(out),
                                "--pacing", "realtime"], capture_output=True, text=True, timeout=900,
                               env=child_env(), cwd=REPO)
     finally:

@@ -12,7 +12,7 @@ from pathlib import Path
 
 import pytest
 
-from netns_probe import NETNS, private_netns_problem
+from netns_probe import NETNS_COMMAND, private_netns_problem
 from service_helpers import assert_metrics_close
 
 _problem = private_netns_problem()
@@ -20,7 +20,7 @@ pytestmark = pytest.mark.skipif(_problem is not None, reason=f"no private networ
 
 
 def _run_pair(out: Path, pacing: str) -> dict:
-    proc = subprocess.run([str(NETNS), sys.executable, "-m", "antishuffle.apps.crossprocess", "--out", str(out),
+    proc = subprocess.run([*NETNS_COMMAND, sys.executable, "-m", "antishuffle.apps.crossprocess", "--out", str(out),
                            "--pacing", pacing], capture_output=True, text=True, timeout=900)
     assert proc.returncode == 0, f"cross-process run failed:\n{proc.stdout[-3000:]}\n{proc.stderr[-3000:]}"
     artifacts = os.environ.get("ANTISHUFFLE_TEST_ARTIFACTS")

@@ -20,7 +20,6 @@ from __future__ import annotations
 
 import json
 import os
-import shutil
 import subprocess
 import sys
 import tempfile
@@ -28,9 +27,9 @@ import time
 from pathlib import Path
 
 from antishuffle.apps.bench.common import load_average, standalone_main
-from antishuffle.resources import config_file, script_file
+from antishuffle.netns import NETNS_COMMAND, private_netns_problem
+from antishuffle.resources import config_file
 
-NETNS = ["sh", str(script_file("in-private-netns"))]
 # (CPU load started by the bench, scheduling): "no-load" adds none -- what other jobs on the
 # machine do meanwhile is in the load average reported with each run
 CONFIGS = (("no-load", "normal"), ("no-load", "fifo"), ("load", "normal"), ("load", "fifo"))
@@ -38,23 +37,6 @@ ECU_FIFO_PRIORITY = 50
 PLANT_FIFO_PRIORITY = 49
 
 _BUSY_LOOP = "import sys, time\nend = time.monotonic() + float(sys.argv[1])\nwhile time.monotonic() < end:\n    pass\n"
-
-
-def netns_problem() -> str | None:
-    """None when scripts/in-private-netns gives a loopback-only namespace, else why not."""
-    if shutil.which("unshare") is None or shutil.which("ip") is None:
-        return "unshare or ip (iproute2) not installed"
-    try:
-        probe = subprocess.run([*NETNS, sys.executable, "-c",
-                                "import socket; print([n for _, n in socket.if_nameindex()])"],
-                               capture_output=True, text=True, timeout=60)
-    except (OSError, subprocess.TimeoutExpired) as exc:
-        return f"cannot run {NETNS[-1]}: {exc}"
-    if probe.returncode != 0:
-        return f"cannot create a private network namespace: {probe.stderr.strip()[-200:]}"
-    if probe.stdout.strip() != "['lo']":
-        return f"the namespace has other interfaces: {probe.stdout.strip()}"
-    return None
 
 
 def short_scenario(directory: Path, duration_s: float) -> Path:
@@ -107,7 +89,7 @@ def _ms(stats: dict | None) -> dict:
 
 
 def run_config(out: Path, scenario: str, load: bool, fifo: bool, timeout_s: float) -> dict:
-    cmd = [*NETNS, sys.executable, "-m", "antishuffle.apps.crossprocess", "--out", str(out),
+    cmd = [*NETNS_COMMAND, sys.executable, "-m", "antishuffle.apps.crossprocess", "--out", str(out),
            "--pacing", "realtime", "--scenario", scenario]
     if fifo:
         cmd += ["--realtime-priority", str(ECU_FIFO_PRIORITY), "--plant-realtime-priority", str(PLANT_FIFO_PRIORITY)]
@@ -142,7 +124,7 @@ def run_config(out: Path, scenario: str, load: bool, fifo: bool, timeout_s: floa
 
 
 def run(quick: bool = False) -> dict:
-    problem = netns_problem()
+    problem = private_netns_problem()
     empty = {"rx_tx_p99_ms": None, "jitter_p99_ms": None}
     if problem is not None:
         return {**empty, "skipped": problem, "configs": {}}
