@@ -1,5 +1,7 @@
-"""A private network namespace whose only interface is loopback: the one place this project
-opens python-can's ``udp_multicast`` (nothing sent inside leaves the machine).
+"""The loopback-only network namespace: the one place this project opens ``udp_multicast``.
+
+Nothing sent inside a private network namespace whose only interface is loopback leaves
+the machine.
 
 ``NETNS_COMMAND`` runs a command in one (the shipped ``scripts/in-private-netns``: root or an
 unprivileged user namespace); ``private_netns_problem()`` says why this machine cannot give

@@ -7,10 +7,22 @@ Pure numerics (no I/O, no globals), one job per module:
     friction.py         tyre-force / friction estimate from bus signals (feeds the RLS)
     rls.py              recursive least squares of the road slope (eq. 17-19)
     regimes.py          Table I weight sets and the adaptive switch with hysteresis and dwell
+    weights.py          the LQ weights as matrices and their one check
     operating_point.py  rigid-driveline reference: the moving operating point (x0, u0)
     envelope.py         absolute and rate limits on the compensation torque
-    controller.py       one 20 ms control step composed of the above
-    config.py           schema of config/ecu.toml
+    controller.py       one 20 ms control step composed of the above; its state, carried
+                        across a recalibration
+    _kernels.py         the same numerics compiled with numba
+    config.py           schema of config/ecu.toml and the settings built from it
+    plausibility.py     plausibility checks of the input signals (what E2E cannot catch)
+
+The service around them, thin I/O:
+    bus_io.py           input frames -> inputs, outputs -> frames (through antishuffle.bus)
+    service.py          the 50 Hz task over the bus
+    service_config.py   schema of the service config (config/services/ecu-*.toml)
+    realtime.py         optional SCHED_FIFO scheduling
+    calibration/        online calibration: parameter table, checks, hand-over, Zenoh side
+    main.py             ``antishuffle ecu``: the process; ``__main__.py``: ``python -m ecu``
 """
 
 DT_ECU_S = 0.02  # the ECU's task period (50 Hz), paper Ts

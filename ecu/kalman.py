@@ -4,7 +4,7 @@ The paper's one-step predictor (eq. 12, 14, 15)
     dx_{k+1} = A dx_k + B du_k + H_k (dy_k - C dx_k),  H_k = A S_k C' (C S_k C' + V)^-1,
 is the same recursion as a measurement update followed by a time update with H = A M;
 it is written that way here so that the 20 ms step can use the estimate that already
-contains the frame just received.  Two changes from the paper, both from paper-notes.md:
+contains the frame just received.  Two changes from the paper, both from docs/paper-notes.md:
 process noise W is added (without it S -> 0 and the filter stops listening), and the
 operating point's drift Gamma f(x0, u0) enters the prediction (eq. 13's re-basing on a
 moving operating point).  The filter estimates the full state x; dx = x - x0 is formed

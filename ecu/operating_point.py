@@ -2,7 +2,7 @@
 
 There is no x' = 0 equilibrium while the car accelerates, so the linearization point of
 eq. 3 moves with a rigid-driveline model (eq. 1 with kr -> infinity, x1 = i x2) driven by the
-driver's demand torque u0.  It keeps the tyre-slip dynamics (paper-notes.md: a quasi-static
+driver's demand torque u0.  It keeps the tyre-slip dynamics (docs/paper-notes.md: a quasi-static
 slip makes the wheel-speed reference jump at each tip-in).  Its vehicle speed is pulled
 toward the measured one with a slow time constant so that model errors (mass, grade, road
 model) cannot make the reference drift away from the car; the time constant is far slower

@@ -2,7 +2,7 @@
 
 The paper's regression is y(k) = phi(k) theta + v with y the friction coefficient, phi the
 slip ratio and theta = d mu / d s.  Fitted through the origin this estimates the *secant*
-mu / s, not the tangent (paper-notes.md); ``ecu.controller`` turns it into a tangent with
+mu / s, not the tangent (docs/paper-notes.md); ``ecu.controller`` turns it into a tangent with
 the shape of the active road model.  The single-parameter form is kept because it is
 always excited while the car drives (phi = slip > 0), whereas a local tangent fit with an
 intercept is only excited during tip-ins and winds up in between.

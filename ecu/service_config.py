@@ -1,4 +1,4 @@
-"""Schema of config/ecu_service.toml: how the ECU process runs (bus, task, telemetry)."""
+"""Schema of the ECU's service config (config/services/ecu-*.toml): bus, task, telemetry, calibration."""
 
 from __future__ import annotations
 

@@ -1,5 +1,6 @@
-"""The LQ weights of Table I as matrices, and their one check (eq. 6: the cost needs Q and F
-symmetric positive semidefinite, R positive definite).
+"""The LQ weights of Table I as matrices, and their one check.
+
+The cost of eq. 6 needs Q and F symmetric positive semidefinite and R positive definite.
 
 The start-up schema (``ecu.config``), online calibration (``ecu.calibration.checks``) and
 the RHLQT solver's own check (``ecu.rhlqt.check_weights``) all ask ``weight_problem``, with

@@ -1,4 +1,4 @@
-"""Engine and wheel-speed sensors as the plant puts them on the bus (plant-spec.md)."""
+"""Engine and wheel-speed sensors as the plant puts them on the bus (docs/plant-spec.md)."""
 
 from __future__ import annotations
 

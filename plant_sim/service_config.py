@@ -1,4 +1,4 @@
-"""Schema of config/plant_service.toml: how the plant simulator process runs."""
+"""Schema of the plant's service config (config/services/plant-*.toml): bus, pacing, actuator, telemetry."""
 
 from __future__ import annotations
 

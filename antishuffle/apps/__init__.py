@@ -1,1 +1,22 @@
-"""The applications: commands and tools on top of both services (``ecu/``, ``plant_sim/``)."""
+"""The applications: the commands and tools on top of both services (``ecu/``, ``plant_sim/``).
+
+    cli.py           ``antishuffle``: the table of subcommands, each loaded only when chosen
+    simulate.py      ``antishuffle simulate``: the paper's experiment offline
+    demo.py          ``antishuffle demo``: both services over a CAN bus, every controller
+    plant.py         ``antishuffle plant``: the plant process plus the metrics of its run
+    telemetry.py     ``antishuffle telemetry``: print or record the Zenoh telemetry
+    record.py        ``antishuffle record``: a stand-alone logger for a live bus
+    replay.py        ``antishuffle replay``: a log into the ECU, process-replay regression
+    timing.py        ``antishuffle timing``: frame timing of a log or a live bus
+    calib.py         ``antishuffle calib``: a running ECU's calibration; calibration files
+    bench/           ``antishuffle bench`` and the benchmarks, each also runnable alone
+    closed_loop.py   the offline loop: plant and ECU core in one process, no bus
+    bus_loop.py      the bus loop: both services in one process over a python-can bus
+    crossprocess.py  ECU and plant as two OS processes on udp_multicast
+    batch.py         many closed-loop runs over worker processes
+    metrics.py       the metrics of docs/metrics.md from a trace
+    report.py        metrics as a table and as JSON
+    plots.py         the figures of the paper (Figs. 3, 6, 7, 8)
+
+``antishuffle ecu`` runs ``ecu/main.py`` directly.
+"""

@@ -1,7 +1,7 @@
-"""The metrics of plant-spec.md, per road segment, from a closed-loop trace.
+"""The metrics of docs/metrics.md, per road segment, from a closed-loop trace.
 
 Window per segment: [tip-in, tip-in + 1.8 s], the tip-in being the first rising demand step
-inside the segment.  Names are exactly those of plant-spec.md.
+inside the segment.  Names are exactly those of docs/metrics.md.
 """
 
 from __future__ import annotations

@@ -1,4 +1,4 @@
-"""Print and/or record the telemetry streams (Zenoh, loopback only).
+"""``antishuffle telemetry``: print and/or record the telemetry streams (Zenoh, loopback only).
 
 Subscribes to KEY (default antishuffle/**) through a Zenoh config (default
 config/zenoh/client-connect.json5: a client of the hub on tcp/127.0.0.1:7447), prints one

@@ -1,7 +1,8 @@
-"""The shared bus layer: the DBC contract, E2E protection, encoding/decoding, receive
-monitoring and bus opening, used by both the ECU and the plant simulator.
+"""The bus layer both services use: the DBC contract, E2E, codec, receive monitor, bus opening.
 
     dbc.py         locate and load the DBC (strict); the README's frame/signal table
+    contract.py    what both nodes read the same way: message names, the rpm conversion,
+                   the road classes of ASC_Status, the period (the DBC's cycle time)
     e2e.py         AUTOSAR E2E profile table and protect/check through ``autosar-e2e``
     codec.py       ``MessageCodec``: encode by name (counter and CRC filled), decode to
                    a ``DecodeResult`` with a ``FrameStatus`` (never raises)

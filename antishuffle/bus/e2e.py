@@ -1,5 +1,6 @@
-"""AUTOSAR E2E protection of the bus frames, through the maintained ``autosar-e2e``
-library (module ``e2e``): no CRC is computed here.
+"""AUTOSAR E2E protection of the bus frames, through the ``autosar-e2e`` library.
+
+The maintained library (module ``e2e``) computes every CRC: none is computed here.
 
 Which profile protects a message, and with which data ID, is data: the DBC message
 attributes ``E2EProfile`` (``NONE``, ``P01``, ``P02``), ``E2EDataID`` (profile 1, 16 bit)

@@ -16,7 +16,7 @@ NonNegative = Field(ge=0.0)
 
 
 class VehicleConfig(StrictModel):
-    """config/vehicle.toml: Table II of the paper plus the values of plant-spec.md."""
+    """config/vehicle.toml: Table II of the paper plus the values of docs/plant-spec.md."""
 
     mass_kg: float = Positive
     drag_coefficient: float = NonNegative

@@ -1,5 +1,7 @@
-"""Write a configuration document (plain dicts and lists, as ``tomllib`` reads them) back
-as TOML that ``tomllib`` reads equal: tables, arrays of tables, inline tables one level down.
+"""Write a configuration document back as TOML that ``tomllib`` reads equal.
+
+A document is plain dicts and lists, as ``tomllib`` reads them; written as tables, arrays
+of tables, and inline tables one level down.
 """
 
 from __future__ import annotations

@@ -1,5 +1,6 @@
-"""Compiled twins of the float functions of ``driveline.py`` and ``tyre.py`` (numba), and the
-plant's RK4 loop over many steps in one call.
+"""Compiled twins (numba) of ``driveline.py`` and ``tyre.py``, and the plant's RK4 loop.
+
+The float functions compiled, and the plant's RK4 loop over many steps in one call.
 
 The readable reference is ``antishuffle.physics.driveline`` (pure Python floats).  Every
 function here repeats its twin's arithmetic in the same order, so that both give the same

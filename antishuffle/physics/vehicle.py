@@ -1,4 +1,4 @@
-"""Vehicle and driveline parameters (paper Table II plus plant-spec.md)."""
+"""Vehicle and driveline parameters (paper Table II plus docs/plant-spec.md)."""
 
 from __future__ import annotations
 

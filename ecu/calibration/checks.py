@@ -1,5 +1,7 @@
-"""Value checks of online calibration: a write is validated in this order, and the first
-failure rejects all of it (``CalibrationError`` names the parameter):
+"""The value checks of a calibration write; ``CalibrationError``.
+
+A write is validated in this order, and the first failure rejects all of it
+(``CalibrationError`` names the parameter):
 
 1. every key is in the table (ecu/calibration/table.py; other settings need a restart);
 2. every value has the parameter's type and shape (JSON ``true`` or ``"0.4"`` is not a number;

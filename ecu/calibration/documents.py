@@ -1,6 +1,8 @@
-"""The file references of an ecu.toml document (``vehicle_file``, ``roads_file``, relative
-to the file): made absolute to compare documents from two directories, or re-pointed to save
-a document elsewhere (``antishuffle calib save``).
+"""The file references of an ecu.toml document, made absolute or re-pointed.
+
+``vehicle_file`` and ``roads_file`` are relative to the file: made absolute to compare
+documents from two directories, or re-pointed to save a document elsewhere (``antishuffle
+calib save``).
 """
 
 from __future__ import annotations

@@ -1,6 +1,7 @@
-"""A calibration set: the ECU's configuration document and the settings built from it,
-and a validated change to both (``CalibrationSet.with_changes``, steps 1-4 of
-ecu/calibration/checks.py).  A set is never mutated: a change makes a new one.
+"""``CalibrationSet``: a configuration document, the settings built from it, a validated change.
+
+``CalibrationSet.with_changes`` runs steps 1-4 of ecu/calibration/checks.py.  A set is never
+mutated: a change makes a new one.
 """
 
 from __future__ import annotations

@@ -56,7 +56,7 @@ def test_gamma_carries_the_drift_of_the_affine_model(paper_model):
 
 
 def test_forward_euler_diverges_where_the_zoh_is_stable(paper_model):
-    """plant-spec.md: at 20 ms the stiff slip pole makes forward Euler unstable; the ZOH is not."""
+    """docs/plant-spec.md: at 20 ms the stiff slip pole makes forward Euler unstable; the ZOH is not."""
     m = paper_model("dry")
     ad, _, _ = zero_order_hold(m.a, m.b, TS)
     assert np.abs(np.linalg.eigvals(np.eye(4) + TS * m.a)).max() > 1.0

@@ -20,7 +20,7 @@ def _frames() -> list[can.Message]:
     return periodic_frames(cycles=CYCLES) + odd_frames(1000.0 + CYCLES * 0.02)
 
 
-# what each writer keeps of the odd frames (pitfalls.md: TRC drops remote, FD and error
+# what each writer keeps of the odd frames (docs/platform-notes.md: TRC drops remote, FD and error
 # frames; CSV and SQLite store an FD frame as a classic one)
 KEEPS = {".blf": (1, 1, 1), ".asc": (1, 1, 1), ".log": (1, 1, 1), ".trc": (0, 0, 0),
          ".csv": (1, 1, 0), ".db": (1, 1, 0)}

@@ -12,7 +12,7 @@ figures from the logs with the start-up left out):
     trigger -> answer, plant's log, p99 (max)     -         0.9-1.0 (5.1) ms    3.8-6.2 (7.6) ms
     trigger -> answer, the ECU's own log, p99     -         1.7-3.2 ms          4.4-6.9 ms
 
-[1] shared/docs/pitfalls.md. [2] CPU pressure 2-5 % and 20-30 % over the whole run (another
+[1] docs/platform-notes.md. [2] CPU pressure 2-5 % and 20-30 % over the whole run (another
 test suite on the same cores). "CPU pressure" is the share of time in which some task waited
 for a CPU (/proc/pressure/cpu), sampled every 0.1 s while the plant ran (the time span of
 its log). When another test suite shares the 2 cores the plant was seen to stall for

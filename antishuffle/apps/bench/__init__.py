@@ -1,8 +1,17 @@
-"""Benchmarks of the ECU step, the simulation and the bus (issue 7).
+"""The benchmarks: the ECU step, the simulation, the bus and the command line's start-up.
 
-``antishuffle bench [--quick] [--json FILE]`` runs them all and prints every figure with the
-machine it was measured on; each module also runs alone (``python -m antishuffle.apps.bench.control_step``,
-``.sim_speed``, ``.bus_timing``; ``.soak`` and ``.gain_convergence`` run only alone).  Figures are medians and percentiles, every
-comparison is a ratio measured in the same run, and nothing here asserts a time: on a
-shared machine a timing is a measurement, not a pass/fail criterion.
+    suite.py             ``antishuffle bench [--quick] [--json FILE]``: all of the below but
+                         the soak and the horizon study, each figure next to its target
+    control_step.py      the 20 ms control step at N = 10 ... 100, against DARE and dlqr
+    sim_speed.py         plant, closed loop and batch speed; peak memory of the batch
+    bus_timing.py        RX->TX latency and period jitter cross-process, loaded or not
+    cli_start.py         ``antishuffle --help`` and ``simulate --help`` against ``python -c pass``
+    soak.py              ECU and plant for a long time: memory growth, losses, deadlines
+    gain_convergence.py  the horizon study behind ``horizon_steps``
+    common.py            the machine, percentiles, the command line of one benchmark
+
+Each runs alone too: ``python -m antishuffle.apps.bench.<name> [--quick] [--json FILE]``.
+Figures are medians and percentiles, every comparison is a ratio measured in the same run,
+and nothing here asserts a time: on a shared machine a timing is a measurement, not a
+pass/fail criterion.
 """

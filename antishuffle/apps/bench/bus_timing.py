@@ -1,5 +1,7 @@
-"""Over the bus, cross-process: the ECU's RX->TX latency and TX period jitter, with and without
-a background CPU load, with and without SCHED_FIFO; peak RSS of the ECU process.
+"""Bus timing, cross-process: the ECU's RX->TX latency and period jitter, loaded or not.
+
+With and without a background CPU load, with and without SCHED_FIFO; also the peak RSS of
+the ECU process.
 
     python -m antishuffle.apps.bench.bus_timing [--quick] [--json FILE]
 

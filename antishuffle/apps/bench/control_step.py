@@ -1,5 +1,7 @@
-"""The ECU's 20 ms control step: operating point, Jacobian, ZOH, N-step Riccati, Kalman, RLS,
-switch -- everything ``AntiShuffleController.step`` does -- timed step by step.
+"""The ECU's 20 ms control step timed, against infinite-horizon peers (DARE, dlqr).
+
+Operating point, Jacobian, ZOH, N-step Riccati, Kalman, RLS, switch -- everything
+``AntiShuffleController.step`` does -- timed step by step.
 
     python -m antishuffle.apps.bench.control_step [--quick] [--json FILE]
 

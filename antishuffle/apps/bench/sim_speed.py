@@ -1,5 +1,7 @@
-"""Simulation speed: simulated seconds per wall second of the plant alone, of one closed-loop
-`paper` run, and of a batch of runs over worker processes; peak memory of the batch.
+"""Simulation speed (simulated s per wall s): the plant alone, one closed loop, a batch.
+
+The plant alone, one closed-loop `paper` run, and a batch of runs over worker processes;
+also the peak memory of the batch.
 
     python -m antishuffle.apps.bench.sim_speed [--quick] [--json FILE]
 

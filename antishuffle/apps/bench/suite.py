@@ -1,5 +1,7 @@
-"""Run every benchmark of antishuffle/apps/bench/ and print the figures with the machine they were measured on:
-the ECU control step at N = 10, 25, 50, 100 (against scipy's DARE and python-control's dlqr),
+"""``antishuffle bench``: every benchmark, each figure next to its target, with the machine.
+
+Runs the benchmarks of antishuffle/apps/bench/ and prints the figures with the machine they
+were measured on: the ECU control step at N = 10, 25, 50, 100 (against scipy's DARE and python-control's dlqr),
 RX->TX latency and period jitter over the bus (idle / loaded, normal / SCHED_FIFO), the
 simulation speed (plant, one closed-loop run, a batch), peak memory, and the start-up of the
 command line (``antishuffle --help`` and ``antishuffle simulate --help`` against ``python -c
