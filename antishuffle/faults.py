@@ -40,6 +40,7 @@ from dataclasses import dataclass
 import can
 
 from antishuffle.bus import e2e, load_database
+from antishuffle.bus.contract import ECU_NODE
 from antishuffle.errors import FaultSpecError
 
 DEFAULT_PARAM = {"drop": 1.0, "delay": 30.0, "jitter": 10.0, "corrupt": 30.0, "counter_skip": 3.0,
@@ -108,12 +109,12 @@ def faults_for_node(faults: list[FaultSpec], node: str) -> list[FaultSpec]:
     chosen = []
     for fault in faults:
         if fault.kind == "foreign":
-            if node != "ASC":
+            if node != ECU_NODE:
                 chosen.append(fault)
         elif fault.message == "*":
-            if fault.kind == "silence" or node != "ASC":
+            if fault.kind == "silence" or node != ECU_NODE:
                 chosen.append(fault)
-        elif (senders[fault.message] == "ASC") == (node == "ASC"):
+        elif (senders[fault.message] == ECU_NODE) == (node == ECU_NODE):
             chosen.append(fault)
     return chosen
 

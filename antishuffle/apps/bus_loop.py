@@ -12,6 +12,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from antishuffle.bus.contract import ECU_NODE, ENGINE_NODE
 from antishuffle.faults import FaultSpec, faults_for_node
 from antishuffle.service_support import enter_bus, enter_frame_log
 from antishuffle.telemetry.sink import NullPublisher, TelemetrySink
@@ -50,12 +51,12 @@ def run_over_bus(scenario: Scenario, settings: EcuSettings, controller: str, bus
         frame_log = enter_frame_log(stack, log_path)
         intruder = enter_bus(stack, bus_cfg) if any(f.kind == "foreign" for f in faults) else None
         ecu = EcuService(settings=settings, task=task, mode=controller, bus=ecu_bus,
-                         telemetry=ecu_telemetry or NullPublisher(), faults=faults_for_node(faults, "ASC"))
+                         telemetry=ecu_telemetry or NullPublisher(), faults=faults_for_node(faults, ECU_NODE))
         plant = PlantService(scenario=scenario, pacing=PacingSection(mode=pacing, answer_timeout_s=answer_timeout_s),
                              actuator=ActuatorSection(),
                              bus=plant_bus, telemetry=plant_telemetry or NullPublisher(),
                              seed=seed, noise=noise, frame_log=frame_log,
-                             faults=faults_for_node(faults, "EMS"), intruder=intruder)
+                             faults=faults_for_node(faults, ENGINE_NODE), intruder=intruder)
 
         def ecu_thread() -> None:
             try:

@@ -55,6 +55,7 @@ import numpy as np
 from cantools.database.can import Database
 
 from antishuffle.bus import FaultFlag, load_database
+from antishuffle.bus.contract import ECU_NODE, STATUS_MESSAGE, TRIGGER_MESSAGE
 from antishuffle.bus.dbc import messages_received_by, messages_sent_by
 from antishuffle.bus.e2e import CRC_SIGNAL
 from antishuffle.resources import config_file
@@ -66,7 +67,6 @@ from ecu.controller import available_modes
 from ecu.service import EcuService
 from ecu.service_config import load_ecu_service_config
 
-ECU_NODE = "ASC"
 
 
 @dataclass
@@ -180,7 +180,7 @@ def replay(log: FrameLog | Iterable[can.Message], *, controller: str = "alqt", r
                                        "time_base": "monotonic" if realtime else "frames"})
     frames = input_frames(messages, database)
     stop = threading.Event()
-    trigger_id = database.get_message_by_name("ESC_WheelSpeedFront").frame_id
+    trigger_id = database.get_message_by_name(TRIGGER_MESSAGE).frame_id
     # realtime: from the file's first frame of any kind, so that a live ECU's cycles
     # before its first input (recorded in its own log) have their time here too
     start_s = min((m.timestamp for m in messages), default=None)
@@ -213,10 +213,10 @@ def signal_tolerances(database: Database, message_name: str) -> dict[str, float]
     return out
 
 
-TIMING_DEPENDENT_BITS = {("ASC_Status", "FaultFlags"): int(FaultFlag.OVERRUN)}
+TIMING_DEPENDENT_BITS = {(STATUS_MESSAGE, "FaultFlags"): int(FaultFlag.OVERRUN)}
 """Bits that depend on the wall-clock compute time of a cycle, not on the inputs: a replay
 cannot reproduce them, and they are masked out unless ``strict_timing``."""
-TIMING_DEPENDENT_SIGNALS = {("ASC_Status", "OverrunCount")}
+TIMING_DEPENDENT_SIGNALS = {(STATUS_MESSAGE, "OverrunCount")}
 
 
 def _decode(database: Database, msg: can.Message) -> dict[str, float] | None:

@@ -27,6 +27,7 @@ import numpy as np
 from cantools.database.can import Database, Message
 
 from antishuffle.bus import e2e, load_database
+from antishuffle.bus.contract import COMPENSATION_MESSAGE, TRIGGER_MESSAGE
 from antishuffle.bus.e2e import E2EConfig
 from antishuffle.timing.analysis import (
     DEFAULT_GAP_FACTOR,
@@ -39,8 +40,8 @@ from antishuffle.timing.analysis import (
 )
 from antishuffle.timing.loading import FrameLog, LogLike, as_frame_log
 
-DEFAULT_TRIGGER = "ESC_WheelSpeedFront"
-DEFAULT_RESPONSE = "ASC_TorqueComp"
+DEFAULT_TRIGGER = TRIGGER_MESSAGE
+DEFAULT_RESPONSE = COMPENSATION_MESSAGE
 _MAX_LISTED = 20  # gaps / jumps listed by position in the JSON, per message
 
 
