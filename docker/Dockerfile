@@ -22,6 +22,7 @@ COPY ecu /src/ecu
 COPY plant_sim /src/plant_sim
 COPY dbc /src/dbc
 COPY config /src/config
+COPY scripts/in-private-netns /src/scripts/in-private-netns
 COPY docker/install.sh /src/docker/install.sh
 RUN sh /src/docker/install.sh /src /opt/antishuffle && rm -rf /src
 
