@@ -9,7 +9,6 @@ from __future__ import annotations
 import argparse
 import collections
 import contextlib
-import importlib.util
 import time
 from pathlib import Path
 from typing import Any
@@ -18,6 +17,7 @@ import can
 from can.io.logger import MESSAGE_WRITERS
 
 from antishuffle.bus import open_bus
+from antishuffle.buslog import MissingExtraError, log_writer, need_asammdf
 from antishuffle.config.services import BusSection, TelemetrySection
 from antishuffle.telemetry.publisher import TelemetryPublisher
 from antishuffle.telemetry.session import open_session
@@ -44,9 +44,10 @@ def log_path_argument(text: str) -> Path:
     if suffix not in MESSAGE_WRITERS:
         raise argparse.ArgumentTypeError(
             f"{text}: no writer for '{suffix or 'no extension'}'; use one of {', '.join(sorted(MESSAGE_WRITERS))}")
-    if suffix == ".mf4":
-        if importlib.util.find_spec("asammdf") is None:
-            raise argparse.ArgumentTypeError(f"{text}: MF4 needs the optional package asammdf (python-can[mf4])")
+    try:
+        need_asammdf(path)
+    except MissingExtraError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from None
     return path
 
 
@@ -129,11 +130,12 @@ def enter_bus(stack: contextlib.ExitStack, cfg: dict[str, Any]) -> can.BusABC:
 
 
 def enter_frame_log(stack: contextlib.ExitStack, path: Path | None) -> can.Listener | None:
-    """A python-can writer chosen by the file's extension, stopped (flushed, closed) on exit."""
+    """A python-can writer chosen by the file's extension (an .mf4 with the DBC attached),
+    stopped (flushed, closed) on exit."""
     if path is None:
         return None
     path.parent.mkdir(parents=True, exist_ok=True)
-    writer = can.Logger(str(path))
+    writer = log_writer(path)
     stack.callback(writer.stop)
     return writer
 

@@ -26,6 +26,7 @@ from antishuffle.bus.contract import (
     STATUS_MESSAGE,
     TRIGGER_MESSAGE,
 )
+from antishuffle.bus.dbc import messages_sent_by
 from antishuffle.physics import VehicleParams
 from ecu.controller import EcuInputs
 from ecu.plausibility import PlausibilityLimits, PlausibilityMonitor
@@ -50,8 +51,7 @@ class InputStage:
         self.monitor = ReceiveMonitor(database, INPUT_MESSAGES, timeout_cycles=timeout_cycles)
         self.plausibility = PlausibilityMonitor(plausibility, params.gear_ratio, params.wheel_radius_m)
         self._r = params.wheel_radius_m
-        self.trigger_id = database.get_message_by_name(TRIGGER_MESSAGE).frame_id
-        self._own_ids = {m.frame_id for m in database.messages if m.senders == [ECU_NODE]}
+        self._own_ids = {m.frame_id for m in messages_sent_by(database, ECU_NODE)}   # not the XCP frames
         self._sent: collections.deque[tuple[int, bytes]] = collections.deque(maxlen=16)
         self._max_unknown = max_unknown_frames_per_cycle
         self._unknown = 0

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import ipaddress
 from pathlib import Path
 from typing import Literal
 
@@ -68,6 +69,57 @@ class CalibrationSection(StrictModel):
         return (base / self.zenoh_config).resolve()
 
 
+class XcpUdpSection(StrictModel):
+    """``[xcp.udp]``: XCP on Ethernet (UDP), on a loopback address only."""
+
+    enabled: bool = True
+    host: str = Field("127.0.0.1", description="bind address; loopback only")
+    port: int = Field(5555, ge=0, le=65535, description="UDP port (0: any free port, printed at start)")
+
+    @model_validator(mode="after")
+    def _loopback_only(self) -> "XcpUdpSection":
+        try:
+            loopback = ipaddress.ip_address(self.host).is_loopback
+        except ValueError:
+            loopback = False
+        if not loopback:
+            raise ValueError(f"host {self.host!r}: XCP on UDP binds a loopback address only (127.0.0.1)")
+        return self
+
+
+class XcpCanSection(StrictModel):
+    """``[xcp.can]``: XCP on CAN, on the ECU's bus, with the DBC's XCP_Command / XCP_Response."""
+
+    enabled: bool = False
+
+
+class XcpSection(StrictModel):
+    """``[xcp]``: the XCP slave for calibration tools (ecu/xcp_binding.py).
+
+    Off unless ``enabled``; CAL/PAG and DAQ are locked until a master unlocks them with seed &
+    key (the secret in ``key_file``); writes are refused (ERR_WRITE_PROTECTED) unless ``writes``.
+    """
+
+    enabled: bool = False
+    writes: bool = Field(False, description="accept validated DOWNLOADs (printed at start)")
+    key_file: str | None = Field(None, description="seed & key secret, relative to this file (scripts/gen-xcp-key)")
+    udp: XcpUdpSection = XcpUdpSection()
+    can: XcpCanSection = XcpCanSection()
+
+    @model_validator(mode="after")
+    def _guarded(self) -> "XcpSection":
+        if self.writes and not self.enabled:
+            raise ValueError("writes = true needs enabled = true")
+        if self.enabled and not self.key_file:
+            raise ValueError("enabled = true needs key_file (the seed & key secret; make one with scripts/gen-xcp-key)")
+        if self.enabled and not (self.udp.enabled or self.can.enabled):
+            raise ValueError("enabled = true needs [xcp.udp] or [xcp.can] enabled")
+        return self
+
+    def key_path(self, base: Path) -> Path:
+        return (base / (self.key_file or "")).resolve()
+
+
 class EcuServiceConfig(StrictModel):
     controller: str = Field("alqt", description="none | flqt-<regime> | alqt")
     ecu_config: str = Field("ecu.toml", description="controller tuning, relative to this file")
@@ -76,6 +128,7 @@ class EcuServiceConfig(StrictModel):
     telemetry: TelemetrySection = TelemetrySection()
     plausibility: PlausibilitySection = PlausibilitySection()
     calibration: CalibrationSection = CalibrationSection()
+    xcp: XcpSection = XcpSection()
 
 
 def load_ecu_service_config(path: Path | str) -> EcuServiceConfig:

@@ -29,7 +29,9 @@ SUBCOMMANDS = (
                "both services over a CAN bus, the paper scenario for every controller"),
     Subcommand("ecu", "ecu.main", "run the anti-shuffle ECU process on a bus"),
     Subcommand("plant", "antishuffle.apps.plant", "run the plant simulator process on a bus; print its metrics"),
-    Subcommand("telemetry", "antishuffle.apps.telemetry", "subscribe to the Zenoh telemetry; print or record it"),
+    Subcommand("telemetry", "antishuffle.apps.telemetry",
+               "subscribe to the Zenoh telemetry; print or record it (JSON lines, MCAP)"),
+    Subcommand("view", "antishuffle.apps.view", "show the telemetry live in a browser (rerun's web viewer, on 127.0.0.1)"),
     Subcommand("record", "antishuffle.apps.record", "record a live bus to a log file (any python-can format)"),
     Subcommand("replay", "antishuffle.apps.replay",
                "feed a log's input frames to the ECU; compare with its recorded frames"),
@@ -39,6 +41,9 @@ SUBCOMMANDS = (
                "read and change a running ECU's calibration; save, load, diff files"),
     Subcommand("bench", "antishuffle.apps.bench.suite",
                "benchmarks: control step, bus timing, simulation speed, memory, start-up"),
+    Subcommand("convert", "antishuffle.apps.convert",
+               "convert a bus log between BLF, ASC, candump, TRC, CSV and MF4 (DBC embedded)"),
+    Subcommand("a2l", "antishuffle.apps.a2l", "write the ECU's A2L file for a calibration tool (XCP on UDP and CAN)"),
 )
 _BY_NAME = {command.name: command for command in SUBCOMMANDS}
 

@@ -19,6 +19,7 @@ from typing import TextIO
 import can
 
 from antishuffle.bus import open_bus
+from antishuffle.buslog import log_writer
 from antishuffle.service_support import log_path_argument
 from antishuffle.shutdown import stop_on_signals
 
@@ -93,7 +94,7 @@ def run(args: argparse.Namespace) -> int:
         bus = open_bus(cfg)
         stack.callback(bus.shutdown)
         path.parent.mkdir(parents=True, exist_ok=True)
-        writer = can.Logger(str(path))
+        writer = log_writer(path)          # an .mf4 gets the DBC attached when it is stopped
         stack.callback(writer.stop)
         print(f"record: {args.interface}:{cfg.get('channel', 'default')} -> {path}; recording", flush=True)
         try:

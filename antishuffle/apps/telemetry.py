@@ -2,7 +2,8 @@
 
 Subscribes to KEY (default antishuffle/**) through a Zenoh config (default
 config/zenoh/client-connect.json5: a client of the hub on tcp/127.0.0.1:7447), prints one
-line per sample and/or writes each sample as a JSON line to --record FILE.  Stops after
+line per sample and/or writes each sample to --record FILE: MCAP (``.mcap``, JSON Schemas
+from the telemetry schema) or JSON lines (any other name).  Stops after
 --duration S, after --count N samples, or on SIGINT/SIGTERM, with the recording complete.
 Exit status: 0 after a normal end, 2 for a bad config, 1 when no hub answers.
 """
@@ -15,6 +16,7 @@ import sys
 from collections.abc import Sequence
 from pathlib import Path
 
+from antishuffle.telemetry.mcap_recorder import McapRecorder
 from antishuffle.telemetry.schema import DEFAULT_KEY_PREFIX
 from antishuffle.telemetry.session import (
     TelemetryConfigError,
@@ -56,7 +58,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     ``set_defaults(handler=run)``; standalone: ``python -m antishuffle.apps.telemetry``.
     """
     parser.add_argument("--record", metavar="FILE", type=Path, default=None,
-                        help="write every sample to FILE as JSON lines (overwritten)")
+                        help="write every sample to FILE (overwritten): MCAP for .mcap (JSON Schemas from the "
+                             "telemetry schema; Foxglove, PlotJuggler), else JSON lines")
     parser.add_argument("--config", metavar="FILE", type=Path, default=None,
                         help=f"Zenoh JSON5 config (default: config/zenoh/{DEFAULT_CONFIG_NAME}, "
                              "connects to tcp/127.0.0.1:7447)")
@@ -75,6 +78,7 @@ def run(args: argparse.Namespace) -> int:
     config_path = args.config if args.config is not None else shipped_config(DEFAULT_CONFIG_NAME)
     samples = SampleQueue()
     received = 0
+    recorder = None
     with stop_on_signals() as stop, contextlib.ExitStack() as stack:
         try:
             session = stack.enter_context(open_session(config_path))
@@ -86,7 +90,13 @@ def run(args: argparse.Namespace) -> int:
             return 1
         handlers = []
         if args.record is not None:
-            handlers.append(stack.enter_context(JsonLinesRecorder(args.record)))
+            recorder_class = McapRecorder if args.record.suffix.lower() == ".mcap" else JsonLinesRecorder
+            try:
+                recorder = stack.enter_context(recorder_class(args.record))
+            except OSError as exc:
+                print(f"antishuffle telemetry: cannot write {args.record}: {exc.strerror or exc}", file=sys.stderr)
+                return 2
+            handlers.append(recorder)
         if not args.quiet:
             handlers.append(SamplePrinter())
         # Declared last, so undeclared first: no sample arrives while the rest closes.
@@ -100,8 +110,10 @@ def run(args: argparse.Namespace) -> int:
     summary = f"antishuffle telemetry: {received} samples received"
     if samples.dropped:
         summary += f", {samples.dropped} dropped (queue full)"
-    if args.record is not None:
+    if args.record is not None and recorder is not None:
         summary += f", recorded to {args.record}"
+        if getattr(recorder, "skipped", 0):
+            summary += f" ({recorder.skipped} undecodable samples not written)"
     print(summary, file=sys.stderr)
     return 0
 

@@ -39,6 +39,7 @@ import can
 from cantools.database.can import Database, Message
 
 from antishuffle.bus import e2e
+from antishuffle.bus.dbc import signal_messages
 from antishuffle.bus.e2e import COUNTER_SIGNAL, CRC_SIGNAL, E2EConfig
 
 DEFAULT_MAX_COUNTER_DELTA = 2
@@ -195,7 +196,8 @@ def _signal_range(message: Message, signal_name: str) -> SignalRange:
 
 
 class MessageCodec:
-    """Encoder/decoder of the DBC's messages; every message must be E2E protected.
+    """Encoder/decoder of the DBC's signal messages; every one must be E2E protected (the
+    XCP transport frames are not signal messages: ``dbc.signal_messages``).
 
     Args:
         database: the strict-loaded DBC (``antishuffle.bus.dbc.load_database()``).
@@ -209,7 +211,7 @@ class MessageCodec:
                  max_counter_delta: int = DEFAULT_MAX_COUNTER_DELTA) -> None:
         e2e_configs = e2e.e2e_table(database)
         specs: dict[str, _MessageSpec] = {}
-        for message in database.messages:
+        for message in signal_messages(database):
             if message.name not in e2e_configs:
                 raise ValueError(f"{message.name} has no E2E profile (DBC attribute E2EProfile)")
             e2e.check_layout(message)

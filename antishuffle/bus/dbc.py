@@ -62,20 +62,40 @@ def message_attribute(database: Database, message: Message, name: str) -> Any:
     return value
 
 
+XCP_ROLE_ATTRIBUTE = "XcpRole"   # NONE (signal message), CMD (master -> slave), RES (slave -> master)
+
+
+def xcp_role(database: Database, message: Message) -> str:
+    """``CMD`` or ``RES`` for the frames that carry XCP on CAN, ``NONE`` for signal messages
+    (also when the DBC does not define the attribute)."""
+    if XCP_ROLE_ATTRIBUTE not in database.dbc.attribute_definitions:
+        return "NONE"
+    return str(message_attribute(database, message, XCP_ROLE_ATTRIBUTE))
+
+
+def signal_messages(database: Database) -> list[Message]:
+    """The messages that carry signals (E2E-protected, encoded by the codec), without the
+    XCP transport frames, in frame-id order."""
+    return sorted((m for m in database.messages if xcp_role(database, m) == "NONE"), key=lambda m: m.frame_id)
+
+
+def xcp_frame_ids(database: Database) -> tuple[int, int]:
+    """(command id, response id) of XCP on CAN, from the frames with XcpRole CMD and RES."""
+    ids = {xcp_role(database, m): m.frame_id for m in database.messages}
+    try:
+        return ids["CMD"], ids["RES"]
+    except KeyError:
+        raise ValueError(f"the DBC has no frames with {XCP_ROLE_ATTRIBUTE} CMD and RES (XCP on CAN)") from None
+
+
 def messages_sent_by(database: Database, node: str) -> list[Message]:
-    """The messages whose sender is ``node``, in frame-id order."""
-    return sorted(
-        (message for message in database.messages if node in message.senders),
-        key=lambda message: message.frame_id,
-    )
+    """The signal messages whose sender is ``node``, in frame-id order."""
+    return [message for message in signal_messages(database) if node in message.senders]
 
 
 def messages_received_by(database: Database, node: str) -> list[Message]:
-    """The messages with at least one signal received by ``node``, in frame-id order."""
-    return sorted(
-        (message for message in database.messages if node in message.receivers),
-        key=lambda message: message.frame_id,
-    )
+    """The signal messages with at least one signal received by ``node``, in frame-id order."""
+    return [message for message in signal_messages(database) if node in message.receivers]
 
 
 def _number(value: float | None) -> str:
@@ -99,15 +119,15 @@ def markdown_table(database: Database) -> str:
     lines = [_row(header), _row("---" for _ in header)]
     for message in sorted(database.messages, key=lambda message: message.frame_id):
         e2e_profile = message_attribute(database, message, "E2EProfile")
-        e2e = "" if e2e_profile == "NONE" else (
-            f"{e2e_profile} 0x{message_attribute(database, message, 'E2EDataID'):04X}"
-        )
+        role = xcp_role(database, message)
+        e2e = (f"none (XCP {role})" if role != "NONE" else "" if e2e_profile == "NONE" else
+               f"{e2e_profile} 0x{message_attribute(database, message, 'E2EDataID'):04X}")
         frame_cells = (
             f"0x{message.frame_id:03X}",
             message.name,
             ", ".join(message.senders),
             ", ".join(sorted(message.receivers)),
-            "" if message.cycle_time is None else message.cycle_time,
+            "event" if not message.cycle_time else message.cycle_time,
             message.length,
             e2e,
         )

@@ -216,6 +216,32 @@ def validate_sample(key: str, obj: Any) -> list[str]:
     return problems
 
 
+_JSON_TYPES = {NUMBER: "number", INTEGER: "integer", BOOLEAN: "boolean", STRING: "string"}
+
+
+def json_schema(stream: Stream) -> dict[str, Any]:
+    """The JSON Schema (draft 2020-12) of one stream's payload: every field required, no
+    other field, units in each field's description and in ``unit``; what MCAP files carry
+    (encoding ``jsonschema``) for Foxglove and PlotJuggler."""
+    properties: dict[str, Any] = {}
+    for f in stream.fields:
+        if f.type == STRING_LIST:
+            spec: dict[str, Any] = {"type": "array", "items": {"type": "string"}}
+        else:
+            spec = {"type": [_JSON_TYPES[f.type], "null"] if f.nullable else _JSON_TYPES[f.type]}
+            if f.type == INTEGER:
+                spec["minimum"] = 0
+        unit = f" [{f.unit}]" if f.unit and f.unit != "1" else ""
+        spec["description"] = f.description + unit
+        if f.unit:
+            spec["unit"] = f.unit
+        properties[f.name] = spec
+    properties["schema"]["const"] = SCHEMA_VERSION
+    return {"$schema": "https://json-schema.org/draft/2020-12/schema", "title": stream.name,
+            "description": stream.description, "type": "object", "properties": properties,
+            "required": list(stream.field_names), "additionalProperties": False}
+
+
 def _md_cell(text: str) -> str:
     return text.replace("|", "\\|")
 

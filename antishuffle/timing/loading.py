@@ -213,7 +213,8 @@ def load_log(path: str | os.PathLike[str]) -> FrameLog:
             # failing the decoder a whole buffer ahead of it
             counter = _CountingLines(path.open("r", encoding="utf-8", errors="surrogateescape"))
             reader = reader_class(counter)
-        elif reader_class is not None and issubclass(reader_class, BinaryIOMessageReader):
+        elif reader_class is not None and issubclass(reader_class, BinaryIOMessageReader) and path.suffix.lower() == ".blf":
+            # BLF only: its object headers locate damage (asammdf reads MF4 from a path)
             binary = _ObjectTracking(path.open("rb"), _BLF_OBJECT_HEADER_SIZE)
             reader = reader_class(binary)
         else:  # sqlite, mf4, .gz, plug-ins: python-can opens the file itself

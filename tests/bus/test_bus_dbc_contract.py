@@ -16,7 +16,7 @@ from antishuffle.bus import dbc
 from antishuffle.bus.e2e import COUNTER_SIGNAL, CRC_SIGNAL, e2e_table
 from antishuffle.bus.enums import TIMEOUT_FAULT_BY_MESSAGE, AscMode, FaultFlag, RoadClass
 
-NODES = {"EMS", "ESC", "ASC"}
+NODES = {"EMS", "ESC", "ASC", "CAL"}
 MESSAGES = {
     # name: (sender, cycle time ms)
     "EMS_EngineData": ("EMS", 20),
@@ -25,13 +25,14 @@ MESSAGES = {
     "ASC_TorqueComp": ("ASC", 20),
     "ASC_Status": ("ASC", 100),
 }
+XCP_FRAMES = {"XCP_Command": ("CAL", "CMD"), "XCP_Response": ("ASC", "RES")}
 
 
 def test_loads_strict_in_cantools_from_the_repository_path():
     path = dbc.find_dbc_path()
     assert path == Path(__file__).resolve().parents[2] / "dbc" / "antishuffle.dbc"
     database = cantools.database.load_file(path, strict=True)
-    assert {message.name for message in database.messages} == set(MESSAGES)
+    assert {message.name for message in database.messages} == set(MESSAGES) | set(XCP_FRAMES)
     assert {node.name for node in database.nodes} == NODES
 
 
@@ -55,15 +56,19 @@ def test_find_dbc_path_takes_the_first_existing_file(tmp_path, monkeypatch):
 def test_loads_in_canmatrix_with_the_same_frames():
     matrix = canmatrix.formats.loadp_flat(str(dbc.find_dbc_path()))
     database = dbc.load_database()
-    assert {frame.name for frame in matrix.frames} == set(MESSAGES)
+    assert {frame.name for frame in matrix.frames} == set(MESSAGES) | set(XCP_FRAMES)
     for frame in matrix.frames:
         message = database.get_message_by_name(frame.name)
         assert frame.arbitration_id.id == message.frame_id
         assert frame.size == message.length
-        assert frame.cycle_time == message.cycle_time
+        assert frame.cycle_time == (message.cycle_time or 0)
         assert frame.transmitters == message.senders
         assert {signal.name for signal in frame.signals} == {s.name for s in message.signals}
-        assert frame.attributes["E2EProfile"] == "P01"
+        if frame.name in XCP_FRAMES:
+            assert frame.attributes["XcpRole"] == XCP_FRAMES[frame.name][1]
+            assert "E2EProfile" not in frame.attributes
+        else:
+            assert frame.attributes["E2EProfile"] == "P01"
 
 
 def test_cantools_dump_shows_every_message():
@@ -71,13 +76,14 @@ def test_cantools_dump_shows_every_message():
         [sys.executable, "-m", "cantools", "dump", str(dbc.find_dbc_path())],
         capture_output=True, text=True, timeout=60, check=True,
     )
-    for name in MESSAGES:
+    for name in [*MESSAGES, *XCP_FRAMES]:
         assert f"Name:           {name}" in result.stdout
 
 
-def test_every_message_is_classic_cyclic_and_e2e_protected(database):
+def test_every_signal_message_is_classic_cyclic_and_e2e_protected(database):
     table = e2e_table(database)
-    for message in database.messages:
+    assert {m.name for m in dbc.signal_messages(database)} == set(MESSAGES)
+    for message in dbc.signal_messages(database):
         sender, cycle_ms = MESSAGES[message.name]
         assert message.senders == [sender]
         assert message.receivers and message.receivers <= NODES - {sender}
@@ -91,6 +97,25 @@ def test_every_message_is_classic_cyclic_and_e2e_protected(database):
             assert signal.comment, f"{message.name}.{signal.name} has no comment"
     data_ids = [config.data_id for config in table.values()]
     assert len(set(data_ids)) == len(data_ids) and all(data_ids)
+
+
+def test_the_xcp_frames_are_transport_frames_of_lowest_priority(database):
+    assert dbc.xcp_frame_ids(database) == (0x7F0, 0x7F1)
+    highest_signal_id = max(m.frame_id for m in dbc.signal_messages(database))
+    for name, (sender, role) in XCP_FRAMES.items():
+        message = database.get_message_by_name(name)
+        assert dbc.xcp_role(database, message) == role
+        assert message.senders == [sender] and message.receivers == NODES & {"ASC", "CAL"} - {sender}
+        assert message.length == 8 and not message.is_extended_frame and not message.cycle_time
+        assert message.frame_id > highest_signal_id            # never delays a signal frame
+        assert message.name not in e2e_table(database)
+        assert message.comment and all(signal.comment for signal in message.signals)
+        assert len(message.signals) == 1 and message.signals[0].start == 0   # the first XCP byte
+    pid = database.get_message_by_name("XCP_Response").get_signal_by_name("XcpPid")
+    assert {str(pid.choices[code]) for code in (0xFF, 0xFE)} == {"RES", "ERR"}
+    command = database.get_message_by_name("XCP_Command").get_signal_by_name("XcpCommand")
+    assert database.decode_message(0x7F0, bytes([0xF0]) + bytes(7)) == {"XcpCommand": "DOWNLOAD"}
+    assert str(command.choices[0xFF]) == "CONNECT"
 
 
 def test_data_ids_are_the_documented_ones(database):

@@ -9,14 +9,15 @@ from hypothesis import strategies as st
 
 from antishuffle.bus import e2e
 from antishuffle.bus.codec import FrameStatus, MessageCodec
-from antishuffle.bus.dbc import load_database
+from antishuffle.bus.dbc import load_database, signal_messages
 from antishuffle.bus.monitor import ReceiveMonitor
 
 DATABASE = load_database()  # read-only; hypothesis re-runs the test body many times
 CODEC = MessageCodec(DATABASE)  # decode only: decoding keeps no state
 E2E_TABLE = e2e.e2e_table(DATABASE)
-KNOWN_IDS = [message.frame_id for message in DATABASE.messages]
-ALL_NAMES = [message.name for message in DATABASE.messages]
+KNOWN_IDS = [message.frame_id for message in DATABASE.messages]      # the XCP frames' ids too
+SIGNAL_IDS = [message.frame_id for message in signal_messages(DATABASE)]
+ALL_NAMES = [message.name for message in signal_messages(DATABASE)]
 SETTINGS = settings(max_examples=2000, deadline=None)
 
 
@@ -30,7 +31,7 @@ def frames(draw):
         frame_id = draw(st.integers(0, 0x1FFFFFFF if is_extended else 0x7FF))
     else:
         is_extended = draw(st.booleans()) if kind == "known_id" else False
-        frame_id = draw(st.sampled_from(KNOWN_IDS))
+        frame_id = draw(st.sampled_from(KNOWN_IDS if kind == "known_id" else SIGNAL_IDS))
     data = bytearray(draw(st.binary(min_size=0, max_size=8)))
     if kind == "known_id_valid_crc":
         data = bytearray(draw(st.binary(min_size=8, max_size=8)))

@@ -61,7 +61,7 @@ def test_the_timing_command_on_every_format(tmp_path, suffix, capsys):
 
 
 def test_mf4_when_its_extra_is_installed(tmp_path):
-    pytest.importorskip("asammdf", reason="MF4 needs python-can's optional asammdf")
+    import asammdf  # noqa: F401 - in the test extras: CI writes and reads MF4
     path = write_log(tmp_path / "bus.mf4", periodic_frames(cycles=CYCLES))
     assert analyze(path).messages["ESC_WheelSpeedFront"].stats.count == CYCLES
 

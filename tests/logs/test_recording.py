@@ -256,13 +256,13 @@ def test_record_stops_after_its_duration(tmp_path, monkeypatch, capsys):
     assert 0 < len(load_log(path)) <= 100
 
 
-def test_mf4_without_its_extra_is_refused_before_anything_starts(tmp_path, capsys):
-    if importlib.util.find_spec("asammdf") is not None:
-        pytest.skip("asammdf is installed: .mf4 is written")
+def test_mf4_without_its_extra_is_refused_before_anything_starts(tmp_path, capsys, monkeypatch):
+    find_spec = importlib.util.find_spec
+    monkeypatch.setattr(importlib.util, "find_spec", lambda name, *a: None if name == "asammdf" else find_spec(name, *a))
     with pytest.raises(SystemExit) as exited:
         cli_main(["ecu", "--log", str(tmp_path / "x.mf4"), "--no-telemetry"])
     assert exited.value.code == 2
-    assert "MF4 needs the optional package asammdf" in capsys.readouterr().err
+    assert "MF4 needs asammdf: pip install 'antishuffle[mf4]'" in capsys.readouterr().err
 
 
 def test_record_refuses_a_format_it_cannot_write(tmp_path, capsys):

@@ -1,0 +1,82 @@
+"""Convert a bus log between formats: BLF, ASC, candump (.log), TRC, CSV, MF4.
+
+The format of IN and of OUT comes from the extension; every frame is copied in file order
+with its timestamp, identifier, data, direction and channel, as far as the output format
+keeps them (TRC stores no remote, FD or error frames; candump no direction).  An MF4 output
+gets the bus contract attached (``--dbc``, default the project's DBC), so that asammdf's
+``extract_bus_logging`` decodes it without another file.  A damaged input (a truncated BLF, a
+garbled line) is reported with file and position; the frames read before it are still
+written, and the command exits 1.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+from can.io.logger import MESSAGE_WRITERS
+from can.io.player import MESSAGE_READERS
+
+from antishuffle.buslog import MissingExtraError, log_writer, need_asammdf
+from antishuffle.timing.loading import LogReadError, load_log
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("input", type=Path, metavar="IN", help="the log to read (.blf .asc .log .trc .csv .mf4)")
+    parser.add_argument("output", type=Path, metavar="OUT", help="the log to write; its extension picks the format")
+    parser.add_argument("--dbc", type=Path, default=None,
+                        help="DBC to attach to an MF4 output (default: the project's dbc/antishuffle.dbc)")
+    parser.add_argument("--force", action="store_true", help="overwrite OUT if it exists")
+
+
+def _check_extension(path: Path, table, what: str) -> str | None:
+    if path.suffix.lower() not in table:
+        known = ", ".join(sorted(s for s in table if s != ".db"))
+        return f"{path}: no {what} for '{path.suffix or 'no extension'}'; use one of {known}"
+    return None
+
+
+def run(args: argparse.Namespace) -> int:
+    src, dst = args.input, args.output
+    for problem in (_check_extension(src, MESSAGE_READERS, "reader"), _check_extension(dst, MESSAGE_WRITERS, "writer")):
+        if problem:
+            print(f"antishuffle convert: {problem}", file=sys.stderr)
+            return 2
+    if src.resolve() == dst.resolve():
+        print("antishuffle convert: IN and OUT are the same file", file=sys.stderr)
+        return 2
+    if dst.exists() and not args.force:
+        print(f"antishuffle convert: {dst} exists (--force overwrites it)", file=sys.stderr)
+        return 2
+    if args.dbc is not None and not args.dbc.is_file():
+        print(f"antishuffle convert: {args.dbc}: no such DBC file", file=sys.stderr)
+        return 2
+    try:
+        need_asammdf(src)
+        need_asammdf(dst)
+    except MissingExtraError as exc:
+        print(f"antishuffle convert: {exc}", file=sys.stderr)
+        return 2
+    status = 0
+    try:
+        frames = load_log(src).messages
+    except FileNotFoundError as exc:
+        print(f"antishuffle convert: {exc}", file=sys.stderr)
+        return 2
+    except LogReadError as exc:
+        print(f"antishuffle convert: {exc}; writing the {exc.frames_read} frames read before it", file=sys.stderr)
+        frames, status = exc.partial.messages, 1
+    except ValueError as exc:
+        print(f"antishuffle convert: {exc}", file=sys.stderr)
+        return 2
+    dst.parent.mkdir(parents=True, exist_ok=True)
+    writer = log_writer(dst, args.dbc)
+    try:
+        for msg in frames:
+            writer.on_message_received(msg)
+    finally:
+        writer.stop()
+    extra = " (DBC attached)" if dst.suffix.lower() == ".mf4" else ""
+    print(f"antishuffle convert: {len(frames)} frames {src} -> {dst}{extra}")
+    return status

@@ -1,0 +1,92 @@
+"""`antishuffle convert`: the demo's BLF to MF4 decodes with asammdf's extract_bus_logging (the
+DBC taken from the MF4's own attachment) to the same ASC_TorqueComp as cantools on the BLF;
+every format round-trips the frames."""
+
+from __future__ import annotations
+
+import shutil
+
+import asammdf          # in the test extras (pip install -e '.[test]'): CI runs the MF4 round trip
+import cantools
+import numpy as np
+import pytest
+from logs_helpers import GOLDEN_LOG
+
+from antishuffle.bus import find_dbc_path
+from antishuffle.buslog import mf4_dbc
+from antishuffle.apps.cli import main as cli_main
+from antishuffle.timing.loading import load_log
+
+
+# format -> timestamp resolution of the round trip [s] (the way back is a BLF: 10 ns).  MF4: python-can's
+# writer stores times relative to the moment it was created, so a log in simulated time (from 0 s)
+# keeps ~0.2 us of resolution (float64 at 1.8e9 s).
+FORMATS = {".blf": 1e-7, ".asc": 1e-6, ".log": 1e-6, ".trc": 1e-4, ".csv": 1e-6, ".mf4": 1e-6}
+
+
+def _frames(path):
+    return load_log(path).messages
+
+
+def test_demo_blf_to_mf4_decodes_to_the_same_torque_comp_with_asammdf(tmp_path):
+    mf4 = tmp_path / "demo.mf4"
+    assert cli_main(["convert", str(GOLDEN_LOG), str(mf4)]) == 0
+    name, dbc_bytes = mf4_dbc(mf4)
+    assert name == "antishuffle.dbc" and dbc_bytes == find_dbc_path().read_bytes()
+    attached = tmp_path / name
+    attached.write_bytes(dbc_bytes)
+    with asammdf.MDF(str(mf4)) as mdf:
+        decoded = mdf.extract_bus_logging({"CAN": [(str(attached), 0)]})
+        names = [ch.name for group in decoded.groups for ch in group.channels]
+        torque_name = next(n for n in names if n.split(".")[-1] == "TorqueComp")
+        torque = decoded.get(torque_name)
+    database = cantools.database.load_file(find_dbc_path(), strict=True)
+    frame_id = database.get_message_by_name("ASC_TorqueComp").frame_id
+    blf = [m for m in _frames(GOLDEN_LOG) if m.arbitration_id == frame_id]
+    expected = np.array([database.decode_message(frame_id, m.data)["TorqueComp"] for m in blf])
+    assert len(blf) == 150 and len(torque.samples) == len(expected)
+    assert np.allclose(torque.samples, expected, rtol=0, atol=1e-9)
+    relative = torque.timestamps - torque.timestamps[0]
+    assert np.allclose(relative, [m.timestamp - blf[0].timestamp for m in blf], atol=1e-6)
+
+
+@pytest.mark.parametrize("suffix", sorted(FORMATS))
+def test_every_format_round_trips_the_frames(tmp_path, suffix):
+    original = _frames(GOLDEN_LOG)
+    middle = tmp_path / f"demo{suffix}"
+    back = tmp_path / "back.blf"
+    assert cli_main(["convert", str(GOLDEN_LOG), str(middle)]) == 0
+    assert cli_main(["convert", str(middle), str(back)]) == 0
+    copy = _frames(back)
+    assert len(copy) == len(original)
+    t0, c0 = original[0].timestamp, copy[0].timestamp
+    for a, b in zip(original, copy):
+        assert (a.arbitration_id, a.is_extended_id, bytes(a.data), a.dlc) == \
+               (b.arbitration_id, b.is_extended_id, bytes(b.data), b.dlc)
+        assert abs((a.timestamp - t0) - (b.timestamp - c0)) <= FORMATS[suffix] + 1e-9
+        if suffix in (".blf", ".asc", ".trc", ".mf4"):
+            assert a.is_rx == b.is_rx
+
+
+def test_a_damaged_input_is_reported_and_what_was_read_is_kept(tmp_path, capsys):
+    cut = tmp_path / "cut.blf"
+    data = GOLDEN_LOG.read_bytes()
+    cut.write_bytes(data[: len(data) // 2])
+    out = tmp_path / "cut.asc"
+    assert cli_main(["convert", str(cut), str(out)]) == 1
+    err = capsys.readouterr().err
+    assert "cut.blf" in err and "frames read before" in err
+    assert 0 < len(_frames(out)) < len(_frames(GOLDEN_LOG))
+
+
+def test_bad_arguments_get_one_line_each(tmp_path, capsys):
+    asc = tmp_path / "a.asc"
+    shutil.copy(GOLDEN_LOG, tmp_path / "a.blf")
+    assert cli_main(["convert", str(tmp_path / "a.blf"), str(tmp_path / "a.xyz")]) == 2
+    assert cli_main(["convert", str(tmp_path / "missing.blf"), str(asc)]) == 2
+    assert cli_main(["convert", str(tmp_path / "a.blf"), str(tmp_path / "a.blf")]) == 2
+    asc.write_text("")
+    assert cli_main(["convert", str(tmp_path / "a.blf"), str(asc)]) == 2       # exists, no --force
+    lines = [line for line in capsys.readouterr().err.splitlines() if line]
+    assert len(lines) == 4 and all(line.startswith("antishuffle convert: ") for line in lines)
+    assert "--force" in lines[-1]
