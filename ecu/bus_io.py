@@ -51,6 +51,7 @@ class InputStage:
         self.monitor = ReceiveMonitor(database, INPUT_MESSAGES, timeout_cycles=timeout_cycles)
         self.plausibility = PlausibilityMonitor(plausibility, params.gear_ratio, params.wheel_radius_m)
         self._r = params.wheel_radius_m
+        self.trigger_id = database.get_message_by_name(TRIGGER_MESSAGE).frame_id
         self._own_ids = {m.frame_id for m in messages_sent_by(database, ECU_NODE)}   # not the XCP frames
         self._sent: collections.deque[tuple[int, bytes]] = collections.deque(maxlen=16)
         self._max_unknown = max_unknown_frames_per_cycle

@@ -14,12 +14,15 @@ from antishuffle.resources import config_file
 from antishuffle.service_support import (add_bus_arguments, bus_mapping, enter_bus, enter_frame_log, enter_telemetry,
                                          node_bus)
 from antishuffle.shutdown import stop_on_signals
+from ecu.calibration.exchange import CalibrationExchange
+from ecu.calibration.parameter_set import CalibrationSet
 from ecu.calibration.service import enter_calibration
 from ecu.config import load_ecu_settings
 from ecu.controller import available_modes
 from ecu.realtime import apply_realtime_priority
 from ecu.service import EcuService
 from ecu.service_config import load_ecu_service_config
+from ecu.xcp_binding import XcpTelemetrySink, enter_xcp
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -56,12 +59,19 @@ def run(args: argparse.Namespace) -> int:
         telemetry = enter_telemetry(stack, cfg.telemetry, path.parent, args)
         calibration = None
         if cfg.calibration.enabled:
-            calibration = enter_calibration(stack, cfg.calibration, path.parent, settings)
+            calibration = enter_calibration(stack, cfg.calibration, path.parent, settings,
+                                            other_writers=cfg.xcp.enabled and cfg.xcp.writes)
             print(f"ecu: {calibration.banner}", flush=True)
+        exchange = calibration.exchange if calibration is not None else None
+        if cfg.xcp.enabled:  # XCP writes take the same exchange (one validation, one change log)
+            if exchange is None:
+                exchange = CalibrationExchange(CalibrationSet.from_settings(settings), writes_enabled=cfg.xcp.writes)
+            xcp = enter_xcp(stack, cfg.xcp, path, exchange, bus_cfg)
+            telemetry = XcpTelemetrySink(telemetry, xcp)   # DAQ: the 20 ms cycle's telemetry fields
+            print(f"ecu: {xcp.banner}", flush=True)
         service = EcuService(settings=settings, task=task, mode=mode, bus=bus, telemetry=telemetry,
                              listen_only=args.listen_only, frame_log=frame_log,
-                             plausibility=cfg.plausibility.limits(), faults=faults,
-                             calibration=calibration.exchange if calibration is not None else None)
+                             plausibility=cfg.plausibility.limits(), faults=faults, calibration=exchange)
         print(f"ecu: controller {mode} on {bus_cfg['interface']}:{bus_cfg['channel']}, trigger {task.trigger}, "
               f"time base {task.time_base}{', listen-only' if args.listen_only else ''}; ready", flush=True)
         # Start-up made many long-lived objects: move them out of the collector's way, so

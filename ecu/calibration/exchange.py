@@ -69,6 +69,9 @@ class CalibrationExchange:
         self._on_applied = on_applied
         self._clock = clock
         self._lock = threading.Lock()
+        # Writers come from several threads (the Zenoh worker, the XCP transports): one submit
+        # at a time, so that each is validated against what the one before it staged.
+        self._submit_lock = threading.Lock()
         self._running = initial
         self._latest = initial                 # running plus everything staged (calibration thread)
         self._pending: Update | None = None     # guarded by _lock
@@ -93,6 +96,10 @@ class CalibrationExchange:
         if not self.writes_enabled:
             raise CalibrationError("", "calibration writes are disabled in this ECU's config "
                                        "([calibration] writes = false)")
+        with self._submit_lock:
+            return self._stage(changes, source=source, request_id=request_id)
+
+    def _stage(self, changes: Mapping[str, Any], *, source: str, request_id: str) -> Request:
         new_set, changed = self._latest.with_changes(changes)
         request = Request(request_id=request_id, source=source, changes=changed, received_unix_s=self._clock())
         if not changed:

@@ -220,10 +220,13 @@ class CalibrationService:
 
     def __init__(self, session: TelemetrySession | zenoh.Session, initial: CalibrationSet, *,
                  writes_enabled: bool, endpoints: list[str] | None = None,
-                 writers: tuple[str, ...] = ()) -> None:
+                 writers: tuple[str, ...] = (), other_writers: bool = False) -> None:
         self._zenoh = session.zenoh if isinstance(session, TelemetrySession) else session
         self._events: queue.SimpleQueue = queue.SimpleQueue()
-        self.exchange = CalibrationExchange(initial, writes_enabled=writes_enabled,
+        self.writes_enabled = writes_enabled          # over Zenoh
+        # ``other_writers``: another front end (the XCP slave) writes through this exchange too;
+        # its changes are published here like Zenoh's own
+        self.exchange = CalibrationExchange(initial, writes_enabled=writes_enabled or other_writers,
                                             on_applied=lambda record: self._events.put(("applied", record)))
         self.endpoints = list(endpoints or [])
         self.writers = tuple(writers)
@@ -255,7 +258,7 @@ class CalibrationService:
     @property
     def banner(self) -> str:
         where = ", ".join(self.endpoints) or "this session"
-        if self.exchange.writes_enabled:
+        if self.writes_enabled:
             return (f"CALIBRATION WRITES ENABLED on {where} for {', '.join(self.writers)} "
                     f"(mutual TLS + Zenoh access control; {PARAMS_PREFIX}/**)")
         return f"calibration read-only on {where} ({PARAMS_PREFIX}/**); writes are refused"
@@ -290,7 +293,7 @@ class CalibrationService:
                 query.reply_err(_encode({"error": "a write is a put on the parameter's key, not a query"}))
                 return
             running = self.exchange.running
-            writes = self.exchange.writes_enabled
+            writes = self.writes_enabled
             if key == DOCUMENT_KEY:
                 query.reply(DOCUMENT_KEY, _encode({
                     "document": running.document, "source": str(Path(running.settings.source).resolve()),
@@ -331,6 +334,9 @@ class CalibrationService:
                 changes = value["changes"]
             else:
                 changes = {relative: value}
+            if not self.writes_enabled:
+                raise CalibrationError("", "calibration writes are disabled in this ECU's config "
+                                           "([calibration] writes = false)")
             request = self.exchange.submit(changes, source=source, request_id=request_id)
         except CalibrationError as exc:
             log.info("calibration write %s from %s rejected: %s", request_id, source, exc)
@@ -397,16 +403,16 @@ class CalibrationService:
 
 
 def enter_calibration(stack: contextlib.ExitStack, section: CalibrationSection, base: Path,
-                      settings: EcuSettings) -> CalibrationService | None:
+                      settings: EcuSettings, *, other_writers: bool = False) -> CalibrationService | None:
     """The calibration service of ``[calibration]`` (``None`` when not enabled), closed with
-    ``stack`` before its session."""
+    ``stack`` before its session; ``other_writers``: the XCP slave writes through it too."""
     if not section.enabled:
         return None
     initial = CalibrationSet.from_settings(settings)
     session, endpoints = open_calibration_session(section, base)
     stack.callback(session.close)
     service = CalibrationService(session, initial, writes_enabled=section.writes, endpoints=endpoints,
-                                 writers=section.writer_cert_common_names)
+                                 writers=section.writer_cert_common_names, other_writers=other_writers)
     stack.callback(service.close)
     return service
 

@@ -10,7 +10,7 @@ from mcap.reader import make_reader
 from telemetry_helpers import example_fields
 from test_telemetry_recorder import parse, write_client_config
 
-from antishuffle.telemetry import cli
+from antishuffle.apps import telemetry as cli
 from antishuffle.telemetry.mcap_recorder import McapRecorder
 from antishuffle.telemetry.publisher import TelemetryPublisher
 from antishuffle.telemetry.schema import STREAMS, SCHEMA_VERSION, json_schema, validate_sample
