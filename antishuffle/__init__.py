@@ -12,6 +12,8 @@ lives" is generated from these docstrings):
         config/           TOML schemas and loading (one StrictModel), the TOML writer
         telemetry/        Zenoh telemetry: schema, sessions, sinks, publisher, subscriber
         timing/           log loading and decoding, timing analysis and assertions
+        xcp/              the XCP slave: protocol, seed & key, DAQ, UDP and CAN transports, A2L text
+        buslog.py         writing bus logs (MF4 with the DBC embedded)
         command.py        one command module as a process: parser, BLAS thread, errors
         errors.py         the errors a user can fix (one line, exit code 2)
         faults.py         fault injection between a service and its bus

@@ -44,6 +44,7 @@ def log_writer(path: Path, dbc_path: Path | None = None) -> can.Listener:
 
 def mf4_dbc(path: Path) -> tuple[str, bytes] | None:
     """(file name, bytes) of the DBC attached to the MF4 file ``path``, or None."""
+    # asammdf is the optional mf4 extra (and slow to import): loaded only to read an MF4
     from asammdf import MDF
 
     with MDF(str(path)) as mdf:

@@ -22,6 +22,9 @@ The service around them, thin I/O:
     service_config.py   schema of the service config (config/services/ecu-*.toml)
     realtime.py         optional SCHED_FIFO scheduling
     calibration/        online calibration: parameter table, checks, hand-over, Zenoh side
+    xcp_layout.py       where the parameters and signals sit in XCP memory, as bytes
+    xcp_binding.py      the XCP slave's memory over the calibration exchange; DAQ each cycle
+    xcp_a2l.py          the A2L description of the ECU for calibration tools
     main.py             ``antishuffle ecu``: the process; ``__main__.py``: ``python -m ecu``
 """
 

@@ -1,4 +1,4 @@
-"""Schema of the ECU's service config (config/services/ecu-*.toml): bus, task, telemetry, calibration."""
+"""Schema of the ECU's service config (config/services/ecu-*.toml): bus, task, telemetry, calibration, XCP."""
 
 from __future__ import annotations
 

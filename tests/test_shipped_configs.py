@@ -29,7 +29,7 @@ def _loader(path: Path):
         return load_ecu_settings
     if rel.startswith("scenarios/"):
         return load_scenario
-    if rel.startswith("services/ecu-"):
+    if rel.startswith(("services/ecu-", "xcp/ecu-")):
         return load_ecu_service_config
     if rel.startswith("services/plant-"):
         return load_plant_service_config

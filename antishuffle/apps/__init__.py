@@ -9,6 +9,9 @@
     replay.py        ``antishuffle replay``: a log into the ECU, process-replay regression
     timing.py        ``antishuffle timing``: frame timing of a log or a live bus
     calib.py         ``antishuffle calib``: a running ECU's calibration; calibration files
+    a2l.py           ``antishuffle a2l``: the ECU's A2L file for XCP calibration tools
+    convert.py       ``antishuffle convert``: bus logs between BLF, ASC, candump, TRC, CSV, MF4
+    view.py          ``antishuffle view``: the telemetry live in a browser (rerun's web viewer)
     bench/           ``antishuffle bench`` and the benchmarks, each also runnable alone
     closed_loop.py   the offline loop: plant and ECU core in one process, no bus
     bus_loop.py      the bus loop: both services in one process over a python-can bus

@@ -6,6 +6,7 @@
     sink.py        the TelemetrySink protocol; NullPublisher (off), RecordingSink (keeps samples)
     publisher.py   TelemetryPublisher (DROP, express, never waits): the Zenoh sink
     subscriber.py  subscribe, SampleQueue, JsonLinesRecorder, SamplePrinter, receive_loop
+    mcap_recorder.py  McapRecorder: samples as MCAP with JSON Schemas (Foxglove, PlotJuggler)
 
 Configurations live in config/zenoh/.  The names below are imported lazily (on first use), so
 that a module that needs only the schema or a sink (the README generator, a service with

@@ -110,3 +110,12 @@ def test_if_data_a2ltool_cannot_parse_is_dropped(a2l_file, tmp_path):
     cleaned = tmp_path / "bad-cleaned.a2l"
     subprocess.run([A2LTOOL, str(bad), "--ifdata-cleanup", "-o", str(cleaned)], check=True, capture_output=True)
     assert "/begin IF_DATA XCP" not in cleaned.read_text()
+
+
+def test_the_readme_example_uses_the_address_of_regimes_wet_r(settings):
+    from ecu.calibration.parameter_set import CalibrationSet as _Set
+
+    readme = (Path(__file__).resolve().parents[2] / "README.md").read_text()
+    found = re.search(r"wet_r = (0x[0-9A-Fa-f]+)\s+# regimes\.wet\.R", readme)
+    cells = {c.key: c for c in calibration_layout(_Set.from_settings(settings).parameters)}
+    assert found and int(found.group(1), 16) == cells["regimes/wet/R"].address

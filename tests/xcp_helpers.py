@@ -16,7 +16,7 @@ def _quiet() -> None:
         logging.getLogger(name).setLevel(logging.WARNING)
 
 
-def _application(transport: dict, layer: str, timeout_s: float):
+def _application(transport: dict, layer: str, timeout_s: float, seed_n_key=None):
     """pyxcp's configuration, made the global one (its DAQ policies look it up), so that
     pyxcp never parses the test runner's command line."""
     from pyxcp.config import create_application_from_config, set_application
@@ -26,16 +26,18 @@ def _application(transport: dict, layer: str, timeout_s: float):
         "General": {"disable_error_handling": True, "connect_retries": 0}, "Transport": transport})
     app.transport.layer = layer
     app.transport.timeout = timeout_s
+    if seed_n_key is not None:       # pyxcp's cond_unlock calls it with (resource, seed)
+        app.general.seed_n_key_function = seed_n_key
     set_application(app)
     return app
 
 
-def udp_master(port: int, *, policy=None, timeout_s: float = 2.0):
+def udp_master(port: int, *, policy=None, timeout_s: float = 2.0, seed_n_key=None):
     """A pyxcp master for XCP on UDP at 127.0.0.1:``port`` (raises XCP errors as
     ``XcpResponseError`` instead of pyxcp's retry handler)."""
     from pyxcp.master import Master
 
-    app = _application({"Eth": {"host": "127.0.0.1", "port": port, "protocol": "UDP"}}, "ETH", timeout_s)
+    app = _application({"Eth": {"host": "127.0.0.1", "port": port, "protocol": "UDP"}}, "ETH", timeout_s, seed_n_key)
     return Master("eth", config=app, policy=policy)
 
 
