@@ -70,20 +70,25 @@ def _clock_us() -> int:
 
 
 class MeasurementImage:
-    """The last cycle's telemetry signals as bytes (written by the control task only)."""
+    """The last cycle's telemetry signals as bytes (written by the control task only), packed
+    by one ``struct`` call per cycle (the control task pays microseconds for it)."""
 
     def __init__(self, cells: Sequence[MeasurementCell]) -> None:
-        self.cells = tuple(cells)
-        end = max(c.address + c.size for c in self.cells)
-        self.data = bytearray(end - MEASUREMENT_BASE)
-        self._packers = [(struct.Struct(c.format), c.address - MEASUREMENT_BASE, c) for c in self.cells]
+        self.cells = tuple(sorted(cells, key=lambda c: c.address))
+        fmt, position = "<", MEASUREMENT_BASE
+        for cell in self.cells:
+            fmt += "x" * (cell.address - position) + cell.format.lstrip("<")
+            position = cell.address + cell.size
+        self._struct = struct.Struct(fmt)
+        self.data = bytearray(self._struct.size)
+        self._fields = [(cell.field, cell.raw) for cell in self.cells]
         self.cycles = 0
 
     def update(self, t_s: float, fields: Mapping[str, Any]) -> None:
-        values = dict(fields)
-        values["t_s"], values["seq"] = t_s, self.cycles
-        for packer, offset, cell in self._packers:
-            packer.pack_into(self.data, offset, cell.raw(values.get(cell.field)))
+        header = {"t_s": t_s, "seq": self.cycles}
+        get = fields.get
+        self._struct.pack_into(self.data, 0, *[raw(header[name] if name in header else get(name))
+                                               for name, raw in self._fields])
         self.cycles += 1
 
     def read(self, address: int, length: int) -> bytes:
