@@ -9,6 +9,7 @@ count in the first bin, above ``high`` in the last; the true minimum and maximum
 from __future__ import annotations
 
 import math
+from array import array
 
 import numpy as np
 
@@ -18,7 +19,10 @@ class LogHistogram:
         self._log_low = math.log(low)
         self._log_ratio = math.log(ratio)
         n = int(math.ceil((math.log(high) - self._log_low) / self._log_ratio)) + 1
-        self._counts = np.zeros(n, dtype=np.int64)
+        # a flat C array of counts, not numpy: add() runs in the 20 ms task, and an item
+        # update of an array.array costs a third of a numpy one
+        self._counts = array("q", bytes(8 * n))
+        self._last = n - 1
         self._edges = np.exp(self._log_low + self._log_ratio * np.arange(1, n + 1))
         self.count = 0
         self.minimum = math.inf
@@ -28,16 +32,18 @@ class LogHistogram:
         if not math.isfinite(value):
             return
         index = 0 if value <= 0.0 else int((math.log(value) - self._log_low) / self._log_ratio)
-        self._counts[min(max(index, 0), self._counts.size - 1)] += 1
+        self._counts[0 if index < 0 else (index if index < self._last else self._last)] += 1
         self.count += 1
-        self.minimum = min(self.minimum, value)
-        self.maximum = max(self.maximum, value)
+        if value < self.minimum:
+            self.minimum = value
+        if value > self.maximum:
+            self.maximum = value
 
     def percentile(self, q: float) -> float | None:
         if self.count == 0:
             return None
         rank = q / 100.0 * self.count
-        index = int(np.searchsorted(np.cumsum(self._counts), max(rank, 1), side="left"))
+        index = int(np.searchsorted(np.cumsum(np.frombuffer(self._counts, dtype=np.int64)), max(rank, 1), side="left"))
         return float(min(self._edges[index], self.maximum))
 
     def summary(self) -> dict:

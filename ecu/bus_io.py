@@ -87,11 +87,20 @@ class InputStage:
 
     def snapshot(self, now_ns: int) -> InputSnapshot:
         """This cycle's inputs; None (with the reasons) unless all are valid and plausible."""
+        return self.read_inputs(*self.check_inputs(now_ns))
+
+    def check_inputs(self, now_ns: int) -> tuple[tuple[str, ...], FaultFlag]:
+        """First half of ``snapshot``: the messages timed out at ``now_ns`` and the faults
+        seen since the last call (foreign sender, babble, per-frame plausibility)."""
         invalid = self.monitor.check_timeouts(now_ns)
         faults, self._pending = self._pending, FaultFlag(0)
         if self._unknown > self._max_unknown:
             faults |= FaultFlag.BUS_BABBLE
         self._unknown = 0
+        return invalid, faults
+
+    def read_inputs(self, invalid: tuple[str, ...], faults: FaultFlag) -> InputSnapshot:
+        """Second half of ``snapshot``: cross-message plausibility and the SI inputs."""
         if invalid:
             self.plausibility.forget()
             self._counters.clear()

@@ -24,6 +24,7 @@ import can
 from antishuffle.bus import AscMode, FaultFlag, load_database
 from antishuffle.histogram import LogHistogram
 from antishuffle.bus.enums import INPUT_REJECTING_FAULTS
+from antishuffle.cycle_stages import CycleStages
 from antishuffle.faults import FaultInjectingBus, FaultSpec
 from antishuffle.telemetry.sink import TelemetrySink
 from ecu.bus_io import INPUT_MESSAGES, InputGate, InputStage, OutputStage
@@ -36,6 +37,13 @@ from ecu.service_config import TaskSection
 log = logging.getLogger(__name__)
 
 POLL_S = 0.05  # longest blocking receive: the stop flag is seen within this
+
+# The stages of one cycle, in the order they run (antishuffle.cycle_stages): from the
+# trigger frame's reception to the end of the cycle's bookkeeping.
+STAGES = ("receive_log", "decode", "monitor", "plausibility", "step", "envelope", "encode", "send",
+          "status", "telemetry", "frame_log", "stats")
+(S_RX, S_RX_LOGGED, S_DECODED, S_MONITORED, S_PLAUSIBLE, S_STEPPED, S_ENVELOPED, S_ENCODED, S_SENT,
+ S_STATUS, S_TELEMETRY, S_LOGGED, S_DONE) = range(len(STAGES) + 1)
 
 
 @dataclass
@@ -56,6 +64,7 @@ class EcuRunStats:
     rx_tx_latency_us: LogHistogram = field(default_factory=LogHistogram)
     period_ms: LogHistogram = field(default_factory=LogHistogram)
     period_jitter_ms: LogHistogram = field(default_factory=lambda: LogHistogram(low=1e-4))
+    stages: CycleStages = field(default_factory=lambda: CycleStages(STAGES))
     last_cycle_start_s: float | None = None
 
     def cycle_started(self, start_s: float) -> None:
@@ -71,7 +80,8 @@ class EcuRunStats:
                 "tx_errors": self.tx_errors, "safe_cycles": self.safe_cycles,
                 "frames_received": self.frames_received, "frames_sent": self.frames_sent,
                 "compute_us": self.compute_us.summary(), "rx_tx_latency_us": self.rx_tx_latency_us.summary(),
-                "period_ms": self.period_ms.summary(), "period_jitter_ms": self.period_jitter_ms.summary()}
+                "period_ms": self.period_ms.summary(), "period_jitter_ms": self.period_jitter_ms.summary(),
+                "service_cycle": self.stages.summary()}
 
 
 class EcuService:
@@ -115,14 +125,18 @@ class EcuService:
                 msg = self._bus.recv(timeout=timeout_s)
                 rx_ns = time.monotonic_ns()
                 if msg is not None:
+                    marks = self.stats.stages.marks
+                    self.stats.stages.start(rx_ns)
                     self.stats.frames_received += 1
                     if self._frame_log is not None:
                         self._frame_log.on_message_received(msg)
+                    marks[S_RX_LOGGED] = time.monotonic_ns()
                     if msg.is_error_frame or msg.is_remote_frame:
                         continue
                     stamp = self._virtual_now_ns() if frames_time else rx_ns
                     triggered = self.inputs.feed(msg.arbitration_id, bytes(msg.data), stamp, msg.dlc,
                                                  msg.is_extended_id)
+                    marks[S_DECODED] = time.monotonic_ns()
                     if triggered and self.task.trigger == "frame":
                         self._cycle(monitor_now_ns=stamp, trigger_rx_ns=rx_ns)
                         next_deadline_ns = rx_ns + self._period_ns + margin_ns
@@ -132,6 +146,7 @@ class EcuService:
                 now_ns = time.monotonic_ns()
                 if now_ns >= next_deadline_ns:
                     self.stats.timer_cycles += self.task.trigger == "frame"
+                    self.stats.stages.start(now_ns)
                     self._cycle(monitor_now_ns=now_ns, trigger_rx_ns=None)
                     # a timer schedule keeps its phase; a frame-trigger deadline restarts
                     next_deadline_ns += self._period_ns
@@ -148,10 +163,15 @@ class EcuService:
     # -- one cycle -------------------------------------------------------------------------
     def _cycle(self, monitor_now_ns: int, trigger_rx_ns: int | None) -> None:
         start_ns = time.monotonic_ns()
+        marks = self.stats.stages.marks
         if self._calibration is not None:
             self._apply_calibration()
-        snapshot = self.inputs.snapshot(monitor_now_ns)
-        faults = self.inputs.monitor.take_fault_flags() | snapshot.plausibility_faults
+        invalid, input_faults = self.inputs.check_inputs(monitor_now_ns)
+        monitor_faults = self.inputs.monitor.take_fault_flags()
+        marks[S_MONITORED] = time.monotonic_ns()
+        snapshot = self.inputs.read_inputs(invalid, input_faults)
+        faults = monitor_faults | snapshot.plausibility_faults
+        marks[S_PLAUSIBLE] = time.monotonic_ns()
         # A rejected input frame (CRC, counter, DLC, range), an implausible or stuck value, a
         # babbling or foreign node: this cycle's inputs are not used, and the recovery time
         # starts again (fail-silent, like the E2E state machine's INVALID state).
@@ -166,16 +186,19 @@ class EcuService:
         else:
             usable = self._gate.update(clean, self.settings.period_s)
             out = self.controller.step(snapshot.inputs, inputs_valid=usable)
+            marks[S_STEPPED] = time.monotonic_ns()
             mode, active = self._mode(out, usable)
             self._last_output = (out, mode, active)
         if out.numeric_fault:
             faults |= FaultFlag.NUMERIC_FAULT
         if mode in (AscMode.SAFE, AscMode.RAMP_OUT):
             self.stats.safe_cycles += 1
+        marks[S_ENVELOPED] = time.monotonic_ns()
         frame = self.outputs.compensation(out.compensation_nm, mode, active)
+        marks[S_ENCODED] = time.monotonic_ns()
         if not self.listen_only:
             faults |= self._send(frame)
-        tx_ns = time.monotonic_ns()
+        tx_ns = marks[S_SENT] = time.monotonic_ns()
         compute_ns = tx_ns - start_ns
         if compute_ns > self._period_ns:
             self.stats.overruns += 1
@@ -197,8 +220,12 @@ class EcuService:
                 self._send(status)
             self._telemetry.publish_status(self._t_s(), self._status_fields(out))
             self._pending_faults = FaultFlag(0)
+            marks[S_STATUS] = time.monotonic_ns()
         self._telemetry.publish_telemetry(self._t_s(), self._telemetry_fields(
             snapshot, out, mode, active, faults, compute_ns / 1e3, latency_us))
+        marks[S_TELEMETRY] = time.monotonic_ns()
+        marks[S_DONE] = time.monotonic_ns()
+        stats.stages.fold()
 
     def _apply_calibration(self) -> None:
         """Swap in the parameter set the calibration thread validated, whole, before this
