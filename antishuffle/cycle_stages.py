@@ -35,12 +35,13 @@ class CycleStages:
         self._worst: list[tuple[float, int, dict]] = []   # min-heap of (wall us, seq, detail)
         self._seq = 0
 
-    def start(self, t_ns: int) -> None:
-        """The cycle begins at ``t_ns`` (every mark is set to it)."""
+    def start(self, t_ns: int, cpu_ns: int | None = None) -> None:
+        """The cycle began at ``t_ns`` (every mark is set to it), its thread's CPU clock
+        (``time.thread_time_ns``) read then was ``cpu_ns`` (None: read it now)."""
         marks = self.marks
         for i in range(len(marks)):
             marks[i] = t_ns
-        self.cpu_start_ns = time.thread_time_ns()
+        self.cpu_start_ns = time.thread_time_ns() if cpu_ns is None else cpu_ns
 
     def fold(self) -> None:
         """Add this cycle's stages, wall and CPU time; call after its last mark."""

@@ -69,22 +69,37 @@ class NodeBus:
         self._bus = bus
         self._drop_echo = drop_echo
         self._frame_log = frame_log
-        self._unechoed: collections.deque[tuple[int, bytes]] = collections.deque(maxlen=self.ECHO_WINDOW)
+        self._unechoed: collections.deque[tuple[int, bytes]] = collections.deque()
+        # ids in the window: another node's frame (every received input) is told apart
+        # without comparing it against the whole window
+        self._unechoed_ids: collections.Counter[int] = collections.Counter()
 
     def send(self, msg: can.Message, timeout: float | None = None) -> None:
         self._bus.send(msg, timeout=timeout)
         if self._drop_echo:
+            if len(self._unechoed) >= self.ECHO_WINDOW:
+                self._forget(self._unechoed.popleft())
             self._unechoed.append((msg.arbitration_id, bytes(msg.data)))
+            self._unechoed_ids[msg.arbitration_id] += 1
         if self._frame_log is not None:
             msg.timestamp = time.time()
             msg.is_rx = False
             self._frame_log.on_message_received(msg)
 
+    def _forget(self, key: tuple[int, bytes]) -> None:
+        ids = self._unechoed_ids
+        ids[key[0]] -= 1
+        if not ids[key[0]]:
+            del ids[key[0]]
+
     def _is_echo(self, msg: can.Message) -> bool:
+        if msg.arbitration_id not in self._unechoed_ids or msg.is_error_frame:
+            return False
         key = (msg.arbitration_id, bytes(msg.data))
-        if msg.is_error_frame or key not in self._unechoed:
+        if key not in self._unechoed:
             return False
         self._unechoed.remove(key)
+        self._forget(key)
         return True
 
     def recv(self, timeout: float | None = None) -> can.Message | None:
@@ -101,6 +116,35 @@ class NodeBus:
 
     def __getattr__(self, name: str):
         return getattr(self._bus, name)
+
+
+class DeferredFrameLog(can.Listener):
+    """A frame log whose writes wait for ``flush()``: a 20 ms task queues each frame (one
+    list append) and writes the queue after its command frame is sent, so that a writer's
+    occasional slow call (BLF compresses 128 KiB blocks: milliseconds) never delays an
+    answer.  At most ``max_pending`` frames wait (a babbling bus): beyond, they are written
+    at once.  ``stop()`` writes what is queued and stops the writer."""
+
+    def __init__(self, writer: can.Listener, max_pending: int = 1024) -> None:
+        self._writer = writer
+        self._pending: list[can.Message] = []
+        self._max_pending = max_pending
+
+    def on_message_received(self, msg: can.Message) -> None:
+        self._pending.append(msg)
+        if len(self._pending) >= self._max_pending:
+            self.flush()
+
+    def flush(self) -> None:
+        if self._pending:
+            write = self._writer.on_message_received
+            for msg in self._pending:
+                write(msg)
+            self._pending.clear()
+
+    def stop(self) -> None:
+        self.flush()
+        self._writer.stop()
 
 
 def node_bus(bus: can.BusABC, cfg: dict[str, Any], *, frame_log: can.Listener | None = None) -> NodeBus:
@@ -129,13 +173,17 @@ def enter_bus(stack: contextlib.ExitStack, cfg: dict[str, Any]) -> can.BusABC:
     return bus
 
 
-def enter_frame_log(stack: contextlib.ExitStack, path: Path | None) -> can.Listener | None:
+def enter_frame_log(stack: contextlib.ExitStack, path: Path | None, *,
+                    deferred: bool = False) -> can.Listener | None:
     """A python-can writer chosen by the file's extension (an .mf4 with the DBC attached),
-    stopped (flushed, closed) on exit."""
+    stopped (flushed, closed) on exit; with ``deferred`` wrapped in a ``DeferredFrameLog``
+    (the caller calls its ``flush()``)."""
     if path is None:
         return None
     path.parent.mkdir(parents=True, exist_ok=True)
     writer = log_writer(path)
+    if deferred:
+        writer = DeferredFrameLog(writer)
     stack.callback(writer.stop)
     return writer
 

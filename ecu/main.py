@@ -49,12 +49,11 @@ def run(args: argparse.Namespace) -> int:
         print(f"error: unknown controller '{mode}' (known: {', '.join(available_modes(settings))})", file=sys.stderr)
         return 2
     task = cfg.task if not args.time_base else cfg.task.model_copy(update={"time_base": args.time_base})
-    print(apply_realtime_priority(task.realtime_priority), flush=True)
     with stop_on_signals() as stop, contextlib.ExitStack() as stack:
         bus_cfg = bus_mapping(cfg.bus, args)
         bus = enter_bus(stack, bus_cfg)
         faults = [parse_fault(text) for text in args.fault]
-        frame_log = enter_frame_log(stack, args.log)
+        frame_log = enter_frame_log(stack, args.log, deferred=True)   # written after each cycle
         bus = node_bus(bus, bus_cfg, frame_log=frame_log)  # log own frames, drop udp echoes
         telemetry = enter_telemetry(stack, cfg.telemetry, path.parent, args)
         calibration = None
@@ -72,12 +71,15 @@ def run(args: argparse.Namespace) -> int:
         service = EcuService(settings=settings, task=task, mode=mode, bus=bus, telemetry=telemetry,
                              listen_only=args.listen_only, frame_log=frame_log,
                              plausibility=cfg.plausibility.limits(), faults=faults, calibration=exchange)
-        print(f"ecu: controller {mode} on {bus_cfg['interface']}:{bus_cfg['channel']}, trigger {task.trigger}, "
-              f"time base {task.time_base}{', listen-only' if args.listen_only else ''}; ready", flush=True)
+        # Real-time priority only now: building the service (loading the compiled kernels,
+        # opening Zenoh) is start-up work, not the 20 ms task's.
+        print(apply_realtime_priority(task.realtime_priority), flush=True)
         # Start-up made many long-lived objects: move them out of the collector's way, so
         # that a full collection in the loop costs ~0 instead of ~60 ms (a deadline miss).
         gc.collect()
         gc.freeze()
+        print(f"ecu: controller {mode} on {bus_cfg['interface']}:{bus_cfg['channel']}, trigger {task.trigger}, "
+              f"time base {task.time_base}{', listen-only' if args.listen_only else ''}; ready", flush=True)
         stats = service.run(stop, max_cycles=args.max_cycles)
     summary = stats.summary()
     print(f"ecu: stopped after {summary['cycles']} cycles ({summary['overruns']} overruns)", flush=True)

@@ -14,6 +14,7 @@ ASC_TorqueComp with compensation 0 and Mode OFF is sent.
 
 from __future__ import annotations
 
+import gc
 import logging
 import threading
 import time
@@ -26,7 +27,7 @@ from antishuffle.histogram import LogHistogram
 from antishuffle.bus.enums import INPUT_REJECTING_FAULTS
 from antishuffle.cycle_stages import CycleStages
 from antishuffle.faults import FaultInjectingBus, FaultSpec
-from antishuffle.telemetry.sink import TelemetrySink
+from antishuffle.telemetry.sink import NullPublisher, TelemetrySink
 from ecu.bus_io import INPUT_MESSAGES, InputGate, InputStage, OutputStage
 from ecu.calibration.exchange import CalibrationExchange
 from ecu.config import EcuSettings
@@ -39,11 +40,15 @@ log = logging.getLogger(__name__)
 POLL_S = 0.05  # longest blocking receive: the stop flag is seen within this
 
 # The stages of one cycle, in the order they run (antishuffle.cycle_stages): from the
-# trigger frame's reception to the end of the cycle's bookkeeping.
-STAGES = ("receive_log", "decode", "monitor", "plausibility", "step", "envelope", "encode", "send",
-          "status", "telemetry", "frame_log", "stats")
-(S_RX, S_RX_LOGGED, S_DECODED, S_MONITORED, S_PLAUSIBLE, S_STEPPED, S_ENVELOPED, S_ENCODED, S_SENT,
- S_STATUS, S_TELEMETRY, S_LOGGED, S_DONE) = range(len(STAGES) + 1)
+# trigger frame's reception (the bus's receive time stamp: "receive" is the time until this
+# process had the frame in hand, its wake-up included) to the end of the cycle's bookkeeping.
+STAGES = ("receive", "decode", "monitor", "plausibility", "step", "envelope", "encode", "send",
+          "status", "telemetry", "frame_log", "gc", "twin", "stats")
+(S_WIRE, S_RX, S_DECODED, S_MONITORED, S_PLAUSIBLE, S_STEPPED, S_ENVELOPED, S_ENCODED, S_SENT,
+ S_STATUS, S_TELEMETRY, S_FRAME_LOG, S_GC, S_TWIN, S_DONE) = range(len(STAGES) + 1)
+GC_YOUNG_OBJECTS = 700   # the collector's own default threshold for its youngest generation
+NO_FAULT = FaultFlag(0)
+PREWARM_MAX_PERIOD_FRACTION = 10   # the twin may take at most a tenth of the period
 
 
 @dataclass
@@ -58,6 +63,9 @@ class EcuRunStats:
     overruns: int = 0
     tx_errors: int = 0
     safe_cycles: int = 0            # cycles with the compensation in its safe state
+    gc_runs: int = 0                # collections run at the end of a cycle
+    triggers_polled: int = 0        # wake_early_us: triggers that found the task awake, polling
+    prewarm_skips: int = 0          # prewarm: cycles without the twin (it took too long)
     frames_received: int = 0
     frames_sent: int = 0
     compute_us: LogHistogram = field(default_factory=LogHistogram)
@@ -77,7 +85,8 @@ class EcuRunStats:
     def summary(self) -> dict:
         return {"cycles": self.cycles, "timer_cycles": self.timer_cycles,
                 "deadline_holds": self.deadline_holds, "overruns": self.overruns,
-                "tx_errors": self.tx_errors, "safe_cycles": self.safe_cycles,
+                "tx_errors": self.tx_errors, "safe_cycles": self.safe_cycles, "gc_runs": self.gc_runs,
+                "triggers_polled": self.triggers_polled, "prewarm_skips": self.prewarm_skips,
                 "frames_received": self.frames_received, "frames_sent": self.frames_sent,
                 "compute_us": self.compute_us.summary(), "rx_tx_latency_us": self.rx_tx_latency_us.summary(),
                 "period_ms": self.period_ms.summary(), "period_jitter_ms": self.period_jitter_ms.summary(),
@@ -98,6 +107,7 @@ class EcuService:
         self.listen_only = listen_only
         self._bus = FaultInjectingBus(bus, faults, self._t_s) if faults else bus
         self._telemetry = telemetry
+        self._telemetry_on = not isinstance(telemetry, NullPublisher)   # else no fields are built
         self._frame_log = frame_log
         self._calibration = calibration  # online calibration (ecu/calibration/), or None
         self._period_ns = round(settings.period_s * 1e9)
@@ -105,56 +115,161 @@ class EcuService:
         self.outputs = OutputStage(database, settings.period_s)
         self.controller = AntiShuffleController(settings, mode)
         self._gate = InputGate(task.recovery_s)
-        self._pending_faults = FaultFlag(0)
-        self._last_status_faults = FaultFlag(0)
+        self._pending_faults = NO_FAULT
+        self._last_status_faults = NO_FAULT
         self._last_output: tuple[EcuOutput, AscMode, bool] | None = None
         self.stats = EcuRunStats(nominal_period_s=settings.period_s)
         self._t0_ns = time.monotonic_ns()
+        self._plausibility_limits = plausibility
+        # prewarm: the frames fed since the last cycle, and that cycle's arguments, for the twin
+        self._twin: EcuService | None = None
+        self._fed: list[tuple] | None = [] if task.prewarm else None
+        self._twin_pending: tuple[list[tuple], tuple[int, int | None]] | None = None
+        self._prewarm_ns = 0     # how long the twin took (slowest recent run)
 
     # -- the loop --------------------------------------------------------------------------
     def run(self, stop: threading.Event, max_cycles: int | None = None) -> EcuRunStats:
         frames_time = self.task.time_base == "frames"
         margin_ns = round(self.task.deadline_margin_s * 1e9)
         next_deadline_ns = time.monotonic_ns() + self._period_ns + (margin_ns if self.task.trigger == "frame" else 0)
+        stats = self.stats
+        clock = time.monotonic_ns
+        cpu_clock = time.thread_time_ns
+        frame_trigger = self.task.trigger == "frame"
+        # Waking early: ``due_ns`` is when the next cycle should start (the trigger's expected
+        # arrival, or the timer deadline).  At ``wake_ns`` = due - wake_early_us - the time the
+        # twin takes (prewarm) the loop stops sleeping, runs the twin and polls the bus until
+        # the cycle starts, at most until due + wake_early_us; then it sleeps again.
+        early_ns = 0 if frames_time else self.task.wake_early_us * 1000
+        wake_ns = spin_until_ns = due_ns = 0
+        if early_ns:
+            due_ns = next_deadline_ns - (margin_ns if frame_trigger else 0)
+            wake_ns = due_ns - early_ns
+        fed = self._fed
+        # The cyclic collector runs at the end of a cycle (_collect_garbage), never inside one.
+        gc_was_enabled = gc.isenabled()
+        gc.disable()
         try:
-            while not stop.is_set() and (max_cycles is None or self.stats.cycles < max_cycles):
+            while not stop.is_set() and (max_cycles is None or stats.cycles < max_cycles):
                 if frames_time:
                     timeout_s = POLL_S
                 else:
-                    timeout_s = min(POLL_S, max(0.0, (next_deadline_ns - time.monotonic_ns()) / 1e9))
+                    now_ns = clock()
+                    if wake_ns and now_ns >= wake_ns:
+                        wake_ns = 0
+                        if fed is not None:
+                            self._prewarm()
+                        spin_until_ns = due_ns + early_ns
+                    if spin_until_ns > now_ns:
+                        timeout_s = 0.0
+                    else:
+                        until_ns = min(next_deadline_ns, wake_ns) if wake_ns else next_deadline_ns
+                        timeout_s = min(POLL_S, max(0.0, (until_ns - now_ns) / 1e9))
                 msg = self._bus.recv(timeout=timeout_s)
-                rx_ns = time.monotonic_ns()
+                rx_ns = clock()
                 if msg is not None:
-                    marks = self.stats.stages.marks
-                    self.stats.stages.start(rx_ns)
-                    self.stats.frames_received += 1
+                    stats.frames_received += 1
                     if self._frame_log is not None:
                         self._frame_log.on_message_received(msg)
-                    marks[S_RX_LOGGED] = time.monotonic_ns()
                     if msg.is_error_frame or msg.is_remote_frame:
                         continue
                     stamp = self._virtual_now_ns() if frames_time else rx_ns
-                    triggered = self.inputs.feed(msg.arbitration_id, bytes(msg.data), stamp, msg.dlc,
+                    triggered = self.inputs.feed(msg.arbitration_id, msg.data, stamp, msg.dlc,
                                                  msg.is_extended_id)
-                    marks[S_DECODED] = time.monotonic_ns()
-                    if triggered and self.task.trigger == "frame":
+                    if fed is not None:
+                        fed.append((msg.arbitration_id, bytes(msg.data), stamp, msg.dlc, msg.is_extended_id))
+                    if triggered and frame_trigger:
+                        stats.triggers_polled += timeout_s == 0.0
+                        wire_ns = rx_ns
+                        if msg.timestamp and not frames_time:   # the bus's receive time, wall clock
+                            wire_ns = min(rx_ns, round(msg.timestamp * 1e9) - time.time_ns() + clock())
+                        stats.stages.start(wire_ns, cpu_clock())   # (the CPU clock from here on)
+                        marks = stats.stages.marks
+                        marks[S_RX] = rx_ns
+                        marks[S_DECODED] = clock()
                         self._cycle(monitor_now_ns=stamp, trigger_rx_ns=rx_ns)
                         next_deadline_ns = rx_ns + self._period_ns + margin_ns
+                        if early_ns:
+                            # follow the sender's schedule: from the earliest arrivals (a late
+                            # one was delayed on its way), anew after one outside the window
+                            late = not due_ns or rx_ns > due_ns + early_ns
+                            due_ns = (rx_ns if late else min(rx_ns, due_ns)) + self._period_ns
+                            wake_ns, spin_until_ns = due_ns - early_ns - self._prewarm_ns, 0
                         continue
                 if frames_time:
                     continue
-                now_ns = time.monotonic_ns()
+                now_ns = clock()
                 if now_ns >= next_deadline_ns:
-                    self.stats.timer_cycles += self.task.trigger == "frame"
-                    self.stats.stages.start(now_ns)
+                    stats.timer_cycles += frame_trigger
+                    stats.stages.start(now_ns, cpu_clock())
                     self._cycle(monitor_now_ns=now_ns, trigger_rx_ns=None)
                     # a timer schedule keeps its phase; a frame-trigger deadline restarts
                     next_deadline_ns += self._period_ns
                     if next_deadline_ns < now_ns:
                         next_deadline_ns = now_ns + self._period_ns
+                    if early_ns:
+                        # a timer cycle starts at its deadline; a late trigger's next chance is
+                        # one period on
+                        due_ns = next_deadline_ns - (margin_ns if frame_trigger else 0)
+                        wake_ns, spin_until_ns = due_ns - early_ns - self._prewarm_ns, 0
         finally:
+            if gc_was_enabled:
+                gc.enable()
             self._send_final_frame()
+            self._flush_frame_log()
         return self.stats
+
+    def _prewarm(self) -> None:
+        """Run the last cycle again on a twin of this service (same code, its own state, a
+        bus that sends nothing) fed the frames that cycle saw: the code and constants of the
+        cycle due next are then in the CPU caches.  On a host whose other jobs evict them
+        within milliseconds, a cold cycle costs several times a warm one (docs/performance.md).
+
+        The twin sees every cycle, in order: one it could not run before the next trigger
+        (the trigger came first) it runs after that cycle's frame is sent (_catch_up_twin).
+        So it stays in lockstep, one cycle behind, and repeats each cycle bit for bit."""
+        if self._twin_pending is None:
+            return
+        if self._prewarm_ns > self._period_ns // PREWARM_MAX_PERIOD_FRACTION:
+            # a machine this slow (an emulated guest) would spend its period twice: drop the
+            # twin, and start a new one once the reserve has decayed
+            self._prewarm_ns = int(self._prewarm_ns * 0.98)
+            self._twin = self._twin_pending = None
+            self.stats.prewarm_skips += 1
+            return
+        self._run_twin()
+
+    def _run_twin(self) -> None:
+        twin = self._twin
+        frames, (monitor_now_ns, trigger_rx_ns) = self._twin_pending
+        self._twin_pending = None
+        cpu0_ns = time.thread_time_ns()
+        for frame in frames:
+            twin.inputs.feed(*frame)
+        twin.stats.stages.start(time.monotonic_ns(), cpu0_ns)
+        twin._cycle(monitor_now_ns, trigger_rx_ns)
+        # the time to reserve before the next wake: the slowest recent run, forgotten slowly
+        # (its CPU time: a preemption meanwhile says nothing about the twin's own cost)
+        took_ns = time.thread_time_ns() - cpu0_ns
+        self._prewarm_ns = max(took_ns + took_ns // 4, int(self._prewarm_ns * 0.98))
+
+    def _catch_up_twin(self, monitor_now_ns: int, trigger_rx_ns: int | None) -> None:
+        """End of a cycle: the twin runs the previous cycle if it has not yet, and this
+        cycle's frames wait for it; a new twin after a recalibration or a skip."""
+        if self._twin is not None and self._twin.settings is not self.settings:
+            self._twin = self._twin_pending = None                   # recalibrated
+        if self._twin is None and self._prewarm_ns <= self._period_ns // PREWARM_MAX_PERIOD_FRACTION:
+            self._twin = self._make_twin()                            # starts with this cycle's frames
+        elif self._twin_pending is not None:
+            self._run_twin()
+        if self._twin is not None:
+            self._twin_pending = (list(self._fed), (monitor_now_ns, trigger_rx_ns))
+        self._fed.clear()
+
+    def _make_twin(self) -> EcuService:
+        task = self.task.model_copy(update={"wake_early_us": 0, "prewarm": False})
+        return EcuService(settings=self.settings, task=task, mode=self.mode, bus=_SilentBus(),
+                          telemetry=NullPublisher(), plausibility=self._plausibility_limits)
 
     def _virtual_now_ns(self) -> int:
         """``frames`` time base: frames belong to the cycle that comes next."""
@@ -162,16 +277,20 @@ class EcuService:
 
     # -- one cycle -------------------------------------------------------------------------
     def _cycle(self, monitor_now_ns: int, trigger_rx_ns: int | None) -> None:
-        start_ns = time.monotonic_ns()
-        marks = self.stats.stages.marks
+        """Inputs -> step -> ASC_TorqueComp sent; then, off the critical path, ASC_Status,
+        telemetry, the frame log, the collector and the statistics."""
+        clock = time.monotonic_ns
+        start_ns = clock()
+        stats = self.stats
+        marks = stats.stages.marks
         if self._calibration is not None:
             self._apply_calibration()
         invalid, input_faults = self.inputs.check_inputs(monitor_now_ns)
         monitor_faults = self.inputs.monitor.take_fault_flags()
-        marks[S_MONITORED] = time.monotonic_ns()
+        marks[S_MONITORED] = clock()
         snapshot = self.inputs.read_inputs(invalid, input_faults)
         faults = monitor_faults | snapshot.plausibility_faults
-        marks[S_PLAUSIBLE] = time.monotonic_ns()
+        marks[S_PLAUSIBLE] = clock()
         # A rejected input frame (CRC, counter, DLC, range), an implausible or stuck value, a
         # babbling or foreign node: this cycle's inputs are not used, and the recovery time
         # starts again (fail-silent, like the E2E state machine's INVALID state).
@@ -182,50 +301,73 @@ class EcuService:
             # again, on time, without stepping the controller (its model advances one period
             # per sample); a real timeout makes the next deadline cycle ramp out.
             out, mode, active = self._last_output
-            self.stats.deadline_holds += 1
+            stats.deadline_holds += 1
         else:
             usable = self._gate.update(clean, self.settings.period_s)
             out = self.controller.step(snapshot.inputs, inputs_valid=usable)
-            marks[S_STEPPED] = time.monotonic_ns()
+            marks[S_STEPPED] = clock()
             mode, active = self._mode(out, usable)
             self._last_output = (out, mode, active)
         if out.numeric_fault:
             faults |= FaultFlag.NUMERIC_FAULT
-        if mode in (AscMode.SAFE, AscMode.RAMP_OUT):
-            self.stats.safe_cycles += 1
-        marks[S_ENVELOPED] = time.monotonic_ns()
+        if mode is AscMode.SAFE or mode is AscMode.RAMP_OUT:
+            stats.safe_cycles += 1
+        marks[S_ENVELOPED] = clock()
         frame = self.outputs.compensation(out.compensation_nm, mode, active)
-        marks[S_ENCODED] = time.monotonic_ns()
+        marks[S_ENCODED] = clock()
         if not self.listen_only:
             faults |= self._send(frame)
-        tx_ns = marks[S_SENT] = time.monotonic_ns()
+        tx_ns = marks[S_SENT] = clock()
+        # -- the command is on the bus: the rest of the cycle only reports ----------------
         compute_ns = tx_ns - start_ns
         if compute_ns > self._period_ns:
-            self.stats.overruns += 1
+            stats.overruns += 1
             faults |= FaultFlag.OVERRUN
         self._pending_faults |= faults
-        stats = self.stats
         stats.cycles += 1
-        stats.compute_us.add(compute_ns / 1e3)
-        if not late_trigger:  # the period of the frame-triggered task is that of its trigger
-            stats.cycle_started(start_ns / 1e9)
-        latency_us = None
-        if trigger_rx_ns is not None:
-            latency_us = (tx_ns - trigger_rx_ns) / 1e3
-            stats.rx_tx_latency_us.add(latency_us)
         if stats.cycles % self.outputs.status_every == 0:
             self._last_status_faults = self._pending_faults
             status = self.outputs.status(out.regime, out.slope_estimate, self._pending_faults, stats.overruns)
             if not self.listen_only:
                 self._send(status)
-            self._telemetry.publish_status(self._t_s(), self._status_fields(out))
-            self._pending_faults = FaultFlag(0)
-            marks[S_STATUS] = time.monotonic_ns()
-        self._telemetry.publish_telemetry(self._t_s(), self._telemetry_fields(
-            snapshot, out, mode, active, faults, compute_ns / 1e3, latency_us))
-        marks[S_TELEMETRY] = time.monotonic_ns()
-        marks[S_DONE] = time.monotonic_ns()
+            if self._telemetry_on:
+                self._telemetry.publish_status(self._t_s(), self._status_fields(out))
+            self._pending_faults = NO_FAULT
+            marks[S_STATUS] = clock()
+        latency_us = None if trigger_rx_ns is None else (tx_ns - trigger_rx_ns) / 1e3
+        if self._telemetry_on:
+            self._telemetry.publish_telemetry(self._t_s(), self._telemetry_fields(
+                snapshot, out, mode, active, faults, compute_ns / 1e3, latency_us))
+            marks[S_TELEMETRY] = clock()
+        if self._frame_log is not None:
+            self._flush_frame_log()
+            marks[S_FRAME_LOG] = clock()
+        if gc.get_count()[0] >= GC_YOUNG_OBJECTS:
+            self._collect_garbage()
+            marks[S_GC] = clock()
+        stats.compute_us.add(compute_ns / 1e3)
+        if not late_trigger:  # the period of the frame-triggered task is that of its trigger
+            stats.cycle_started(start_ns / 1e9)
+        if latency_us is not None:
+            stats.rx_tx_latency_us.add(latency_us)
+        if self._fed is not None:
+            self._catch_up_twin(monitor_now_ns, trigger_rx_ns)
+            marks[S_TWIN] = clock()
+        marks[S_DONE] = clock()
         stats.stages.fold()
+
+    def _flush_frame_log(self) -> None:
+        """Write the frames this cycle queued (a BLF writer compresses a block now and then:
+        milliseconds that must not fall between a trigger and its answer)."""
+        flush = getattr(self._frame_log, "flush", None)
+        if flush is not None:
+            flush()
+
+    def _collect_garbage(self) -> None:
+        """The collector's young generations, at the end of a cycle; the oldest every
+        hundredth time (the start-up objects are frozen out of it, ecu/main.py)."""
+        self.stats.gc_runs += 1
+        gc.collect(2 if self.stats.gc_runs % 100 == 0 else 1)
 
     def _apply_calibration(self) -> None:
         """Swap in the parameter set the calibration thread validated, whole, before this
@@ -257,7 +399,7 @@ class EcuService:
             self.stats.tx_errors += 1
             log.warning("transmit of %s failed: %s", frame.message_name, exc)
             return FaultFlag.TX_ERROR
-        return FaultFlag(0)
+        return NO_FAULT
 
     def _send_final_frame(self) -> None:
         if self.listen_only:
@@ -302,6 +444,16 @@ class EcuService:
                 "overrun_count": self.stats.overruns, "cycles": self.stats.cycles,
                 # ASC_Status has no spare signal: the calibration change count is telemetry only
                 "calibration_changes": 0 if self._calibration is None else self._calibration.change_count}
+
+
+class _SilentBus:
+    """The prewarm twin's bus: takes every frame and sends nothing."""
+
+    def send(self, msg: can.Message, timeout: float | None = None) -> None:
+        pass
+
+    def recv(self, timeout: float | None = None) -> None:
+        return None
 
 
 __all__ = ["EcuRunStats", "EcuService", "INPUT_MESSAGES"]

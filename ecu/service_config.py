@@ -25,6 +25,19 @@ class TaskSection(StrictModel):
     recovery_s: float = Field(0.1, ge=0.0, le=10.0,
                               description="inputs valid this long before control resumes after a fault")
     realtime_priority: int = Field(0, ge=0, le=99, description="SCHED_FIFO priority; 0 = normal scheduling")
+    wake_early_us: int = Field(0, ge=0, le=5000, description=(
+        "wake this long before the trigger (or the timer deadline) is due and wait for it spinning, "
+        "at most as long again after it: the cycle starts without the wake-up latency; 0 = sleep; "
+        "not used with time_base = frames"))
+    prewarm: bool = Field(False, description=(
+        "when woken early, run the cycle's code once on a twin fed the last cycle's frames, so that "
+        "the real cycle finds it in the CPU caches (needs wake_early_us > 0)"))
+
+    @model_validator(mode="after")
+    def _prewarm_needs_an_early_wake(self) -> "TaskSection":
+        if self.prewarm and self.wake_early_us == 0:
+            raise ValueError("prewarm = true needs wake_early_us > 0 (the time the twin runs in)")
+        return self
 
 
 class PlausibilitySection(StrictModel):

@@ -59,7 +59,7 @@ def run_plant(args: argparse.Namespace) -> PlantRun:
     with stop_on_signals() as stop, contextlib.ExitStack() as stack:
         bus_cfg = bus_mapping(cfg.bus, args)
         bus = node_bus(enter_bus(stack, bus_cfg), bus_cfg)  # drop udp echoes: each frame logged once
-        frame_log = enter_frame_log(stack, args.log)
+        frame_log = enter_frame_log(stack, args.log, deferred=True)   # written after each period's frames
         faults = [parse_fault(text) for text in args.fault]
         intruder = enter_bus(stack, bus_cfg) if any(f.kind == "foreign" for f in faults) else None
         telemetry = enter_telemetry(stack, cfg.telemetry, path.parent, args)

@@ -142,6 +142,8 @@ class PlantService:
             switch_at_s = (0.0 if arrival_s is None else arrival_s) + self.actuator.delay_s
             self._advance_period(new_nm, switch_at_s)
             self._publish_truth(new_nm)
+            if self._frame_log is not None and hasattr(self._frame_log, "flush"):
+                self._frame_log.flush()   # a deferred log: written now, not between two frames
             if rate is not None:
                 self._drain_realtime(rate, answered=arrival_s is not None)
             self.stats.cycles += 1
@@ -213,8 +215,10 @@ class PlantService:
     def _drain_realtime(self, rate: Ratekeeper, answered: bool) -> None:
         """Realtime: keep receiving (status frames, a late answer) until the deadline."""
         self.stats.late_cycles += rate.lagging
+        early_s = self.pacing.wake_early_us / 1e6
         while (remaining := rate.remaining_s) > 0.0:
-            msg = self._bus.recv(timeout=remaining)
+            # the last early_s before the deadline: poll (timeout 0) instead of sleeping
+            msg = self._bus.recv(timeout=remaining - early_s if remaining > early_s else 0.0)
             if msg is not None and self._take(msg, time.monotonic_ns(), None) and not answered:
                 answered = True
                 self.stats.answered_late += 1

@@ -81,12 +81,16 @@ def main(argv: list[str] | None = None) -> int:
                         help="ECU under SCHED_FIFO priority N (a copy of its service config); 0 = as configured")
     parser.add_argument("--plant-realtime-priority", type=int, default=0, metavar="N",
                         help="plant under SCHED_FIFO priority N (chrt -f N); 0 = normal scheduling")
+    parser.add_argument("--ecu-config", type=Path, default=None,
+                        help="the ECU's service config (default: config/services/ecu-udp.toml)")
+    parser.add_argument("--plant-config", type=Path, default=None,
+                        help="the plant's service config (default: config/services/plant-udp.toml)")
     args = parser.parse_args(argv)
     require_loopback_only_namespace()
     out = args.out
     out.mkdir(parents=True, exist_ok=True)
     py = sys.executable
-    ecu_config = config_file("services", "ecu-udp.toml")
+    ecu_config = args.ecu_config or config_file("services", "ecu-udp.toml")
     if args.realtime_priority > 0:
         ecu_config = realtime_service_config(ecu_config, args.realtime_priority, out)
     ecu_cmd = [py, "-m", "ecu", "--config", str(ecu_config),
@@ -94,7 +98,8 @@ def main(argv: list[str] | None = None) -> int:
                "--stats-json", str(out / "ecu-stats.json"), "--no-telemetry"]
     if args.pacing == "lockstep":
         ecu_cmd += ["--time-base", "frames"]
-    plant_cmd = [py, "-m", "antishuffle.apps.cli", "plant", "--config", str(config_file("services", "plant-udp.toml")),
+    plant_cmd = [py, "-m", "antishuffle.apps.cli", "plant", "--config",
+                 str(args.plant_config or config_file("services", "plant-udp.toml")),
                  "--pacing", args.pacing, "--scenario", args.scenario, "--label", args.controller,
                  "--json", str(out / "metrics.json"), "--stats-json", str(out / "plant-stats.json"),
                  "--log", str(out / "plant.blf"), "--no-telemetry"]

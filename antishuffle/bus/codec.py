@@ -41,6 +41,7 @@ from cantools.database.can import Database, Message
 from antishuffle.bus import e2e
 from antishuffle.bus.dbc import signal_messages
 from antishuffle.bus.e2e import COUNTER_SIGNAL, CRC_SIGNAL, E2EConfig
+from antishuffle.bus.layout import FrameLayout
 
 DEFAULT_MAX_COUNTER_DELTA = 2
 """Largest accepted counter step: 1 = next frame, 2 = one frame lost in between."""
@@ -182,6 +183,8 @@ class _MessageSpec:
     """Every signal, CRC and counter included."""
     payload_signal_names: frozenset[str]
     """The signals the caller provides: all but CRC and counter."""
+    layout: FrameLayout | None
+    """Pack/unpack without cantools' generic path, where that gives the same bits."""
 
 
 def _signal_range(message: Message, signal_name: str) -> SignalRange:
@@ -228,6 +231,7 @@ class MessageCodec:
                 ranges=MappingProxyType(
                     {name: _signal_range(message, name) for name in signal_names}),
                 payload_signal_names=frozenset(signal_names) - {CRC_SIGNAL, COUNTER_SIGNAL},
+                layout=FrameLayout.of(message),
             )
         self._specs: Mapping[str, _MessageSpec] = MappingProxyType(specs)
         self._specs_by_frame: Mapping[tuple[int, bool], _MessageSpec] = MappingProxyType({
@@ -288,8 +292,8 @@ class MessageCodec:
         ``SignalRangeError``; a failed call does not advance the counter.
         """
         spec = self._spec(message_name)
-        given = frozenset(values)
-        if given != spec.payload_signal_names:
+        if values.keys() != spec.payload_signal_names:
+            given = frozenset(values)
             missing = sorted(spec.payload_signal_names - given)
             unexpected = sorted(given - spec.payload_signal_names)
             raise SignalSetError(
@@ -301,10 +305,12 @@ class MessageCodec:
             self._check_value(message_name, name, value, spec.ranges[name])
 
         counter = self._next_counter[message_name]
-        frame = bytearray(spec.message.encode(
-            {**values, CRC_SIGNAL: 0, COUNTER_SIGNAL: counter},
-            scaling=True, padding=False, strict=False,  # the range check is done above
-        ))
+        with_e2e = {**values, CRC_SIGNAL: 0, COUNTER_SIGNAL: counter}
+        if spec.layout is not None:
+            frame = spec.layout.pack(with_e2e)
+        else:
+            frame = bytearray(spec.message.encode(with_e2e, scaling=True, padding=False,
+                                                  strict=False))  # the range check is done above
         e2e.protect(frame, spec.e2e_config)
         self._next_counter[message_name] = (counter + 1) % spec.e2e_config.counter_modulus
         return EncodedFrame(
@@ -318,7 +324,8 @@ class MessageCodec:
     @staticmethod
     def _check_value(message_name: str, signal_name: str, value: object,
                      limits: SignalRange) -> None:
-        if not isinstance(value, numbers.Real) or not math.isfinite(value):
+        if not (type(value) is float or type(value) is int or isinstance(value, numbers.Real)) \
+                or not math.isfinite(value):
             raise SignalRangeError(message_name=message_name, signal_name=signal_name,
                                    value=value, bound_name="finite", bound=None)
         if value < limits.minimum - limits.tolerance:
@@ -360,15 +367,19 @@ class MessageCodec:
                           f"{length} data bytes, DLC {dlc}, DBC length {spec.message.length}")
         if not e2e.check(data, spec.e2e_config):
             return reject(FrameStatus.CRC_ERROR, f"{spec.e2e_config.profile} CRC mismatch")
-        try:
-            decoded = spec.message.decode(bytes(data), decode_choices=False, scaling=True)
-        except Exception as error:  # any failure of cantools is a bad frame
-            return reject(FrameStatus.DECODE_ERROR, f"{type(error).__name__}: {error}")
+        if spec.layout is not None:
+            decoded = spec.layout.unpack(data)     # integers scaled: always finite numbers
+        else:
+            try:
+                decoded = spec.message.decode(bytes(data), decode_choices=False, scaling=True)
+            except Exception as error:  # any failure of cantools is a bad frame
+                return reject(FrameStatus.DECODE_ERROR, f"{type(error).__name__}: {error}")
 
+        ranges = spec.ranges
         for signal_name, value in decoded.items():
-            limits = spec.ranges[signal_name]
-            if not (isinstance(value, numbers.Real) and math.isfinite(value)
-                    and limits.contains(value)):
+            limits = ranges[signal_name]
+            if not ((type(value) is float or type(value) is int or isinstance(value, numbers.Real))
+                    and math.isfinite(value) and limits.contains(value)):
                 return reject(FrameStatus.OUT_OF_RANGE,
                               f"{signal_name} = {value!r} outside "
                               f"[{limits.minimum:g}, {limits.maximum:g}]")

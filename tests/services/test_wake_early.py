@@ -1,0 +1,121 @@
+"""Waking early and the prewarm twin (ecu/service.py), the plant's early wake, the deferred
+frame log: lean-loop features that must not change what goes on the bus."""
+
+from __future__ import annotations
+
+import contextlib
+import threading
+
+import can
+import pytest
+
+from antishuffle.bus_loop import regime_names_of
+from antishuffle.config.loader import ConfigError
+from antishuffle.service_support import DeferredFrameLog, enter_bus
+from antishuffle.telemetry.publisher import NullPublisher
+from ecu.service import EcuService
+from ecu.service_config import TaskSection
+from plant_sim.service import PlantService
+from plant_sim.service_config import ActuatorSection, PacingSection
+
+
+class RecordingSink:
+    """Keeps every ECU telemetry sample (the real service's per-cycle output)."""
+
+    def __init__(self) -> None:
+        self.samples: list[dict] = []
+
+    def publish_telemetry(self, t_s, fields) -> bool:
+        self.samples.append(dict(fields))
+        return True
+
+    def publish_status(self, t_s, fields) -> bool:
+        return True
+
+    def close(self) -> None:
+        pass
+
+
+def _realtime_run(settings, scenario, task: TaskSection, plant_early_us: int, channel: str):
+    sink = RecordingSink()
+    stop_ecu, stop_plant = threading.Event(), threading.Event()
+    with contextlib.ExitStack() as stack:
+        cfg = {"interface": "virtual", "channel": channel}
+        ecu = EcuService(settings=settings, task=task, mode="alqt", bus=enter_bus(stack, cfg), telemetry=sink)
+        plant = PlantService(scenario=scenario, pacing=PacingSection(mode="realtime", wake_early_us=plant_early_us),
+                             actuator=ActuatorSection(), bus=enter_bus(stack, cfg), telemetry=NullPublisher(),
+                             regime_names=regime_names_of(settings), period_s=settings.period_s)
+        thread = threading.Thread(target=ecu.run, args=(stop_ecu,), daemon=True)
+        thread.start()
+        try:
+            plant.run(stop_plant)
+        finally:
+            stop_ecu.set()
+            thread.join(timeout=5.0)
+    return ecu, plant, sink
+
+
+def test_the_prewarm_twin_repeats_each_cycle_bit_for_bit(settings, paper):
+    """The twin runs the cycle again on the last cycle's frames: the same code path on the
+    same data, so it must reach the same estimate and command (else it warms the wrong code)."""
+    short = paper.__class__(**{**paper.__dict__, "duration_s": 1.2})
+    task = TaskSection(trigger="frame", time_base="monotonic", wake_early_us=500, prewarm=True)
+    ecu, plant, sink = _realtime_run(settings, short, task, plant_early_us=300, channel="t-prewarm")
+    assert plant.stats.answered + plant.stats.answered_late == plant.stats.cycles == 60
+    assert plant.stats.fallback_cycles == 0
+    twin = ecu._twin
+    assert ecu.stats.prewarm_skips == 0
+    # every cycle but the last (its frames wait for the next prewarm), in lockstep
+    assert twin is not None and twin.stats.cycles == ecu.stats.cycles - 1
+    out = twin._last_output[0]
+    previous = sink.samples[-2]
+    assert out.compensation_nm == previous["compensation_nm"]
+    assert out.estimated_state == (previous["est_engine_speed_rad_s"], previous["est_wheel_speed_rad_s"],
+                                   previous["est_shaft_twist_rad"], previous["est_vehicle_speed_m_s"])
+    assert ecu.stats.triggers_polled > 0       # woken early, it found the triggers polling
+
+
+def test_prewarm_needs_an_early_wake():
+    with pytest.raises(ValueError, match="wake_early_us"):
+        TaskSection(trigger="frame", prewarm=True)
+
+
+def test_a_broken_prewarm_setting_names_the_file_and_the_section(tmp_path):
+    from antishuffle.resources import config_file
+    from ecu.service_config import load_ecu_service_config
+
+    text = config_file("services", "ecu-udp.toml").read_text().replace("wake_early_us = 300", "wake_early_us = 0")
+    path = tmp_path / "ecu.toml"
+    path.write_text(text.replace('ecu_config = "../ecu.toml"', f'ecu_config = "{config_file("ecu.toml")}"'))
+    with pytest.raises(ConfigError) as info:
+        load_ecu_service_config(path)
+    assert str(path) in str(info.value) and "task" in str(info.value) and "wake_early_us" in str(info.value)
+
+
+class ListWriter(can.Listener):
+    def __init__(self) -> None:
+        self.frames: list[can.Message] = []
+        self.stopped = False
+
+    def on_message_received(self, msg: can.Message) -> None:
+        self.frames.append(msg)
+
+    def stop(self) -> None:
+        self.stopped = True
+
+
+def test_the_deferred_log_writes_in_order_on_flush_and_on_stop():
+    writer = ListWriter()
+    log = DeferredFrameLog(writer, max_pending=3)
+    frames = [can.Message(arbitration_id=i, data=bytes([i])) for i in range(5)]
+    log.on_message_received(frames[0])
+    log.on_message_received(frames[1])
+    assert writer.frames == []                       # nothing written inside the cycle
+    log.flush()
+    assert writer.frames == frames[:2]
+    for f in frames[2:5]:
+        log.on_message_received(f)                   # the third pending one reaches the bound
+    assert writer.frames == frames[:5]
+    log.on_message_received(frames[0])
+    log.stop()
+    assert writer.frames == frames + [frames[0]] and writer.stopped
