@@ -6,9 +6,10 @@ RK4 evaluates it, plus the compensation held over the step (zero-order hold of t
 command).  The reference sees the demand alone.
 
 Two backends compute the same steps: ``reference`` (``rk4_step`` of antishuffle.physics.driveline
-on floats, the readable reference) and ``fast`` (the same arithmetic compiled with numba in
-antishuffle.physics._kernels, and many steps per call with ``advance``).  ``auto`` picks
-``fast`` when numba is installed.
+on floats, the readable reference) and ``fast`` (the same RK4 compiled with numba in
+antishuffle.physics._kernels, many steps per call with ``advance``, the tyre's Magic Formula
+read from a table: the two agree to 1e-10 of each quantity's scale).  ``auto`` picks ``fast``
+when numba is installed.
 """
 
 from __future__ import annotations

@@ -5,7 +5,10 @@ The float functions compiled, and the plant's RK4 loop over many steps in one ca
 The readable reference is ``antishuffle.physics.driveline`` (pure Python floats).  Every
 function here repeats its twin's arithmetic in the same order, so that both give the same
 numbers (``tests/core/test_kernels.py`` checks it step by step); only the loop around them
-moves into compiled code.  Objects become flat float64 arrays:
+moves into compiled code.  One exception, for speed: the plant's loop (``plant_advance``)
+reads the Magic Formula from a table and multiplies by reciprocals instead of dividing
+(``plant_derivative``): its trace agrees with the readable plant to 1e-10 of each quantity's
+scale, not bit for bit.  Objects become flat float64 arrays:
 
     params   PARAMS_FIELDS below (VehicleParams plus its two derived loads/inertias)
     tyre     [b, c, d, e] of one MagicFormula
@@ -171,11 +174,80 @@ def derivative_at_force(x1, x2, x3, x4, torque, fx, p):
 @jit
 def rigid_derivative(w, v, torque, tyre, p):
     """The twin of driveline.rigid_derivative, as a 2-tuple."""
+    return rigid_derivative_at_force(w, v, torque, traction_force(w, v, tyre, p), p)
+
+
+@jit
+def rigid_derivative_at_force(w, v, torque, fx, p):
+    """rigid_derivative with the traction force Fx already computed."""
     i = p[I]
-    fx = traction_force(w, v, tyre, p)
     wheel_torque = 0.5 * i * torque - (0.5 * p[B1] * i * i + p[B2]) * w
     return ((wheel_torque - p[R] * fx) / p[J_RIGID],
             (2.0 * fx - resistance_force(v, p)) / p[M])
+
+
+# -- the plant's tyre: the Magic Formula from a table ----------------------------------------
+# The plant's step is latency-bound on the Magic Formula: atan -> atan -> sin in every RK4
+# stage of both models.  The plant (the car, not the controller's model of it) reads the
+# curve from a table instead: exact values and slopes at FRICTION_TABLE_INTERVALS + 1 knots,
+# a cubic Hermite piece between them (error <= h^4 / 384 * max |4th derivative|), the
+# formula itself outside the table's slips (tests/core/test_kernels.py bounds the error).
+FRICTION_TABLE_INTERVALS = 4096
+FRICTION_TABLE_SLIP_MIN = -0.5
+FRICTION_TABLE_SLIP_MAX = 0.5
+_TABLE_INV_H = FRICTION_TABLE_INTERVALS / (FRICTION_TABLE_SLIP_MAX - FRICTION_TABLE_SLIP_MIN)
+_TABLE_SIZE = 4 * FRICTION_TABLE_INTERVALS
+
+
+def friction_table(tyre: np.ndarray) -> np.ndarray:
+    """The cubic Hermite coefficients of one tyre (a pack_tyre vector), four per interval."""
+    n = FRICTION_TABLE_INTERVALS
+    h = (FRICTION_TABLE_SLIP_MAX - FRICTION_TABLE_SLIP_MIN) / n
+    knots = FRICTION_TABLE_SLIP_MIN + h * np.arange(n + 1)
+    mu, slope = np.array([friction_and_slope(tyre, s) for s in knots]).T
+    f0, f1, d0, d1 = mu[:-1], mu[1:], h * slope[:-1], h * slope[1:]
+    return np.stack([f0, d0, 3.0 * (f1 - f0) - 2.0 * d0 - d1, 2.0 * (f0 - f1) + d0 + d1], axis=1).ravel()
+
+
+@jit
+def friction_from_table(table, tyre, slip):
+    """friction(tyre, slip) from ``table`` (friction_table(tyre)); the formula off the table."""
+    u = (slip - FRICTION_TABLE_SLIP_MIN) * _TABLE_INV_H
+    if u >= 0.0 and u < FRICTION_TABLE_INTERVALS:
+        k = int(u)
+        t = u - k
+        j = 4 * k
+        return table[j] + t * (table[j + 1] + t * (table[j + 2] + t * table[j + 3]))
+    return friction(tyre, slip)
+
+
+@jit
+def plant_derivative(x1, x2, x3, x4, torque, table, tyre, p, inv):
+    """derivative() as the plant computes it: Fx from the tyre's table, and the divisions by
+    constants as products with their reciprocals ``inv`` (plant_reciprocals): a division's
+    latency is three times a product's, and these are on the step's critical path."""
+    fx = p[FZ] * friction_from_table(table, tyre, slip_ratio(x2, x4, p))
+    inv_i, inv_j1, inv_j2, inv_m, _ = inv
+    twist_rate = x1 * inv_i - x2
+    t_shaft = p[KR] * x3 + p[CR] * twist_rate
+    return ((torque - p[B1] * x1 - 2.0 * t_shaft * inv_i) * inv_j1,
+            (t_shaft - p[B2] * x2 - p[R] * fx) * inv_j2,
+            twist_rate,
+            (2.0 * fx - resistance_force(x4, p)) * inv_m)
+
+
+@jit
+def plant_rigid_derivative(w, v, torque, table, tyre, p, inv):
+    """rigid_derivative() as the plant computes it (see plant_derivative)."""
+    fx = p[FZ] * friction_from_table(table, tyre, slip_ratio(w, v, p))
+    i = p[I]
+    wheel_torque = 0.5 * i * torque - (0.5 * p[B1] * i * i + p[B2]) * w
+    return ((wheel_torque - p[R] * fx) * inv[4], (2.0 * fx - resistance_force(v, p)) * inv[3])
+
+
+@jit
+def plant_reciprocals(p):
+    return 1.0 / p[I], 1.0 / p[J1], 1.0 / p[J2], 1.0 / p[M], 1.0 / p[J_RIGID]
 
 
 @jit
@@ -231,7 +303,7 @@ PLANT_STATE_SIZE = 7
 RECORD_ROWS = 11
 # Layout of the scenario constants (one array: one argument to unbox per call, not seventeen)
 #   [h, by_distance, n_roads, n_events, initial_nm, params..., tyres (4 per road segment),
-#    segment starts, event kinds, at_s, to_nm, duration_s]
+#    segment starts, event kinds, at_s, to_nm, duration_s, friction tables (one per segment)]
 _C_HEAD = 5
 _N_PARAMS = len(PARAMS_FIELDS)
 
@@ -244,7 +316,18 @@ def pack_plant(scenario) -> np.ndarray:
     head = [sc.plant_step_s, 1.0 if sc.schedule.by_distance else 0.0, len(tyres), kinds.size, initial]
     return np.concatenate([np.array(head, dtype=np.float64), pack_params(sc.params), *tyres,
                            np.array(sc.schedule.starts, dtype=np.float64), kinds.astype(np.float64), at_s,
-                           to_nm, duration_s])
+                           to_nm, duration_s, *[_table_of(t) for t in tyres]])
+
+
+_TABLES: dict[tuple[float, ...], np.ndarray] = {}
+
+
+def _table_of(tyre: np.ndarray) -> np.ndarray:
+    """friction_table, once per tyre per process (a scenario packs one per road segment)."""
+    key = tuple(tyre.tolist())
+    if key not in _TABLES:
+        _TABLES[key] = friction_table(tyre)
+    return _TABLES[key]
 
 
 @jit
@@ -261,18 +344,20 @@ def _plant_views(c):
     at_s = c[o + n_events:o + 2 * n_events]
     to_nm = c[o + 2 * n_events:o + 3 * n_events]
     duration_s = c[o + 3 * n_events:o + 4 * n_events]
-    return c[0], c[1] != 0.0, c[4], p, tyres, starts, kinds, at_s, to_nm, duration_s
+    tables = c[o + 4 * n_events:]
+    return c[0], c[1] != 0.0, c[4], p, tyres, starts, kinds, at_s, to_nm, duration_s, tables
 
 
 @jit
 def plant_record_row(x, step_index, compensation, consts, record, road_record, row):
     """What TraceRecorder.plant_row writes: the state now and what acts on it."""
-    h, by_distance, d_initial, p, tyres, starts, kinds, at_s, to_nm, duration_s = _plant_views(consts)
+    h, by_distance, d_initial, p, tyres, starts, kinds, at_s, to_nm, duration_s, tables = _plant_views(consts)
     t = step_index * h
     road = road_index_at(t, x[6], starts, by_distance)
     tyre = tyres[4 * road:4 * road + 4]
+    table = tables[_TABLE_SIZE * road:_TABLE_SIZE * (road + 1)]
     demand = demand_torque(t, False, d_initial, kinds, at_s, to_nm, duration_s)
-    fx = traction_force(x[1], x[3], tyre, p)
+    fx = p[FZ] * friction_from_table(table, tyre, slip_ratio(x[1], x[3], p))
     record[REC_T, row] = t
     record[REC_X1, row] = x[0]
     record[REC_X2, row] = x[1]
@@ -293,11 +378,12 @@ def plant_advance(x, step_index, n_steps, compensation, consts, record, road_rec
     step index.  With a non-empty ``record`` the state at the start of every step is written
     to columns ``row``, ``row + 1``, ... (as TraceRecorder.plant_row before each Plant.step).
 
-    The arithmetic of driveline.rk4_step on both models, with the stages of the two models
-    interleaved: they are independent chains, and the processor overlaps one's
-    transcendental functions with the other's (about a third faster, the same bits)."""
-    h, by_distance, d_initial, p, tyres, starts, kinds, at_s, to_nm, duration_s = _plant_views(consts)
+    The arithmetic of driveline.rk4_step on both models (plant_derivative: the tyre from its
+    table), with the stages of the two models interleaved: they are independent chains, and
+    the processor overlaps one's latency with the other's."""
+    h, by_distance, d_initial, p, tyres, starts, kinds, at_s, to_nm, duration_s, tables = _plant_views(consts)
     recording = record.shape[1] > 0
+    inv = plant_reciprocals(p)
     c = compensation
     n_events = kinds.shape[0]
     over = 0     # events over by the start of the step (time only grows: found incrementally)
@@ -308,6 +394,7 @@ def plant_advance(x, step_index, n_steps, compensation, consts, record, road_rec
             over += 1
         road = road_index_at(t, x[6], starts, by_distance)
         tyre = tyres[4 * road:4 * road + 4]
+        table = tables[_TABLE_SIZE * road:_TABLE_SIZE * (road + 1)]
         t_end = (k + 1) * h
         u0 = demand_torque_from(over, t, False, d_initial, kinds, at_s, to_nm, duration_s)
         um = demand_torque_from(over, t + 0.5 * h, False, d_initial, kinds, at_s, to_nm, duration_s)
@@ -316,8 +403,9 @@ def plant_advance(x, step_index, n_steps, compensation, consts, record, road_rec
         if recording:
             # the record row is the first stage's evaluation: Fx, x4' (the acceleration) and
             # the slope at this slip come with it (plant_record_row computes the same bits)
-            mu, slope = friction_and_slope(tyre, slip_ratio(x2, x4, p))
-            fx = p[FZ] * mu
+            slip = slip_ratio(x2, x4, p)
+            fx = p[FZ] * friction_from_table(table, tyre, slip)
+            slope = friction_slope(tyre, slip)
             a1, a2, a3, a4 = derivative_at_force(x1, x2, x3, x4, u0 + c, fx, p)
             col = row + n
             record[REC_T, col] = t
@@ -333,16 +421,16 @@ def plant_advance(x, step_index, n_steps, compensation, consts, record, road_rec
             record[REC_REF_V, col] = v
             road_record[col] = road
         else:
-            a1, a2, a3, a4 = derivative(x1, x2, x3, x4, u0 + c, tyre, p)
-        ra1, ra2 = rigid_derivative(w, v, u0, tyre, p)
-        b1, b2, b3, b4 = derivative(x1 + 0.5 * h * a1, x2 + 0.5 * h * a2, x3 + 0.5 * h * a3,
-                                    x4 + 0.5 * h * a4, um + c, tyre, p)
-        rb1, rb2 = rigid_derivative(w + 0.5 * h * ra1, v + 0.5 * h * ra2, um, tyre, p)
-        c1, c2, c3, c4 = derivative(x1 + 0.5 * h * b1, x2 + 0.5 * h * b2, x3 + 0.5 * h * b3,
-                                    x4 + 0.5 * h * b4, um + c, tyre, p)
-        rc1, rc2 = rigid_derivative(w + 0.5 * h * rb1, v + 0.5 * h * rb2, um, tyre, p)
-        d1, d2, d3, d4 = derivative(x1 + h * c1, x2 + h * c2, x3 + h * c3, x4 + h * c4, u1 + c, tyre, p)
-        rd1, rd2 = rigid_derivative(w + h * rc1, v + h * rc2, u1, tyre, p)
+            a1, a2, a3, a4 = plant_derivative(x1, x2, x3, x4, u0 + c, table, tyre, p, inv)
+        ra1, ra2 = plant_rigid_derivative(w, v, u0, table, tyre, p, inv)
+        b1, b2, b3, b4 = plant_derivative(x1 + 0.5 * h * a1, x2 + 0.5 * h * a2, x3 + 0.5 * h * a3,
+                                    x4 + 0.5 * h * a4, um + c, table, tyre, p, inv)
+        rb1, rb2 = plant_rigid_derivative(w + 0.5 * h * ra1, v + 0.5 * h * ra2, um, table, tyre, p, inv)
+        c1, c2, c3, c4 = plant_derivative(x1 + 0.5 * h * b1, x2 + 0.5 * h * b2, x3 + 0.5 * h * b3,
+                                    x4 + 0.5 * h * b4, um + c, table, tyre, p, inv)
+        rc1, rc2 = plant_rigid_derivative(w + 0.5 * h * rb1, v + 0.5 * h * rb2, um, table, tyre, p, inv)
+        d1, d2, d3, d4 = plant_derivative(x1 + h * c1, x2 + h * c2, x3 + h * c3, x4 + h * c4, u1 + c, table, tyre, p, inv)
+        rd1, rd2 = plant_rigid_derivative(w + h * rc1, v + h * rc2, u1, table, tyre, p, inv)
         x4_next = x4 + h / 6.0 * (a4 + 2.0 * b4 + 2.0 * c4 + d4)
         x[0] = x1 + h / 6.0 * (a1 + 2.0 * b1 + 2.0 * c1 + d1)
         x[1] = x2 + h / 6.0 * (a2 + 2.0 * b2 + 2.0 * c2 + d2)

@@ -182,9 +182,10 @@ def test_unknown_backend_is_rejected(settings, scenario):
     assert "alqt" in available_modes(settings)
 
 
-def test_fast_plant_is_the_reference_plant_bit_for_bit(scenario):
-    """The compiled RK4 repeats the float arithmetic in order: the same trace, exactly, with a
-    compensation that changes every period."""
+def test_fast_plant_agrees_with_the_reference_plant(scenario):
+    """The compiled RK4 repeats the float arithmetic but reads the tyre from a table (and
+    multiplies by reciprocals): the same trace to 1e-10 of each quantity's scale (measured:
+    3e-11 at most), with a compensation that changes every period; the same road at every step."""
     n = round(scenario.duration_s / scenario.plant_step_s)
     records = {}
     for backend in ("reference", "fast"):
@@ -202,5 +203,25 @@ def test_fast_plant_is_the_reference_plant_bit_for_bit(scenario):
         many.advance(100, 7.0)
         assert one.state == many.state and one.reference == many.reference
     ref, fast = records["reference"], records["fast"]
-    assert np.array_equal(ref[0], fast[0]) and np.array_equal(ref[1], fast[1])
-    assert ref[2:] == fast[2:]
+    for row in range(phys.RECORD_ROWS):
+        assert _rel(fast[0][row], ref[0][row]) <= AGREE_REL, row
+    assert np.array_equal(ref[1], fast[1]) and ref[5] == fast[5]
+    for a, b in zip(fast[2] + fast[3], ref[2] + ref[3]):
+        assert abs(a - b) <= AGREE_REL * max(abs(b), 1.0)
+
+
+@pytest.mark.parametrize("road_id", ROADS)
+def test_the_plant_tyre_table_is_the_magic_formula(road_id, settings):
+    """The plant's friction table: within 5e-11 of the peak friction D over its slips (the
+    cubic Hermite bound h^4/384 max|mu^(4)|; measured 2e-11 on dry asphalt), and the formula
+    itself beyond them."""
+    tyre = settings.roads[road_id].tyre
+    tv = phys.pack_tyre(tyre)
+    table = phys.friction_table(tv)
+    slips = np.concatenate([np.linspace(phys.FRICTION_TABLE_SLIP_MIN, phys.FRICTION_TABLE_SLIP_MAX, 200_001),
+                            np.random.default_rng(1).uniform(phys.FRICTION_TABLE_SLIP_MIN,
+                                                             phys.FRICTION_TABLE_SLIP_MAX, 50_000)])
+    worst = max(abs(phys.friction_from_table(table, tv, s) - tyre.friction(s)) for s in slips)
+    assert worst <= 5e-11 * tyre.d
+    for s in (-3.0, -0.5000001, 0.5, 0.9, 1.0):       # off the table: the formula, exactly
+        assert phys.friction_from_table(table, tv, s) == phys.friction(tv, s)
