@@ -4,7 +4,7 @@ VENV ?= .venv
 PY := $(VENV)/bin/python
 DEMO_OUT ?= demo-out
 
-.PHONY: demo test bench clean
+.PHONY: demo test bench warmup clean
 
 $(VENV)/.installed: pyproject.toml
 	python3 -m venv $(VENV)
@@ -12,13 +12,21 @@ $(VENV)/.installed: pyproject.toml
 	$(PY) -m pip install --quiet -e '.[test]'
 	touch $@
 
-demo: $(VENV)/.installed
+# The numba kernels compiled into their cache once, at install time (10-30 s): no service
+# compiles on its start (antishuffle/kernel_cache.py).  Again whenever a kernel module changes.
+$(VENV)/.warm: $(VENV)/.installed ecu/_kernels.py antishuffle/physics/_kernels.py
+	$(VENV)/bin/antishuffle warmup
+	touch $@
+
+warmup: $(VENV)/.warm
+
+demo: $(VENV)/.warm
 	$(VENV)/bin/antishuffle demo --out $(DEMO_OUT)
 
-test: $(VENV)/.installed
+test: $(VENV)/.warm
 	$(PY) -m pytest
 
-bench: $(VENV)/.installed
+bench: $(VENV)/.warm
 	$(VENV)/bin/antishuffle bench
 
 clean:

@@ -9,7 +9,8 @@
 FROM python:3.11-slim-bookworm
 
 # NUMBA_CACHE_DIR: the service user cannot write into the installed package, where numba
-# keeps its cache by default (its cache=True functions then fail to load at all).
+# keeps its cache by default (its cache=True functions then fail to load at all); the
+# warm-up below fills it at build time.
 ENV PYTHONUNBUFFERED=1 \
     PIP_DISABLE_PIP_VERSION_CHECK=1 \
     PATH=/opt/antishuffle/bin:$PATH \
@@ -31,6 +32,10 @@ COPY config /app/config
 COPY docker/healthcheck.py docker/zenoh-router.py /app/
 RUN useradd --system --uid 10001 --home-dir /app --no-create-home --shell /usr/sbin/nologin antishuffle \
     && mkdir /app/out && chown antishuffle: /app/out
+# The numba kernels compiled into NUMBA_CACHE_DIR now (10-30 s), for the service user: no
+# service compiles on its start (on a host with another CPU they run the reference backend
+# and say so; `antishuffle warmup` in the container builds them there).
+RUN antishuffle warmup && chown -R antishuffle: "$NUMBA_CACHE_DIR"
 USER antishuffle
 WORKDIR /app
 VOLUME /app/out

@@ -10,10 +10,13 @@ import sys
 from pathlib import Path
 
 from antishuffle.faults import parse_fault
+from antishuffle.kernel_cache import compiled_signatures, use_cached_kernels
+from antishuffle.physics import _kernels as physics_kernels
 from antishuffle.resources import config_file
 from antishuffle.service_support import (add_bus_arguments, bus_mapping, enter_bus, enter_frame_log, enter_telemetry,
                                          node_bus)
 from antishuffle.shutdown import stop_on_signals
+from ecu import _kernels as ecu_kernels
 from ecu.calibration.exchange import CalibrationExchange
 from ecu.calibration.parameter_set import CalibrationSet
 from ecu.calibration.service import enter_calibration
@@ -49,6 +52,9 @@ def run(args: argparse.Namespace) -> int:
         print(f"error: unknown controller '{mode}' (known: {', '.join(available_modes(settings))})", file=sys.stderr)
         return 2
     task = cfg.task if not args.time_base else cfg.task.model_copy(update={"time_base": args.time_base})
+    # Never compile at start-up: the kernels come from the warm-up's cache, or the
+    # readable backend runs (and says so).
+    print(use_cached_kernels([ecu_kernels, physics_kernels], "ecu"), flush=True)
     with stop_on_signals() as stop, contextlib.ExitStack() as stack:
         bus_cfg = bus_mapping(cfg.bus, args)
         bus = enter_bus(stack, bus_cfg)
@@ -80,8 +86,10 @@ def run(args: argparse.Namespace) -> int:
         gc.freeze()
         print(f"ecu: controller {mode} on {bus_cfg['interface']}:{bus_cfg['channel']}, trigger {task.trigger}, "
               f"time base {task.time_base}{', listen-only' if args.listen_only else ''}; ready", flush=True)
+        compiled_before = compiled_signatures([ecu_kernels, physics_kernels])
         stats = service.run(stop, max_cycles=args.max_cycles)
     summary = stats.summary()
+    summary["kernels_compiled_in_loop"] = compiled_signatures([ecu_kernels, physics_kernels]) - compiled_before
     print(f"ecu: stopped after {summary['cycles']} cycles ({summary['overruns']} overruns)", flush=True)
     if args.stats_json:
         args.stats_json.parent.mkdir(parents=True, exist_ok=True)

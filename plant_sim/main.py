@@ -15,6 +15,8 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from antishuffle.faults import parse_fault
+from antishuffle.kernel_cache import use_cached_kernels
+from antishuffle.physics import _kernels as physics_kernels
 from antishuffle.resources import config_file
 from antishuffle.service_support import (add_bus_arguments, bus_mapping, enter_bus, enter_frame_log, enter_telemetry,
                                          node_bus)
@@ -56,6 +58,7 @@ def run_plant(args: argparse.Namespace) -> PlantRun:
     cfg = load_plant_service_config(path)
     scenario = load_scenario(args.scenario or cfg.scenario)
     pacing = cfg.pacing if not args.pacing else cfg.pacing.model_copy(update={"mode": args.pacing})
+    print(use_cached_kernels([physics_kernels], "plant"), flush=True)   # never compile at start-up
     with stop_on_signals() as stop, contextlib.ExitStack() as stack:
         bus_cfg = bus_mapping(cfg.bus, args)
         bus = node_bus(enter_bus(stack, bus_cfg), bus_cfg)  # drop udp echoes: each frame logged once

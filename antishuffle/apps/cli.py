@@ -44,6 +44,8 @@ SUBCOMMANDS = (
     Subcommand("convert", "antishuffle.apps.convert",
                "convert a bus log between BLF, ASC, candump, TRC, CSV and MF4 (DBC embedded)"),
     Subcommand("a2l", "antishuffle.apps.a2l", "write the ECU's A2L file for a calibration tool (XCP on UDP and CAN)"),
+    Subcommand("warmup", "antishuffle.apps.warmup",
+               "compile the numba kernels into their cache (install time; make does it)"),
 )
 _BY_NAME = {command.name: command for command in SUBCOMMANDS}
 

@@ -455,8 +455,9 @@ def ensure_compiled() -> float:
         return 0.0
     t0 = time.perf_counter()
     p = pack_params(VehicleParams())
-    consts = np.concatenate([np.array([5e-4, 0.0, 1.0, 1.0, 15.0]), p, np.array([10.0, 1.9, 1.0, 0.97]),
-                             np.zeros(1), np.zeros(1), np.ones(3)])
+    tyre = np.array([10.0, 1.9, 1.0, 0.97])
+    consts = np.concatenate([np.array([5e-4, 0.0, 1.0, 1.0, 15.0]), p, tyre, np.zeros(1), np.zeros(1),
+                             np.ones(3), _table_of(tyre)])
     x = np.array([50.0, 20.0, 0.01, 5.8, 20.0, 5.8, 0.0])
     record = np.zeros((RECORD_ROWS, 1))
     roads = np.zeros(1, dtype=np.int32)

@@ -50,7 +50,7 @@ ECU_HEALTHCHECK = ["python", "/app/healthcheck.py", "--config", f"{SERVICES}/ecu
 
 MARKER_ID = "7FF"            # not in the DBC: the timing analysis reports it as an unknown id
 START_MARKER, END_MARKER = "A5", "5A"
-READY_TIMEOUT_S = 900.0     # under TCG: imports ~25 s, numba compiling its kernels at the first start ~250 s
+READY_TIMEOUT_S = 900.0     # under TCG: imports ~25 s; the kernels load from the warm-up's cache
 PLANT_TIMEOUT_S = 900.0
 STOP_TIMEOUT_S = 120.0
 
@@ -165,6 +165,16 @@ def in_dir(command: list[str], directory: Path) -> list[str]:
     return [str(directory / Path(a).name) if a.startswith(f"{OUT}/") else a for a in command]
 
 
+def warmup_phase(out: Path) -> dict:
+    """`antishuffle warmup`, as at install time on a new machine (the guest's CPU is not the
+    host's: the kernels compile here, once, before any service starts)."""
+    started = time.monotonic()
+    proc = subprocess.run(["antishuffle", "warmup"], capture_output=True, text=True)
+    (out / "warmup.out").write_text(proc.stdout + proc.stderr)
+    say(f"warmup exited {proc.returncode}: {(proc.stdout + proc.stderr).strip()[-300:]}")
+    return {"rc": proc.returncode, "s": round(time.monotonic() - started, 2)}
+
+
 def realtime_phase(out: Path) -> dict:
     result: dict = {}
     t0 = time.monotonic()
@@ -246,6 +256,10 @@ def main(argv: list[str] | None = None) -> int:
                                text=True, check=True)
         report["calibration_s"] = json.loads(calib.stdout)["calibration_s"]
         say(f"calibration loop: {report['calibration_s']:.3f} s")
+        say("warmup: compiling the kernels (install-time step)")
+        report["warmup"] = warmup_phase(OUT)
+        if report["warmup"]["rc"]:
+            raise RuntimeError("antishuffle warmup failed")
         for name, phase, directory in (("realtime", realtime_phase, OUT), ("lockstep", lockstep_phase, OUT / "lockstep")):
             say(f"{name} phase")
             try:

@@ -1,0 +1,83 @@
+"""The warm-up stamp (antishuffle/kernel_cache.py): a service uses the compiled kernels only
+when the warm-up built them for this numba, Python, CPU and these kernel sources."""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+import types
+
+import pytest
+
+from antishuffle import kernel_cache
+from antishuffle.physics import _kernels as phys
+from antishuffle.resources import config_file
+
+pytestmark = pytest.mark.skipif(not phys.AVAILABLE, reason="numba is not installed")
+
+
+@pytest.fixture
+def kernels(tmp_path, monkeypatch):
+    """A stand-in kernel module (a file of its own) and an empty cache directory."""
+    source = tmp_path / "fake_kernels.py"
+    source.write_text("X = 1\n")
+    module = types.ModuleType("fake_kernels")
+    module.__file__ = str(source)
+    monkeypatch.setenv("NUMBA_CACHE_DIR", str(tmp_path / "cache"))
+    monkeypatch.delenv(phys.BACKEND_ENV, raising=False)
+    return module
+
+
+def test_without_a_warm_up_the_service_runs_the_reference_backend(kernels):
+    assert "no warm-up stamp" in kernel_cache.stale_reason([kernels])
+    line = kernel_cache.use_cached_kernels([kernels], "ecu")
+    assert "reference backend" in line and "antishuffle warmup" in line
+    assert os.environ[phys.BACKEND_ENV] == "reference"
+
+
+def test_after_the_warm_up_the_cache_is_used_until_a_kernel_changes(kernels, monkeypatch):
+    kernel_cache.write_stamp([kernels])
+    assert kernel_cache.stale_reason([kernels]) is None
+    assert "from the cache" in kernel_cache.use_cached_kernels([kernels], "ecu")
+    assert phys.BACKEND_ENV not in os.environ
+    source = kernels.__file__
+    with open(source, "a") as f:
+        f.write("Y = 2\n")
+    assert "fake_kernels changed" in kernel_cache.stale_reason([kernels])
+
+
+def test_a_stamp_for_another_cpu_or_numba_is_stale(kernels):
+    path = kernel_cache.write_stamp([kernels])
+    for key, value in (("cpu", "pentium"), ("numba", "0.1")):
+        stamp = json.loads(path.read_text())
+        good = stamp[key]
+        stamp[key] = value
+        path.write_text(json.dumps(stamp))
+        assert key in kernel_cache.stale_reason([kernels])
+        stamp[key] = good
+        path.write_text(json.dumps(stamp))
+    assert kernel_cache.stale_reason([kernels]) is None
+
+
+def test_an_explicit_backend_choice_is_kept(kernels, monkeypatch):
+    monkeypatch.setenv(phys.BACKEND_ENV, "fast")
+    assert "ANTISHUFFLE_BACKEND" in kernel_cache.use_cached_kernels([kernels], "plant")
+    assert os.environ[phys.BACKEND_ENV] == "fast"
+
+
+def test_an_ecu_on_a_cold_cache_starts_without_compiling(tmp_path):
+    """A new NUMBA_CACHE_DIR without the warm-up: the ECU says so, runs its cycles on the
+    reference backend and compiles nothing (a compile would take 10-30 s)."""
+    env = {**os.environ, "NUMBA_CACHE_DIR": str(tmp_path / "cold")}
+    env.pop(phys.BACKEND_ENV, None)
+    stats = tmp_path / "stats.json"
+    proc = subprocess.run([sys.executable, "-m", "ecu", "--config", str(config_file("services", "ecu-virtual.toml")),
+                           "--time-base", "monotonic", "--no-telemetry", "--max-cycles", "3", "--stats-json", str(stats)],
+                          capture_output=True, text=True, env=env, timeout=120)
+    assert proc.returncode == 0, proc.stderr
+    assert "reference backend" in proc.stdout and "run `antishuffle warmup`" in proc.stdout
+    summary = json.loads(stats.read_text())
+    assert summary["cycles"] == 3 and summary["kernels_compiled_in_loop"] == 0
+    assert not any((tmp_path / "cold").rglob("*.nbi"))     # nothing compiled into the cache
