@@ -21,6 +21,8 @@ lives" is generated from these docstrings):
         shutdown.py       signals become a stop flag
         ratekeeper.py     a fixed-rate loop on the monotonic clock
         histogram.py      percentiles in fixed memory
+        cycle_stages.py   the duration of each stage of a service's cycle, in fixed memory
+        kernel_cache.py   whether the compiled kernels are cached (the warm-up's stamp)
         memory.py         a process's resident memory (/proc)
         netns.py          the loopback-only network namespace for udp_multicast
         resources.py      where the shipped data is (wheel or checkout)

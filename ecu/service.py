@@ -251,7 +251,8 @@ class EcuService:
         # the time to reserve before the next wake: the slowest recent run, forgotten slowly
         # (its CPU time: a preemption meanwhile says nothing about the twin's own cost)
         took_ns = time.thread_time_ns() - cpu0_ns
-        self._prewarm_ns = max(took_ns + took_ns // 4, int(self._prewarm_ns * 0.98))
+        if twin.stats.cycles > 1:   # a new twin's first cycle runs its first calls: not its cost
+            self._prewarm_ns = max(took_ns + took_ns // 4, int(self._prewarm_ns * 0.98))
 
     def _catch_up_twin(self, monitor_now_ns: int, trigger_rx_ns: int | None) -> None:
         """End of a cycle: the twin runs the previous cycle if it has not yet, and this

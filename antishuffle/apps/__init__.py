@@ -13,6 +13,7 @@
     convert.py       ``antishuffle convert``: bus logs between BLF, ASC, candump, TRC, CSV, MF4
     view.py          ``antishuffle view``: the telemetry live in a browser (rerun's web viewer)
     bench/           ``antishuffle bench`` and the benchmarks, each also runnable alone
+    warmup.py        ``antishuffle warmup``: the kernels into numba's cache, at install time
     closed_loop.py   the offline loop: plant and ECU core in one process, no bus
     bus_loop.py      the bus loop: both services in one process over a python-can bus
     crossprocess.py  ECU and plant as two OS processes on udp_multicast

@@ -1,6 +1,7 @@
-"""``antishuffle warmup``: compile the numba kernels into their on-disk cache, once, at install
-time (``make``, the Docker build, CI and the VM guest run it), so that no service compiles on
-its start or at real-time priority (antishuffle.kernel_cache).
+"""``antishuffle warmup``: compile the numba kernels into their on-disk cache, at install time.
+
+``make``, the Docker build, CI and the VM guest run it, so that no service compiles on its
+start or at real-time priority (antishuffle.kernel_cache).
 
 Compiles every kernel for the argument types the services use, runs one short closed loop
 and one short bus run on them (the real call paths: a new type signature would otherwise

@@ -6,6 +6,7 @@
     e2e.py         AUTOSAR E2E profile table and protect/check through ``autosar-e2e``
     codec.py       ``MessageCodec``: encode by name (counter and CRC filled), decode to
                    a ``DecodeResult`` with a ``FrameStatus`` (never raises)
+    layout.py      ``FrameLayout``: a message's bit layout, precomputed (the codec's fast path)
     monitor.py     ``ReceiveMonitor``: validity, timeouts, counters, error counts
     interfaces.py  ``open_bus(cfg)`` for socketcan, udp_multicast and virtual
     enums.py       ``AscMode``, ``RoadClass``, ``FaultFlag`` mirrors of the DBC

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import pytest
 
-from antishuffle.bus_loop import run_over_bus
+from antishuffle.apps.bus_loop import run_over_bus
 from antishuffle.cycle_stages import CycleStages
 from ecu.service import STAGES
 

@@ -9,31 +9,13 @@ import threading
 import can
 import pytest
 
-from antishuffle.bus_loop import regime_names_of
 from antishuffle.config.loader import ConfigError
 from antishuffle.service_support import DeferredFrameLog, enter_bus
-from antishuffle.telemetry.publisher import NullPublisher
+from antishuffle.telemetry.sink import NullPublisher, RecordingSink
 from ecu.service import EcuService
 from ecu.service_config import TaskSection
 from plant_sim.service import PlantService
 from plant_sim.service_config import ActuatorSection, PacingSection
-
-
-class RecordingSink:
-    """Keeps every ECU telemetry sample (the real service's per-cycle output)."""
-
-    def __init__(self) -> None:
-        self.samples: list[dict] = []
-
-    def publish_telemetry(self, t_s, fields) -> bool:
-        self.samples.append(dict(fields))
-        return True
-
-    def publish_status(self, t_s, fields) -> bool:
-        return True
-
-    def close(self) -> None:
-        pass
 
 
 def _realtime_run(settings, scenario, task: TaskSection, plant_early_us: int, channel: str):
@@ -43,8 +25,7 @@ def _realtime_run(settings, scenario, task: TaskSection, plant_early_us: int, ch
         cfg = {"interface": "virtual", "channel": channel}
         ecu = EcuService(settings=settings, task=task, mode="alqt", bus=enter_bus(stack, cfg), telemetry=sink)
         plant = PlantService(scenario=scenario, pacing=PacingSection(mode="realtime", wake_early_us=plant_early_us),
-                             actuator=ActuatorSection(), bus=enter_bus(stack, cfg), telemetry=NullPublisher(),
-                             regime_names=regime_names_of(settings), period_s=settings.period_s)
+                             actuator=ActuatorSection(), bus=enter_bus(stack, cfg), telemetry=NullPublisher())
         thread = threading.Thread(target=ecu.run, args=(stop_ecu,), daemon=True)
         thread.start()
         try:
@@ -66,10 +47,10 @@ def test_the_prewarm_twin_repeats_each_cycle_bit_for_bit(settings, paper):
     assert plant.stats.cycles == 60 and ecu.stats.cycles >= 60
     twin = ecu._twin
     assert ecu.stats.prewarm_skips == 0
-    # every cycle but the last (its frames wait for the next prewarm), in lockstep
-    assert twin is not None and twin.stats.cycles == ecu.stats.cycles - 1
+    # every cycle, in lockstep (the last one too if the loop woke early once more before it stopped)
+    assert twin is not None and twin.stats.cycles in (ecu.stats.cycles - 1, ecu.stats.cycles)
     out = twin._last_output[0]
-    previous = sink.samples[-2]
+    previous = sink.telemetry[twin.stats.cycles - 1]
     assert out.compensation_nm == previous["compensation_nm"]
     assert out.estimated_state == (previous["est_engine_speed_rad_s"], previous["est_wheel_speed_rad_s"],
                                    previous["est_shaft_twist_rad"], previous["est_vehicle_speed_m_s"])
