@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import os
+
 from threadpoolctl import threadpool_limits
 
 
@@ -9,3 +11,12 @@ def limit_blas_threads() -> None:
     """One BLAS thread: on these machines a multi-threaded BLAS made an 8x8 matrix
     exponential 170x slower (docs/platform-notes.md).  Call before the first control step."""
     threadpool_limits(limits=1)
+
+
+def real_time_scheduling() -> bool:
+    """Whether this thread runs under SCHED_FIFO or SCHED_RR (a service polls the bus at the
+    end of its wait only then: under a fair scheduler the spin would spend its share)."""
+    try:
+        return os.sched_getscheduler(0) in (os.SCHED_FIFO, os.SCHED_RR)
+    except (AttributeError, OSError):   # not Linux
+        return False

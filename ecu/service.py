@@ -24,6 +24,7 @@ import can
 
 from antishuffle.bus import AscMode, FaultFlag, load_database
 from antishuffle.histogram import LogHistogram
+from antishuffle.runtime import real_time_scheduling
 from antishuffle.bus.enums import INPUT_REJECTING_FAULTS
 from antishuffle.cycle_stages import CycleStages
 from antishuffle.faults import FaultInjectingBus, FaultSpec
@@ -125,7 +126,9 @@ class EcuService:
         self._twin: EcuService | None = None
         self._fed: list[tuple] | None = [] if task.prewarm else None
         self._twin_pending: tuple[list[tuple], tuple[int, int | None]] | None = None
-        self._prewarm_ns = 0     # how long the twin took (slowest recent run)
+        self._twin_since = 0     # the (1-based) cycle the current twin repeated first
+        self._prewarm_ns = 0     # how long the twin took: the slowest recent run (the wake's reserve)
+        self._prewarm_mean_ns = 0   # its running mean (whether the twin is worth running at all)
 
     # -- the loop --------------------------------------------------------------------------
     def run(self, stop: threading.Event, max_cycles: int | None = None) -> EcuRunStats:
@@ -141,6 +144,9 @@ class EcuService:
         # twin takes (prewarm) the loop stops sleeping, runs the twin and polls the bus until
         # the cycle starts, at most until due + wake_early_us; then it sleeps again.
         early_ns = 0 if frames_time else self.task.wake_early_us * 1000
+        # Polling only under real-time scheduling: under a fair scheduler the spin would spend
+        # the task's share and get it preempted later; there it runs the twin and sleeps again.
+        poll = early_ns > 0 and real_time_scheduling()
         wake_ns = spin_until_ns = due_ns = 0
         if early_ns:
             due_ns = next_deadline_ns - (margin_ns if frame_trigger else 0)
@@ -159,7 +165,7 @@ class EcuService:
                         wake_ns = 0
                         if fed is not None:
                             self._prewarm()
-                        spin_until_ns = due_ns + early_ns
+                        spin_until_ns = due_ns + early_ns if poll else 0
                     if spin_until_ns > now_ns:
                         timeout_s = 0.0
                     else:
@@ -230,14 +236,16 @@ class EcuService:
         So it stays in lockstep, one cycle behind, and repeats each cycle bit for bit."""
         if self._twin_pending is None:
             return
-        if self._prewarm_ns > self._period_ns // PREWARM_MAX_PERIOD_FRACTION:
+        if self._twin_too_slow():
             # a machine this slow (an emulated guest) would spend its period twice: drop the
-            # twin, and start a new one once the reserve has decayed
-            self._prewarm_ns = int(self._prewarm_ns * 0.98)
+            # twin; a new one is tried once the mean has decayed (_catch_up_twin)
             self._twin = self._twin_pending = None
             self.stats.prewarm_skips += 1
             return
         self._run_twin()
+
+    def _twin_too_slow(self) -> bool:
+        return self._prewarm_mean_ns > self._period_ns // PREWARM_MAX_PERIOD_FRACTION
 
     def _run_twin(self) -> None:
         twin = self._twin
@@ -253,14 +261,19 @@ class EcuService:
         took_ns = time.thread_time_ns() - cpu0_ns
         if twin.stats.cycles > 1:   # a new twin's first cycle runs its first calls: not its cost
             self._prewarm_ns = max(took_ns + took_ns // 4, int(self._prewarm_ns * 0.98))
+            self._prewarm_mean_ns += (took_ns - self._prewarm_mean_ns) // 10
 
     def _catch_up_twin(self, monitor_now_ns: int, trigger_rx_ns: int | None) -> None:
         """End of a cycle: the twin runs the previous cycle if it has not yet, and this
         cycle's frames wait for it; a new twin after a recalibration or a skip."""
         if self._twin is not None and self._twin.settings is not self.settings:
             self._twin = self._twin_pending = None                   # recalibrated
-        if self._twin is None and self._prewarm_ns <= self._period_ns // PREWARM_MAX_PERIOD_FRACTION:
-            self._twin = self._make_twin()                            # starts with this cycle's frames
+        if self._twin is None:
+            self._prewarm_mean_ns = self._prewarm_mean_ns * 49 // 50   # forgotten, cycle by cycle
+            if not self._twin_too_slow():
+                self._twin = self._make_twin()                        # starts with this cycle's frames
+                self._twin_since = self.stats.cycles
+                self._prewarm_ns = self._prewarm_mean_ns
         elif self._twin_pending is not None:
             self._run_twin()
         if self._twin is not None:

@@ -26,9 +26,9 @@ class TaskSection(StrictModel):
                               description="inputs valid this long before control resumes after a fault")
     realtime_priority: int = Field(0, ge=0, le=99, description="SCHED_FIFO priority; 0 = normal scheduling")
     wake_early_us: int = Field(0, ge=0, le=5000, description=(
-        "wake this long before the trigger (or the timer deadline) is due and wait for it spinning, "
-        "at most as long again after it: the cycle starts without the wake-up latency; 0 = sleep; "
-        "not used with time_base = frames"))
+        "wake this long before the trigger (or the timer deadline) is due and, under SCHED_FIFO, wait "
+        "for it polling, at most as long again after it: the cycle starts without the wake-up latency; "
+        "0 = sleep; not used with time_base = frames"))
     prewarm: bool = Field(False, description=(
         "when woken early, run the cycle's code once on a twin fed the last cycle's frames, so that "
         "the real cycle finds it in the CPU caches (needs wake_early_us > 0)"))

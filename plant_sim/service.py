@@ -34,6 +34,7 @@ from antishuffle.faults import FaultInjectingBus, FaultSpec
 from antishuffle.histogram import LogHistogram
 from antishuffle.physics.driveline import slip_ratio
 from antishuffle.ratekeeper import Ratekeeper
+from antishuffle.runtime import real_time_scheduling
 from antishuffle.telemetry.sink import TelemetrySink
 from plant_sim.bus_io import EcuFrames, sensor_frames
 from plant_sim.plant import Plant
@@ -91,6 +92,7 @@ class PlantService:
         self._applied_nm = 0.0
         self._periods_run = 0          # over all loops: the lockstep time base
         self.stats = PlantRunStats()
+        self._poll = False
 
     # -- the loop --------------------------------------------------------------------------
     def run(self, stop: threading.Event, progress=None, loops: int = 1) -> Trace | None:
@@ -115,6 +117,7 @@ class PlantService:
 
     def _run_scenario(self, stop: threading.Event, progress) -> None:
         lockstep = self.pacing.mode == "lockstep"
+        self._poll = real_time_scheduling()   # wake_early_us: poll only under SCHED_FIFO
         rate = None if lockstep else Ratekeeper(self.period_s)
         for k in range(self.n_periods):
             if stop.is_set():
@@ -215,7 +218,7 @@ class PlantService:
     def _drain_realtime(self, rate: Ratekeeper, answered: bool) -> None:
         """Realtime: keep receiving (status frames, a late answer) until the deadline."""
         self.stats.late_cycles += rate.lagging
-        early_s = self.pacing.wake_early_us / 1e6
+        early_s = self.pacing.wake_early_us / 1e6 if self._poll else 0.0
         while (remaining := rate.remaining_s) > 0.0:
             # the last early_s before the deadline: poll (timeout 0) instead of sleeping
             msg = self._bus.recv(timeout=remaining - early_s if remaining > early_s else 0.0)

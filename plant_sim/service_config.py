@@ -20,8 +20,9 @@ class PacingSection(StrictModel):
     start_timeout_s: float = Field(30.0, gt=0.0, le=600.0,
                                    description="lockstep: longest wait for the ECU's first answer")
     wake_early_us: int = Field(0, ge=0, le=5000, description=(
-        "realtime: stop sleeping this long before each period's deadline and wait for it spinning, so "
-        "that the frames go out on time rather than a wake-up latency late; 0 = sleep to the deadline"))
+        "realtime, under SCHED_FIFO: stop sleeping this long before each period's deadline and wait "
+        "for it polling, so that the frames go out on time rather than a wake-up latency late; 0 = "
+        "sleep to the deadline"))
 
 
 class ActuatorSection(StrictModel):

@@ -46,15 +46,16 @@ def test_the_prewarm_twin_repeats_each_cycle_bit_for_bit(settings, paper):
     # what is checked is that the twin repeats whatever the ECU did)
     assert plant.stats.cycles == 60 and ecu.stats.cycles >= 60
     twin = ecu._twin
-    assert ecu.stats.prewarm_skips == 0
-    # every cycle, in lockstep (the last one too if the loop woke early once more before it stopped)
-    assert twin is not None and twin.stats.cycles in (ecu.stats.cycles - 1, ecu.stats.cycles)
+    # every cycle since it was built, in lockstep (a twin that took too long is dropped and a
+    # new one built: on a very busy machine), the last one too if the loop woke once more
+    assert twin is not None and twin.stats.cycles >= 20
+    last = ecu._twin_since + twin.stats.cycles - 1          # the real cycle it repeated last
+    assert last in (ecu.stats.cycles - 1, ecu.stats.cycles)
     out = twin._last_output[0]
-    previous = sink.telemetry[twin.stats.cycles - 1]
+    previous = sink.telemetry[last - 1]
     assert out.compensation_nm == previous["compensation_nm"]
     assert out.estimated_state == (previous["est_engine_speed_rad_s"], previous["est_wheel_speed_rad_s"],
                                    previous["est_shaft_twist_rad"], previous["est_vehicle_speed_m_s"])
-    assert ecu.stats.triggers_polled > 0       # woken early, it found the triggers polling
 
 
 def test_prewarm_needs_an_early_wake():
@@ -101,3 +102,23 @@ def test_the_deferred_log_writes_in_order_on_flush_and_on_stop():
     log.on_message_received(frames[0])
     log.stop()
     assert writer.frames == frames + [frames[0]] and writer.stopped
+
+
+def test_a_twin_too_slow_for_the_period_is_dropped_and_tried_again_later(settings):
+    """On a machine where the twin costs more than a tenth of the period (an emulated guest)
+    the ECU stops running it, and tries a new one once its mean cost has been forgotten."""
+    with contextlib.ExitStack() as stack:
+        task = TaskSection(trigger="frame", time_base="monotonic", wake_early_us=300, prewarm=True)
+        ecu = EcuService(settings=settings, task=task, mode="alqt",
+                         bus=enter_bus(stack, {"interface": "virtual", "channel": "t-slow-twin"}),
+                         telemetry=NullPublisher())
+        ecu._catch_up_twin(0, None)                       # first cycle's end: a twin is built
+        assert ecu._twin is not None and ecu._twin_pending is not None
+        ecu._prewarm_mean_ns = 5 * ecu._period_ns // 10   # as if it took 10 ms per run
+        ecu._prewarm()
+        assert ecu._twin is None and ecu.stats.prewarm_skips == 1
+        cycles = 0
+        while ecu._twin is None:
+            ecu._catch_up_twin(0, None)
+            cycles += 1
+        assert 50 < cycles < 500                          # ~ln(5)*50 cycles of forgetting
