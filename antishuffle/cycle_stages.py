@@ -7,8 +7,9 @@ out every fifth cycle; no frame was decoded in a timer cycle) keeps the mark of 
 before it, lasts 0 ns and is not counted, so each stage's percentiles are over the cycles
 that ran it.
 
-Besides the stages, each cycle's wall time (first to last mark) and the CPU time its thread
-got meanwhile (``time.thread_time_ns``: the kernel's accounting, which leaves out time the
+Besides the stages, each cycle's wall time (the first working stage's start to the last
+mark: ``waiting`` stages before it, e.g. the wait for the frame, are not the cycle's work)
+and the CPU time its thread got meanwhile (``time.thread_time_ns``: the kernel's accounting, which leaves out time the
 thread was preempted, interrupted or its virtual CPU stalled) are kept, with the slowest
 ``keep_worst`` cycles and their breakdown: a slow cycle whose CPU time is small waited for
 the machine, not for its own work.
@@ -23,8 +24,11 @@ from antishuffle.histogram import LogHistogram
 
 
 class CycleStages:
-    def __init__(self, names: tuple[str, ...], keep_worst: int = 5) -> None:
+    def __init__(self, names: tuple[str, ...], keep_worst: int = 5, waiting: tuple[str, ...] = ()) -> None:
+        if tuple(names[:len(waiting)]) != tuple(waiting):
+            raise ValueError(f"the waiting stages {waiting} must come first in {names}")
         self.names = names
+        self._first_work = len(waiting)
         self.marks = [0] * (len(names) + 1)
         self.cpu_start_ns = 0
         self.stage_us = {name: LogHistogram() for name in names}
@@ -51,7 +55,7 @@ class CycleStages:
         for i in range(1, len(marks)):
             if marks[i] < marks[i - 1]:
                 marks[i] = marks[i - 1]
-        wall_us = (marks[-1] - marks[0]) / 1e3
+        wall_us = (marks[-1] - marks[self._first_work]) / 1e3
         self.cycle_us.add(wall_us)
         self.cpu_us.add(cpu_us)
         durations = []

@@ -73,7 +73,7 @@ class EcuRunStats:
     rx_tx_latency_us: LogHistogram = field(default_factory=LogHistogram)
     period_ms: LogHistogram = field(default_factory=LogHistogram)
     period_jitter_ms: LogHistogram = field(default_factory=lambda: LogHistogram(low=1e-4))
-    stages: CycleStages = field(default_factory=lambda: CycleStages(STAGES))
+    stages: CycleStages = field(default_factory=lambda: CycleStages(STAGES, waiting=("receive",)))
     last_cycle_start_s: float | None = None
 
     def cycle_started(self, start_s: float) -> None:

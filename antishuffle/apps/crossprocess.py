@@ -148,6 +148,11 @@ def main(argv: list[str] | None = None) -> int:
         "plant_realtime_priority": args.plant_realtime_priority,
         "ecu_peak_rss_kb": ecu_peak_rss_kb,
         "plant_peak_rss_kb": plant_peak_rss_kb,
+        # where the ECU's cycle went (ecu/service.py STAGES), and how its loop ran
+        "ecu_service_cycle": ecu_stats.get("service_cycle"),
+        "ecu_loop": {key: ecu_stats.get(key) for key in ("triggers_polled", "prewarm_skips", "gc_runs",
+                                                         "deadline_holds", "kernels_compiled_in_loop")},
+        "ecu_kernels": next((line for line in ecu_lines if "kernels" in line), None),
     }
     (out / "timing.json").write_text(json.dumps(timing, indent=2) + "\n")
     print(json.dumps(timing, indent=2))

@@ -9,6 +9,18 @@ from antishuffle.cycle_stages import CycleStages
 from ecu.service import STAGES
 
 
+def test_waiting_stages_are_not_the_cycle():
+    stages = CycleStages(("wait", "work"), waiting=("wait",))
+    stages.start(0)
+    stages.marks[1] = 50_000
+    stages.marks[2] = 60_000
+    stages.fold()
+    s = stages.summary()
+    assert s["cycle_us"]["max"] == pytest.approx(10.0) and s["stages_us"]["wait"]["max"] == pytest.approx(50.0)
+    with pytest.raises(ValueError):
+        CycleStages(("work", "wait"), waiting=("wait",))
+
+
 def test_skipped_stages_are_not_counted_and_the_slowest_cycles_are_kept():
     stages = CycleStages(("a", "b", "c"), keep_worst=2)
     for cycle, (b_ns, c_ns) in enumerate([(1_000, 3_000), (5_000, 0), (2_000, 4_000)]):
@@ -42,5 +54,7 @@ def test_every_cycle_of_a_bus_run_is_broken_down_by_stage(settings, paper):
     assert by_stage["status"]["n"] == cycles // 5                  # ASC_Status every 100 ms
     # the stages of a cycle add up to its wall time (percentiles of parts need not add up;
     # the slowest cycle's own breakdown does)
+    # (the wait for the frame, "receive", is not the cycle's work)
     worst = summary["worst_cycles"][0]
-    assert sum(worst["stages_us"].values()) == pytest.approx(worst["cycle_us"], rel=1e-6)
+    work = {name: us for name, us in worst["stages_us"].items() if name != "receive"}
+    assert sum(work.values()) == pytest.approx(worst["cycle_us"], rel=1e-6)

@@ -6,6 +6,8 @@
     sim_speed.py         plant, closed loop and batch speed; peak memory of the batch
     bus_timing.py        RX->TX latency and period jitter cross-process, loaded or not
     cli_start.py         ``antishuffle --help`` and ``simulate --help`` against ``python -c pass``
+    startup.py           the ECU's start to "ready" after the install-time warm-up, and without it
+    floor.py             the machine's floor: wake-up latency, polling, a step with cold caches
     soak.py              ECU and plant for a long time: memory growth, losses, deadlines
     gain_convergence.py  the horizon study behind ``horizon_steps``
     common.py            the machine, percentiles, the command line of one benchmark

@@ -16,6 +16,10 @@ namespace (no root, no ``unshare``) every figure is None and the reason is given
     no-load    no load started by the bench (other jobs on the machine: see the load average)
     rx_tx      ECU: trigger frame received -> ASC_TorqueComp sent [ms]
     jitter     ECU: |cycle start-to-start period - 20 ms| [ms]
+    service_cycle_us   ECU: the cycle's work, trigger in hand -> its statistics done
+                       (decode ... stats) [us]; ``stages_us`` each stage of it, ``receive``
+                       the bus's receive stamp -> frame in hand (docs/performance.md)
+    compute_us         ECU: cycle start -> ASC_TorqueComp sent [us] (the figure before stages)
 """
 
 from __future__ import annotations
@@ -121,8 +125,25 @@ def run_config(out: Path, scenario: str, load: bool, fifo: bool, timeout_s: floa
         "plant_realtime_priority": t.get("plant_realtime_priority"),
         "ecu_peak_rss_mib": None if t.get("ecu_peak_rss_kb") is None else t["ecu_peak_rss_kb"] / 1024,
         "plant_peak_rss_mib": None if t.get("plant_peak_rss_kb") is None else t["plant_peak_rss_kb"] / 1024,
+        **_cycle_figures(t.get("ecu_service_cycle")),
+        "ecu_loop": t.get("ecu_loop"),
         "load_average_after": load_after,
     }
+
+
+def _pct(h: dict | None) -> dict:
+    h = h or {}
+    return {"p50": h.get("p50"), "p99": h.get("p99"), "max": h.get("max"), "n": h.get("n")}
+
+
+def _cycle_figures(cycle: dict | None) -> dict:
+    """The ECU's service_cycle summary as the bench reports it."""
+    if not cycle:
+        return {"service_cycle_us": _pct(None), "service_cycle_cpu_us": _pct(None), "stages_us": {},
+                "worst_cycles": []}
+    return {"service_cycle_us": _pct(cycle["cycle_us"]), "service_cycle_cpu_us": _pct(cycle["cpu_us"]),
+            "stages_us": {name: _pct(h) for name, h in cycle["stages_us"].items() if h.get("n")},
+            "worst_cycles": cycle.get("worst_cycles", [])}
 
 
 def run(quick: bool = False) -> dict:
@@ -150,6 +171,24 @@ def run(quick: bool = False) -> dict:
             "scenario": "paper" if not quick else f"dry tip-in, {duration_s} s", "configs": configs}
 
 
+def stage_table(r: dict, configs: tuple[str, ...] = ("no-load-normal", "no-load-fifo", "load-fifo")) -> list[str]:
+    """The per-stage medians / p99 of ``configs`` as Markdown table rows (docs/performance.md)."""
+    names: list[str] = []
+    for c in configs:
+        for name in (r["configs"].get(c) or {}).get("stages_us", {}):
+            if name not in names:
+                names.append(name)
+    rows = ["| stage | " + " | ".join(configs) + " |", "|---|" + "---|" * len(configs)]
+    for name in [*names, "service_cycle_us"]:
+        cells = []
+        for c in configs:
+            cfg = r["configs"].get(c) or {}
+            h = cfg.get("service_cycle_us") if name == "service_cycle_us" else cfg.get("stages_us", {}).get(name)
+            cells.append("–" if not h or h.get("p50") is None else f"{h['p50']:.0f} / {h['p99']:.0f}")
+        rows.append(f"| {name} | " + " | ".join(cells) + " |")
+    return rows
+
+
 def report(r: dict) -> list[str]:
     lines = ["Bus, cross-process (udp_multicast, private netns, realtime pacing)"]
     if r.get("skipped"):
@@ -162,11 +201,16 @@ def report(r: dict) -> list[str]:
         if "error" in c:
             lines.append(f"  {name:14s} failed: {c['error']}")
             continue
-        rx, jit = c["rx_tx_ms"], c["jitter_ms"]
+        rx, jit, sc = c["rx_tx_ms"], c["jitter_ms"], c["service_cycle_us"]
         lines.append(f"  {name:14s} RX->TX median {f(rx['p50'])} p99 {f(rx['p99'])} max {f(rx['max'])} ms; "
                      f"period jitter median {f(jit['p50'])} p99 {f(jit['p99'])} max {f(jit['max'])} ms; "
-                     f"{c['answered']}/{c['cycles']} answered; ECU compute median {f(c['compute_us']['p50'], 0)} us; "
+                     f"{c['answered']}/{c['cycles']} answered; service cycle median {f(sc['p50'], 0)} "
+                     f"p99 {f(sc['p99'], 0)} max {f(sc['max'], 0)} us (compute {f(c['compute_us']['p50'], 0)}); "
                      f"ECU peak RSS {f(c['ecu_peak_rss_mib'], 0)} MiB; load {c['load_average_after']}")
+        stages = c.get("stages_us") or {}
+        if stages:
+            lines.append("      stages, median/p99 us: " + ", ".join(
+                f"{n} {f(h['p50'], 0)}/{f(h['p99'], 0)}" for n, h in stages.items()))
     return lines
 
 

@@ -17,9 +17,11 @@ fresh controller each time.  Measured in the same run:
                          recursion, rhlqt.first_move (numpy), DARE + gain, dlqr
     control_step_us_fifo the compiled step again in a child process under SCHED_FIFO
                          (chrt -f 50, as the ECU with realtime_priority): the compute time
-                         without the preemption by other jobs that the first figure includes
-    start_up_s           compiling the kernels at ECU start (empty numba cache) and loading
-                         them from the cache, each in a fresh process
+                         without the preemption by other jobs that the first figure includes.
+                         In bursts of FIFO_BURST steps with a pause: a SCHED_FIFO process that
+                         runs 100 % for a second is stopped for 50 ms by the kernel's real-time
+                         bandwidth limit (sched_rt_runtime_us), the 45 ms "outlier" this
+                         figure used to show (docs/performance.md)
 
 Nothing is asserted; ratios compare medians measured here, now.
 """
@@ -28,11 +30,9 @@ from __future__ import annotations
 
 import dataclasses
 import json
-import os
 import shutil
 import subprocess
 import sys
-import tempfile
 import time
 
 import numpy as np
@@ -104,9 +104,14 @@ def _infinite_horizon_controller(settings, mode, solver):
     return InfiniteHorizonController(settings, mode, backend="reference")
 
 
-def step_times_us(make_controller, inputs, n_steps: int) -> list[float]:
+FIFO_BURST = 500        # SCHED_FIFO steps back to back, then FIFO_PAUSE_S: under 95 % of a CPU
+FIFO_PAUSE_S = 0.02
+
+
+def step_times_us(make_controller, inputs, n_steps: int, *, burst: int = 0) -> list[float]:
     """Time ``n_steps`` calls of step(): the recorded inputs replayed, a fresh controller per
-    replay; one untimed replay first (first calls, caches)."""
+    replay; one untimed replay first (first calls, caches).  ``burst``: pause FIFO_PAUSE_S
+    after every ``burst`` steps."""
     ctrl = make_controller()
     for x in inputs[: min(len(inputs), 50)]:
         ctrl.step(x)
@@ -120,6 +125,8 @@ def step_times_us(make_controller, inputs, n_steps: int) -> list[float]:
             times.append((clock() - t0) / 1e3)
             if len(times) >= n_steps:
                 break
+            if burst and len(times) % burst == 0:
+                time.sleep(FIFO_PAUSE_S)
     return times
 
 
@@ -170,52 +177,12 @@ def gain_times_us(settings, models) -> dict:
     return result
 
 
-_STARTUP_SCRIPT = r"""
-import json, time
-t0 = time.perf_counter()
-from antishuffle.runtime import limit_blas_threads
-limit_blas_threads()
-from antishuffle.resources import config_file
-from ecu.config import load_ecu_settings
-from ecu.controller import AntiShuffleController, EcuInputs
-from ecu import _kernels
-t1 = time.perf_counter()
-settings = load_ecu_settings(config_file("ecu.toml"))
-t2 = time.perf_counter()
-ctrl = AntiShuffleController(settings, "alqt")        # compiles or loads the kernels
-t3 = time.perf_counter()
-x = EcuInputs(229.7, 16.70, 5.0, 90.0)
-ctrl.step(x)
-t4 = time.perf_counter()
-ctrl.step(x)
-t5 = time.perf_counter()
-print(json.dumps({"import_s": t1 - t0, "construct_s": t3 - t2, "first_step_us": (t4 - t3) * 1e6,
-                  "second_step_us": (t5 - t4) * 1e6, "backend": ctrl.backend}))
-"""
-
-
-def start_up_cost() -> dict:
-    """ECU start-up, each in a fresh process: with an empty numba cache (compilation) and
-    again with the cache it left (what every later start costs)."""
-    out = {}
-    with tempfile.TemporaryDirectory(prefix="antishuffle-numba-cache-") as cache:
-        env = {**os.environ, "NUMBA_CACHE_DIR": cache}
-        for label in ("cold_cache", "warm_cache"):
-            proc = subprocess.run([sys.executable, "-c", _STARTUP_SCRIPT], env=env, capture_output=True,
-                                  text=True, timeout=600)
-            if proc.returncode != 0:
-                out[label] = {"error": proc.stderr.strip()[-500:]}
-            else:
-                out[label] = json.loads(proc.stdout.strip().splitlines()[-1])
-    return out
-
-
-def fast_step_times(settings, inputs, n_steps: int) -> dict:
+def fast_step_times(settings, inputs, n_steps: int, burst: int = 0) -> dict:
     out = {}
     for n in HORIZONS:
         s = dataclasses.replace(settings, horizon_steps=n)
         out[str(n)] = percentiles(step_times_us(lambda s=s: AntiShuffleController(s, "alqt", backend="fast"),
-                                                inputs, n_steps))
+                                                inputs, n_steps, burst=burst))
     return out
 
 
@@ -235,7 +202,7 @@ def fifo_step_times(n_steps: int, priority: int = 50) -> dict:
     return json.loads(proc.stdout.strip().splitlines()[-1])
 
 
-def run(quick: bool = False, *, startup: bool = True) -> dict:
+def run(quick: bool = False) -> dict:
     settings, scenario = _setup()
     inputs = record_paper_inputs(settings, scenario)
     n_fast = 1000 if quick else 5000
@@ -269,8 +236,6 @@ def run(quick: bool = False, *, startup: bool = True) -> dict:
         "dlqr_vs_riccati_fast_N25": ratio(g["dlqr"]["p50"], g["riccati_fast"]["25"]["p50"]) if g["dlqr"] else None,
     }
     result["control_step_us_fifo"] = fifo_step_times(n_fast)
-    if startup:
-        result["start_up_s"] = start_up_cost()
     return result
 
 
@@ -285,7 +250,7 @@ def report(r: dict) -> list[str]:
         lines.append(f"  under SCHED_FIFO: skipped ({fifo['skipped']})")
     else:
         for n in HORIZONS:
-            lines.append(f"  N={n:3d}  fast, SCHED_FIFO 50: {fmt_stats(fifo[str(n)])}")
+            lines.append(f"  N={n:3d}  fast, SCHED_FIFO 50 (bursts of {FIFO_BURST}): {fmt_stats(fifo[str(n)])}")
     d = r["dare_step_us"]
     lines.append(f"  step with scipy solve_discrete_are + gain instead: {fmt_stats(d['scipy'])}")
     lines.append("  step with python-control dlqr instead: " + (fmt_stats(d["dlqr"]) if d.get("dlqr")
@@ -297,22 +262,13 @@ def report(r: dict) -> list[str]:
         f"N={n} {g['riccati_fast'][str(n)]['p50']:.1f}" for n in HORIZONS) + "; numpy first_move " + ", ".join(
         f"N={n} {g['riccati_numpy'][str(n)]['p50']:.0f}" for n in HORIZONS)
         + f"; scipy DARE+gain {g['scipy_dare']['p50']:.0f}" + (f"; dlqr {g['dlqr']['p50']:.0f}" if g["dlqr"] else ""))
-    su = r.get("start_up_s")
-    if su:
-        parts = []
-        for label in ("cold_cache", "warm_cache"):
-            v = su.get(label, {})
-            text = (f"construct {v['construct_s']:.2f} s (import {v['import_s']:.2f} s, first step "
-                    f"{v['first_step_us']:.0f} us)" if "construct_s" in v else v.get("error", "n/a"))
-            parts.append(f"{label.replace('_', ' ')}: {text}")
-        lines.append("  ECU start-up (fresh process, kernels compiled/loaded in the constructor): " + "; ".join(parts))
     return lines
 
 
 def fifo_child(n_steps: int) -> None:
     """The child process of ``fifo_step_times``: its figures as JSON on stdout."""
     settings, scenario = _setup()
-    print(json.dumps(fast_step_times(settings, record_paper_inputs(settings, scenario), n_steps)))
+    print(json.dumps(fast_step_times(settings, record_paper_inputs(settings, scenario), n_steps, burst=FIFO_BURST)))
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -3,9 +3,15 @@
 Runs the benchmarks of antishuffle/apps/bench/ and prints the figures with the machine they
 were measured on: the ECU control step at N = 10, 25, 50, 100 (against scipy's DARE and python-control's dlqr),
 RX->TX latency and period jitter over the bus (idle / loaded, normal / SCHED_FIFO), the
-simulation speed (plant, one closed-loop run, a batch), peak memory, and the start-up of the
+simulation speed (plant, one closed-loop run, a batch), peak memory, the start-up of the
 command line (``antishuffle --help`` and ``antishuffle simulate --help`` against ``python -c
-pass``, in the same run).
+pass``, in the same run), the ECU's start-up after the install-time warm-up, and the
+machine's own floor (wake-up latency, the cold-cache cost of a step).
+
+Bus figures per configuration are in ``bus.configs.<config>``: ``rx_tx_ms``, ``jitter_ms``,
+``service_cycle_us`` {p50, p99, max} (the ECU's work per cycle) and ``stages_us`` (each stage
+of it, docs/performance.md); the ratio of the service cycle to the control step at the
+shipped horizon is ``derived.cycle_over_step.<config>``.
 
 --quick: small sizes (CI smoke, well under 3 minutes); every key of --json is kept.
 It never fails on a timing: each figure is printed next to its target as "met" or "not met",
@@ -20,22 +26,34 @@ import json
 import time
 from pathlib import Path
 
-from antishuffle.apps.bench import bus_timing, cli_start, common, control_step, sim_speed
+from antishuffle.apps.bench import bus_timing, cli_start, common, control_step, floor, sim_speed, startup
+from antishuffle.resources import config_file
+from ecu.config import load_ecu_settings
 
-SECTIONS = ("control", "sim", "bus", "cli")
+SECTIONS = ("control", "sim", "bus", "cli", "startup", "floor")
+# the bus configurations the targets name: (config, how the label says it)
+_IDLE, _IDLE_FIFO, _LOAD_FIFO = ("no-load-normal", "idle, normal"), ("no-load-fifo", "idle, SCHED_FIFO"), \
+    ("load-fifo", "loaded, SCHED_FIFO")
 
-# (label, where in the results, comparison, target, unit)
+# (label, where in the results, comparison, target, unit); "idle": no load added by the bench
+# (other jobs' load: the load average stored with each configuration)
 TARGETS = (
     ("control step N=50, median", ("control_step_us", "50", "p50"), "<=", 100.0, "us"),
     ("control step N=50, p99", ("control_step_us", "50", "p99"), "<=", 300.0, "us"),
-    ("RX->TX p99, no load added", ("bus", "rx_tx_p99_ms"), "<=", 1.0, "ms"),
-    ("RX->TX p99, load + SCHED_FIFO", ("bus", "rx_tx_p99_ms_load_fifo"), "<=", 1.0, "ms"),
-    ("period jitter p99, no load added", ("bus", "jitter_p99_ms"), "<=", 1.0, "ms"),
-    ("period jitter p99, load + SCHED_FIFO", ("bus", "jitter_p99_ms_load_fifo"), "<=", 0.3, "ms"),
-    ("plant alone", ("sim", "plant_x_realtime"), ">=", 1000.0, "x real time"),
-    ("closed loop, one paper run", ("sim", "closed_loop_x_realtime"), ">=", 100.0, "x real time"),
+    *((f"service cycle / control step, median, {label}", ("bus", "derived", "cycle_over_step", config), "<=", 3.0,
+       "x") for config, label in (_IDLE, _IDLE_FIFO, _LOAD_FIFO)),
+    *((f"service cycle p99, {label}", ("bus", "configs", config, "service_cycle_us", "p99"), "<=", 200.0, "us")
+      for config, label in (_IDLE, _IDLE_FIFO, _LOAD_FIFO)),
+    (f"RX->TX p99, {_IDLE[1]}", ("bus", "configs", _IDLE[0], "rx_tx_ms", "p99"), "<=", 0.5, "ms"),
+    *((f"RX->TX p99, {label}", ("bus", "configs", config, "rx_tx_ms", "p99"), "<=", 0.3, "ms")
+      for config, label in (_IDLE_FIFO, _LOAD_FIFO)),
+    *((f"period jitter p99, {label}", ("bus", "configs", config, "jitter_ms", "p99"), "<=", 0.2, "ms")
+      for config, label in (_IDLE_FIFO, _LOAD_FIFO)),
+    ("plant alone", ("sim", "plant_x_realtime"), ">=", 2000.0, "x real time"),
+    ("closed loop, one paper run", ("sim", "closed_loop_x_realtime"), ">=", 600.0, "x real time"),
     ("batch (2 cores)", ("sim", "batch_sim_s_per_s"), ">=", 300.0, "sim s / s"),
     ("antishuffle --help start / python -c pass", ("cli", "help_ratio"), "<=", 5.0, "x"),
+    ("ECU start to ready, first start after the warm-up", ("startup", "cold_s"), "<=", 2.0, "s"),
 )
 
 
@@ -44,8 +62,16 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--json", type=Path, default=None, metavar="FILE", help="write every figure as JSON")
     parser.add_argument("--only", action="append", choices=SECTIONS, default=None,
                         help="run only this section (repeatable; default: all)")
-    parser.add_argument("--no-start-up", action="store_true",
-                        help="skip the ECU start-up measurement (two fresh processes, one compiling)")
+
+
+def derived_bus_figures(results: dict) -> dict:
+    """The service cycle's median over the control step's at the shipped horizon, per
+    configuration: both measured in this run."""
+    horizon = str(load_ecu_settings(config_file("ecu.toml")).horizon_steps)
+    step = (results["control_step_us"].get(horizon) or {}).get("p50")
+    return {"control_step_horizon": int(horizon), "control_step_p50_us": step,
+            "cycle_over_step": {name: common.ratio((c.get("service_cycle_us") or {}).get("p50"), step)
+                                for name, c in results["bus"].get("configs", {}).items()}}
 
 
 def _lookup(results: dict, path: tuple[str, ...]):
@@ -73,7 +99,8 @@ def _format_value(value) -> str:
 
 
 def run(args: argparse.Namespace) -> int:
-    mods = {"control": control_step, "sim": sim_speed, "bus": bus_timing, "cli": cli_start}
+    mods = {"control": control_step, "sim": sim_speed, "bus": bus_timing, "cli": cli_start, "startup": startup,
+            "floor": floor}
     sections = args.only or list(SECTIONS)
     t_start = time.perf_counter()
     results: dict = {"machine": common.machine(), "quick": bool(args.quick), "sections": sections,
@@ -81,11 +108,12 @@ def run(args: argparse.Namespace) -> int:
                      "sim": {"plant_x_realtime": None, "closed_loop_x_realtime": None, "batch_sim_s_per_s": None},
                      "bus": {"rx_tx_p99_ms": None, "jitter_p99_ms": None},
                      "cli": {"help_ratio": None, "simulate_help_ratio": None},
+                     "startup": {"cold_s": None, "warm_s": None}, "floor": None,
                      "memory": {"ecu_peak_rss_mib": None, "batch_parent_peak_rss_mib": None,
                                 "batch_worker_peak_rss_mib": None}}
     print("machine: " + common.describe_machine(results["machine"]), flush=True)
     if "control" in sections:
-        r = mods["control"].run(args.quick, startup=not args.no_start_up)
+        r = mods["control"].run(args.quick)
         results["control_step_us"] = r["control_step_us"]
         results["dare_step_us"] = r["dare_step_us"]
         results["control"] = r
@@ -101,10 +129,13 @@ def run(args: argparse.Namespace) -> int:
         results["bus"] = r
         results["memory"]["ecu_peak_rss_mib"] = r.get("ecu_peak_rss_mib")
         print("\n".join(mods["bus"].report(r)), flush=True)
-    if "cli" in sections:
-        r = mods["cli"].run(args.quick)
-        results["cli"] = r
-        print("\n".join(mods["cli"].report(r)), flush=True)
+    for name in ("cli", "startup", "floor"):
+        if name in sections:
+            r = mods[name].run(args.quick)
+            results[name] = r
+            print("\n".join(mods[name].report(r)), flush=True)
+    if "bus" in sections and results.get("control_step_us"):
+        results["bus"]["derived"] = derived_bus_figures(results)
     mem = results["memory"]
     print("Memory (peak RSS): ECU process " + _format_value(mem["ecu_peak_rss_mib"]) + " MiB; largest batch worker "
           + _format_value(mem["batch_worker_peak_rss_mib"]) + " MiB (the bench process itself: "
