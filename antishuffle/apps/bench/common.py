@@ -6,6 +6,9 @@ import argparse
 import importlib.metadata
 import json
 import os
+import shutil
+import subprocess
+import sys
 import platform
 import time
 from collections.abc import Callable, Sequence
@@ -113,3 +116,20 @@ def fmt_stats(s: dict | None, unit: str = "us", digits: int = 0) -> str:
         return "n/a"
     return (f"median {s['p50']:.{digits}f} {unit}, p99 {s['p99']:.{digits}f} {unit}, max {s['max']:.{digits}f} {unit}"
             f" (n={s['n']})")
+
+
+def fifo_child_json(code: str, priority: int = 50, timeout_s: float = 600.0) -> dict:
+    """Run ``python -c code`` under SCHED_FIFO ``priority`` (chrt, as the ECU with
+    realtime_priority) and return the JSON object its last output line holds, or
+    ``{"skipped": why}``."""
+    chrt = shutil.which("chrt")
+    if chrt is None:
+        return {"skipped": "chrt (util-linux) not installed"}
+    try:
+        proc = subprocess.run([chrt, "-f", str(priority), sys.executable, "-c", code], capture_output=True,
+                              text=True, timeout=timeout_s)
+    except subprocess.TimeoutExpired:
+        return {"skipped": "timed out"}
+    if proc.returncode != 0:
+        return {"skipped": f"SCHED_FIFO not available here: {proc.stderr.strip()[-300:]}"}
+    return json.loads(proc.stdout.strip().splitlines()[-1])

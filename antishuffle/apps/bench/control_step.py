@@ -30,15 +30,13 @@ from __future__ import annotations
 
 import dataclasses
 import json
-import shutil
-import subprocess
 import sys
 import time
 
 import numpy as np
 from scipy.linalg import solve_discrete_are
 
-from antishuffle.apps.bench.common import fmt_stats, percentiles, ratio, standalone_main, time_calls_us
+from antishuffle.apps.bench.common import fifo_child_json, fmt_stats, percentiles, ratio, standalone_main, time_calls_us
 from antishuffle.resources import config_file
 from antishuffle.runtime import limit_blas_threads
 from ecu import _kernels as kern
@@ -188,18 +186,8 @@ def fast_step_times(settings, inputs, n_steps: int, burst: int = 0) -> dict:
 
 def fifo_step_times(n_steps: int, priority: int = 50) -> dict:
     """fast_step_times in a child process under SCHED_FIFO ``priority`` (chrt)."""
-    chrt = shutil.which("chrt")
-    if chrt is None:
-        return {"skipped": "chrt (util-linux) not installed"}
-    try:
-        proc = subprocess.run([chrt, "-f", str(priority), sys.executable, "-c",
-                               f"from antishuffle.apps.bench.control_step import fifo_child; fifo_child({int(n_steps)})"],
-                              capture_output=True, text=True, timeout=600)
-    except subprocess.TimeoutExpired:
-        return {"skipped": "timed out"}
-    if proc.returncode != 0:
-        return {"skipped": f"SCHED_FIFO not available here: {proc.stderr.strip()[-300:]}"}
-    return json.loads(proc.stdout.strip().splitlines()[-1])
+    return fifo_child_json(f"from antishuffle.apps.bench.control_step import fifo_child; fifo_child({int(n_steps)})",
+                           priority)
 
 
 def run(quick: bool = False) -> dict:

@@ -17,12 +17,10 @@ In a child process under SCHED_FIFO (chrt -f 50, as the ECU), 20 ms periods:
 from __future__ import annotations
 
 import json
-import shutil
-import subprocess
 import sys
 import time
 
-from antishuffle.apps.bench.common import load_average, percentiles, ratio, standalone_main
+from antishuffle.apps.bench.common import fifo_child_json, load_average, percentiles, ratio, standalone_main
 from antishuffle.apps.bench.control_step import _setup, record_paper_inputs
 from ecu.controller import AntiShuffleController
 
@@ -72,20 +70,12 @@ def child(periods: int) -> None:
 
 def run(quick: bool = False) -> dict:
     periods = 100 if quick else 300
-    chrt = shutil.which("chrt")
-    prefix = [chrt, "-f", "50"] if chrt else []
-    try:
-        proc = subprocess.run([*prefix, sys.executable, "-c",
-                               f"from antishuffle.apps.bench.floor import child; child({periods})"],
-                              capture_output=True, text=True, timeout=600)
-    except subprocess.TimeoutExpired:
-        return {"skipped": "timed out"}
-    if proc.returncode != 0:
-        return {"skipped": f"SCHED_FIFO not available here: {proc.stderr.strip()[-300:]}"}
-    r = json.loads(proc.stdout.strip().splitlines()[-1])
+    r = fifo_child_json(f"from antishuffle.apps.bench.floor import child; child({periods})")
+    if "skipped" in r:
+        return r
     r["cold_warm_ratio"] = ratio(r["cold_step_us"]["p50"], r["warm_step_us"]["p50"])
     r["periods"] = periods
-    r["scheduling"] = "SCHED_FIFO 50" if chrt else "normal (no chrt)"
+    r["scheduling"] = "SCHED_FIFO 50"
     r["load_average_after"] = load_average()
     return r
 
