@@ -5,8 +5,11 @@ deviation from the DBC cycle time, gaps over 1.5 cycles, alive-counter jumps and
 failures; and the latency from a trigger to its response (default ESC_WheelSpeedFront ->
 ASC_TorqueComp). Tables on screen; ``--json`` and ``--histogram`` on request.
 
-Exit status: 0, 1 if the file is damaged (what was read before is still reported), 2 for
-a usage error.
+Damage is reported, once each, in the table and the JSON: a part of the file that could
+not be read (what was read before is still analysed), time stamps that go back, frames of
+one id with the same stamp, answers stamped before their trigger.
+
+Exit status: 0, 1 if the log is damaged, 2 for a usage error.
 """
 
 from __future__ import annotations
@@ -39,6 +42,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--response", default=DEFAULT_RESPONSE, help=f"latency response message (default {DEFAULT_RESPONSE})")
     parser.add_argument("--no-latency", action="store_true", help="skip the trigger -> response latency")
     parser.add_argument("--gap-factor", type=float, default=1.5, help="a gap is a period over this many cycles")
+    parser.add_argument("--skip-s", type=float, default=0.0, metavar="S",
+                        help="leave out the first S seconds (start-up); positions stay those of the file")
     parser.add_argument("--json", type=Path, metavar="OUT", help="write the figures as JSON")
     parser.add_argument("--histogram", type=Path, metavar="PNG", help="write period and latency histograms")
 
@@ -52,12 +57,15 @@ def run(args: argparse.Namespace) -> int:
     except (OSError, ValueError) as exc:
         print(f"error: cannot load the DBC: {exc}", file=sys.stderr)
         return 2
-    damage = None
+    if args.skip_s < 0.0:
+        print("error: --skip-s must be >= 0", file=sys.stderr)
+        return 2
+    file_damage = None
     if args.file is not None:
         try:
             frames = load_log(args.file)
         except LogReadError as exc:
-            frames, damage = exc.partial, str(exc)
+            frames, file_damage = exc.partial, exc
         except (FileNotFoundError, ValueError) as exc:
             print(f"error: {exc}", file=sys.stderr)
             return 2
@@ -69,7 +77,7 @@ def run(args: argparse.Namespace) -> int:
     trigger, response = (None, None) if args.no_latency else (args.trigger, args.response)
     try:
         report = analyze(frames, database=database, trigger=trigger, response=response,
-                         gap_factor=args.gap_factor, damage=damage)
+                         gap_factor=args.gap_factor, skip_s=args.skip_s, file_damage=file_damage)
     except ValueError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
@@ -80,8 +88,9 @@ def run(args: argparse.Namespace) -> int:
     if args.histogram:
         write_histogram(report, args.histogram)
         print(f"histogram {args.histogram}")
-    if damage is not None:
-        print(f"error: {damage}", file=sys.stderr)
+    if report.damage:
+        kinds = ", ".join(d.kind for d in report.damage)
+        print(f"error: {report.log.source} is damaged ({kinds}; listed above)", file=sys.stderr)
         return 1
     return 0
 

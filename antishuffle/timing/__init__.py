@@ -4,10 +4,12 @@
                    raise ``LogReadError`` naming file and position, with what was read;
                    ``decoded_frames(log, message)``: its signals, E2E-checked
     analysis.py    pure functions on timestamp arrays: periods, deviations, gaps, counter
-                   jumps, trigger -> response matching, latency percentiles
+                   jumps, trigger -> response matching, latency percentiles, stamps that
+                   go back or repeat
     summary.py     ``analyze(log)`` -> ``TimingReport`` (per DBC message, plus latency),
                    its JSON and its screen tables
-    assertions.py  ``assert_cycle_time``, ``assert_latency``, ``assert_no_gaps`` for tests
+    assertions.py  ``assert_cycle_time``, ``assert_latency``, ``assert_no_gaps``,
+                   ``assert_no_stamp_damage`` for tests
 """
 
 from antishuffle.timing.analysis import Gap, LatencyStats, PeriodStats
@@ -16,6 +18,7 @@ from antishuffle.timing.assertions import (
     assert_cycle_time,
     assert_latency,
     assert_no_gaps,
+    assert_no_stamp_damage,
 )
 from antishuffle.timing.loading import FrameLog, LogReadError, as_frame_log, capture, decoded_frames, load_log
 from antishuffle.timing.summary import TimingReport, analyze
@@ -33,6 +36,7 @@ __all__ = [
     "assert_cycle_time",
     "assert_latency",
     "assert_no_gaps",
+    "assert_no_stamp_damage",
     "capture",
     "decoded_frames",
     "load_log",

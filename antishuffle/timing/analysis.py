@@ -16,6 +16,15 @@ Definitions (all per message, frames in log order):
   after it and before the next trigger; a trigger with no such response is unanswered.
   "After" is in log order when positions are given (a lockstep log stamps trigger and
   response with the same simulated time), else in time.
+
+Damage to the time stamps themselves (a logger that stamps frames from two clocks, or
+late; frames logged in another order than they were stamped), reported, never repaired:
+
+* **step back**: a frame stamped earlier than the frame before it in the log;
+* **repeated stamp**: a frame stamped exactly like the previous frame of its own id (one
+  sender cannot put two frames of one id on the bus at the same instant);
+* **negative latency**: a response stamped before its trigger although it follows it in
+  the log.
 """
 
 from __future__ import annotations
@@ -68,6 +77,18 @@ class LatencyStats:
     p50_ms: float | None
     p99_ms: float | None
     max_ms: float | None
+
+
+def steps_back(timestamps_s: np.ndarray) -> np.ndarray:
+    """Positions ``k`` (>= 1) where ``t_k < t_{k-1}``: the log goes back in time."""
+    t = np.asarray(timestamps_s, dtype=float)
+    return np.flatnonzero(np.diff(t) < 0.0) + 1
+
+
+def repeated_stamps(timestamps_s: np.ndarray) -> np.ndarray:
+    """Positions ``k`` (>= 1) where ``t_k == t_{k-1}`` (give the frames of one id)."""
+    t = np.asarray(timestamps_s, dtype=float)
+    return np.flatnonzero(np.diff(t) == 0.0) + 1
 
 
 def periods_s(timestamps_s: np.ndarray) -> np.ndarray:

@@ -1,12 +1,13 @@
 """Timing requirements as test assertions, on a log file or on frames captured live.
 
-    from antishuffle.timing import assert_cycle_time, assert_latency, assert_no_gaps
+    from antishuffle.timing import assert_cycle_time, assert_latency, assert_no_gaps, assert_no_stamp_damage
 
     def test_ecu_timing(bus_log):                       # a path, a FrameLog or [can.Message]
         assert_cycle_time(bus_log, "ASC_TorqueComp", period_ms=20, p99_dev_ms=1.0)
         assert_latency(bus_log, trigger="ESC_WheelSpeedFront", response="ASC_TorqueComp",
                        p99_ms=2.0)
         assert_no_gaps(bus_log, ["ESC_WheelSpeedFront", "ASC_TorqueComp"])
+        assert_no_stamp_damage(bus_log)
 
 Each raises ``TimingRequirementError`` (an ``AssertionError``: pytest reports it as a
 failed assertion) whose message states the requirement, the measured figure and the
@@ -42,17 +43,6 @@ class TimingRequirementError(AssertionError):
         self.report = report
 
 
-def _window(log: LogLike, skip_s: float) -> tuple[FrameLog, FrameLog, np.ndarray]:
-    """(whole log, the part from ``skip_s`` after its first frame on, positions of that part
-    in the whole log)."""
-    whole = as_frame_log(log)
-    if skip_s <= 0.0 or not len(whole):
-        return whole, whole, np.arange(len(whole))
-    keep = np.flatnonzero(whole.timestamps >= whole.timestamps.min() + skip_s)
-    part = FrameLog([whole.messages[i] for i in keep], whole.source)
-    return whole, part, keep
-
-
 def _frame(whole: FrameLog, position: int) -> str:
     msg = whole.messages[position]
     kind = " error" if msg.is_error_frame else " remote" if msg.is_remote_frame else ""
@@ -83,8 +73,8 @@ def assert_cycle_time(log: LogLike, message: str, *, period_ms: float | None = N
     is within ``mean_tol_ms`` (default 1 % of the period) of it and the 99th percentile of
     ``|period - period_ms|`` is at most ``p99_dev_ms``."""
     __tracebackhide__ = True
-    whole, part, where = _window(log, skip_s)
-    report = analyze(part, database=database, trigger=None, response=None)
+    whole = as_frame_log(log)
+    report = analyze(whole, skip_s=skip_s, database=database, trigger=None, response=None)
     timing = _message(report, message)
     cycle = period_ms if period_ms is not None else timing.stats.cycle_ms
     if cycle is None:
@@ -115,7 +105,7 @@ def assert_cycle_time(log: LogLike, message: str, *, period_ms: float | None = N
         lines.append(f"  {offending.size} periods deviate by more than {p99_dev_ms:g} ms; "
                      f"worst {min(_WORST, offending.size)}:")
         for k in offending[np.argsort(-deviation[offending])][:_WORST]:
-            a, b = int(where[timing.positions[k]]), int(where[timing.positions[k + 1]])
+            a, b = int(timing.positions[k]), int(timing.positions[k + 1])
             lines.append(f"    {_frame(whole, a)} -> {_frame(whole, b)}: period "
                          f"{periods_ms[k]:.3f} ms ({periods_ms[k] - cycle:+.3f} ms)")
             lines.append(_between(whole, a, b))
@@ -130,8 +120,8 @@ def assert_latency(log: LogLike, *, trigger: str = DEFAULT_TRIGGER, response: st
     (at most ``max_unanswered`` are not), with p99 latency at most ``p99_ms`` (and p50 and
     max at most ``p50_ms`` / ``max_ms`` when given)."""
     __tracebackhide__ = True
-    whole, part, where = _window(log, skip_s)
-    report = analyze(part, database=database, trigger=trigger, response=response)
+    whole = as_frame_log(log)
+    report = analyze(whole, skip_s=skip_s, database=database, trigger=trigger, response=response)
     _message(report, trigger)
     lat = report.latency
     assert lat is not None
@@ -155,17 +145,17 @@ def assert_latency(log: LogLike, *, trigger: str = DEFAULT_TRIGGER, response: st
     if slow.size and resp is not None:
         lines.append(f"  {slow.size} answers slower than {bound:g} ms; slowest {min(_WORST, slow.size)}:")
         for i in slow[np.argsort(-lat.latency_s[slow])][:_WORST]:
-            a = int(where[lat.trigger_positions[i]])
+            a = int(lat.trigger_positions[i])
             later = resp.positions[resp.positions > lat.trigger_positions[i]]
-            b = int(where[later[0]])
+            b = int(later[0])
             lines.append(f"    {_frame(whole, a)} -> {_frame(whole, b)}: {lat.latency_s[i] * 1e3:.3f} ms")
             lines.append(_between(whole, a, b))
     missing = np.flatnonzero(np.isnan(lat.latency_s))
     if missing.size:
         lines.append(f"  unanswered triggers (first {min(_WORST, missing.size)} of {missing.size}):")
         for i in missing[:_WORST]:
-            a = int(where[lat.trigger_positions[i]])
-            nxt = (int(where[lat.trigger_positions[i + 1]]) if i + 1 < lat.trigger_positions.size
+            a = int(lat.trigger_positions[i])
+            nxt = (int(lat.trigger_positions[i + 1]) if i + 1 < lat.trigger_positions.size
                    else len(whole))
             lines.append(f"    {_frame(whole, a)}, no {response} before "
                          + (_frame(whole, nxt) if nxt < len(whole) else "the end of the log"))
@@ -180,8 +170,8 @@ def assert_no_gaps(log: LogLike, messages: str | list[str] | None = None, *,
     time) is longer than ``gap_factor`` cycle times, and (``check_counters``) no alive
     counter jumps. A message named but absent from the log fails."""
     __tracebackhide__ = True
-    whole, part, where = _window(log, skip_s)
-    report = analyze(part, database=database, trigger=None, response=None, gap_factor=gap_factor)
+    whole = as_frame_log(log)
+    report = analyze(whole, skip_s=skip_s, database=database, trigger=None, response=None, gap_factor=gap_factor)
     if messages is None:
         names = [name for name, m in report.messages.items() if m.known and m.stats.cycle_ms]
     else:
@@ -198,18 +188,32 @@ def assert_no_gaps(log: LogLike, messages: str | list[str] | None = None, *,
         lines.append(f"  {name} ({timing.label}), cycle {timing.stats.cycle_ms:g} ms: "
                      f"{len(gaps)} gaps > {gap_factor:g} cycles, {jumps.size} counter jumps")
         for gap in gaps[:_WORST]:
-            a = int(where[timing.positions[gap.index]])
-            b = int(where[timing.positions[gap.index + 1]])
+            a = int(timing.positions[gap.index])
+            b = int(timing.positions[gap.index + 1])
             lines.append(f"    gap {_frame(whole, a)} -> {_frame(whole, b)}: {gap.period_ms:.3f} ms")
             lines.append(_between(whole, a, b))
         for position in jumps[:_WORST]:
             before = timing.positions[timing.positions < position]
-            p = int(where[position])
-            prev = f" after {_frame(whole, int(where[before[-1]]))}" if before.size else ""
+            p = int(position)
+            prev = f" after {_frame(whole, int(before[-1]))}" if before.size else ""
             lines.append(f"    counter jump at {_frame(whole, p)}"
                          f" (counter {bytes(whole.messages[p].data)[1] & 0x0F}){prev}")
     if lines:
         raise TimingRequirementError(f"gaps on {whole.source}:\n" + "\n".join(lines), report)
+
+
+def assert_no_stamp_damage(log: LogLike, *, trigger: str = DEFAULT_TRIGGER, response: str = DEFAULT_RESPONSE,
+                           skip_s: float = 0.0, database: Database | None = None) -> None:
+    """The log's time stamps are usable: they never go back, no id has two frames with one
+    stamp, and no ``response`` is stamped before its ``trigger`` (a logger that stamps from
+    two clocks, or stamps sent frames late, fails here)."""
+    __tracebackhide__ = True
+    whole = as_frame_log(log)
+    report = analyze(whole, skip_s=skip_s, database=database, trigger=trigger, response=response)
+    found = [d for d in report.damage if d.kind != "file"]
+    if found:
+        raise TimingRequirementError(f"time stamps of {whole.source} are damaged:\n"
+                                     + "\n".join(f"  {d.text}" for d in found), report)
 
 
 def _ms(value: float | None) -> str:

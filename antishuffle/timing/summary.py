@@ -7,7 +7,14 @@ id (else ``0x123``: reported, never fatal), and computes with ``analysis.py``:
   time, gaps over 1.5 cycles, alive-counter jumps, E2E CRC failures and wrong lengths
   (through ``antishuffle.bus.e2e``, for the messages the DBC protects);
 * the latency from each trigger (default ``ESC_WheelSpeedFront``, the ECU task's trigger)
-  to its response (default ``ASC_TorqueComp``): p50/p99/max and unanswered triggers.
+  to its response (default ``ASC_TorqueComp``): p50/p99/max and unanswered triggers;
+* damage: a part of the file that could not be read (``LogReadError``), time stamps that
+  go back, repeated stamps of one id and negative latencies (``analysis.py``), each with
+  its count and the log position of the first one.  The figures are still computed on
+  the stamps as they are: damage is reported, not repaired.
+
+``skip_s`` leaves out the frames stamped less than ``skip_s`` after the earliest stamp
+(start-up); positions stay those of the whole log, so they can be looked up in the file.
 
 Error frames and remote frames are counted, not timed; CAN FD frames are counted and timed
 like any data frame (a DBC message sent as FD fails its length check).
@@ -37,8 +44,10 @@ from antishuffle.timing.analysis import (
     latency_stats,
     match_responses,
     period_stats,
+    repeated_stamps,
+    steps_back,
 )
-from antishuffle.timing.loading import FrameLog, LogLike, as_frame_log
+from antishuffle.timing.loading import FrameLog, LogLike, LogReadError, as_frame_log
 
 DEFAULT_TRIGGER = TRIGGER_MESSAGE
 DEFAULT_RESPONSE = COMPENSATION_MESSAGE
@@ -66,6 +75,7 @@ class MessageTiming:
     counter_jump_positions: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=np.int64))
     bad_crc_positions: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=np.int64))
     wrong_length_positions: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=np.int64))
+    repeated_stamp_positions: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=np.int64))
 
     @property
     def label(self) -> str:
@@ -84,6 +94,7 @@ class MessageTiming:
             "counter_jumps": None if self.counter_modulus is None else int(self.counter_jump_positions.size),
             "crc_errors": None if self.counter_modulus is None else int(self.bad_crc_positions.size),
             "dlc_errors": None if self.counter_modulus is None else int(self.wrong_length_positions.size),
+            "repeated_stamps": int(self.repeated_stamp_positions.size),
             "first_t_s": float(self.timestamps[0]) if self.timestamps.size else None,
             "last_t_s": float(self.timestamps[-1]) if self.timestamps.size else None,
         }
@@ -98,11 +109,37 @@ class LatencyTiming:
     latency_s: np.ndarray
     """Per trigger, NaN if unanswered."""
 
+    @property
+    def negative(self) -> np.ndarray:
+        """Indices of the triggers whose response is stamped before them."""
+        return np.flatnonzero(self.latency_s < 0.0)
+
     def to_json(self) -> dict:
         s = self.stats
+        negative = self.negative
         return {"trigger": self.trigger, "response": self.response, "triggers": s.triggers,
                 "answered": s.answered, "unanswered": s.unanswered,
-                "p50_ms": s.p50_ms, "p99_ms": s.p99_ms, "max_ms": s.max_ms}
+                "p50_ms": s.p50_ms, "p99_ms": s.p99_ms, "max_ms": s.max_ms,
+                "min_ms": float(np.nanmin(self.latency_s)) * 1e3 if s.answered else None,
+                "negative": int(negative.size)}
+
+
+@dataclass(frozen=True)
+class Damage:
+    """Something wrong with the log itself. ``kind``: ``file`` (a part that could not be
+    read), ``stamps_out_of_order``, ``repeated_stamps`` or ``negative_latency``; ``count``
+    occurrences, the first at log position ``first_position`` (None for ``file``, whose
+    ``where`` is a line or byte); ``text`` says it in one line."""
+
+    kind: str
+    count: int
+    first_position: int | None
+    where: str
+    text: str
+
+    def to_json(self) -> dict:
+        return {"kind": self.kind, "count": self.count, "first_position": self.first_position,
+                "where": self.where, "text": self.text}
 
 
 @dataclass
@@ -113,7 +150,8 @@ class TimingReport:
     error_frames: int
     remote_frames: int
     fd_frames: int
-    damage: str | None = None
+    damage: list[Damage] = field(default_factory=list)
+    skip_s: float = 0.0
 
     @property
     def unknown_ids(self) -> list[str]:
@@ -127,16 +165,17 @@ class TimingReport:
                            f"the log has {sorted(self.messages)}") from None
 
     def to_json(self) -> dict:
-        t = self.log.timestamps
+        kept = self.log.timestamps[kept_positions(self.log, self.skip_s)]
         return {
             "file": self.log.source,
-            "frames": len(self.log),
-            "duration_s": float(t.max() - t.min()) if t.size else 0.0,
+            "frames": int(kept.size),
+            "skip_s": self.skip_s,
+            "duration_s": float(kept.max() - kept.min()) if kept.size else 0.0,
             "error_frames": self.error_frames,
             "remote_frames": self.remote_frames,
             "fd_frames": self.fd_frames,
             "unknown_ids": self.unknown_ids,
-            "damage": self.damage,
+            "damage": [d.to_json() for d in self.damage],
             "messages": {name: m.to_json() for name, m in self.messages.items()},
             "latency": None if self.latency is None else self.latency.to_json(),
         }
@@ -188,20 +227,24 @@ def analyze(log: LogLike, *, database: Database | None = None,
             dbc_path: str | os.PathLike[str] | None = None,
             trigger: str | int | None = DEFAULT_TRIGGER, response: str | int | None = DEFAULT_RESPONSE,
             gap_factor: float = DEFAULT_GAP_FACTOR, max_latency_ms: float | None = None,
-            damage: str | None = None) -> TimingReport:
+            skip_s: float = 0.0, file_damage: LogReadError | None = None) -> TimingReport:
     """The timing report of ``log`` (a path, a ``FrameLog`` or a list of ``can.Message``).
 
     ``database`` (or ``dbc_path``; default the project's DBC) names the ids and gives cycle
-    times and E2E parameters. ``trigger``/``response`` None skips the latency.
+    times and E2E parameters. ``trigger``/``response`` None skips the latency. ``skip_s``
+    leaves out the start-up (see the module doc); ``file_damage`` is the ``LogReadError``
+    of a log that was read only in part (``log`` is then its ``partial``).
     """
     frames = as_frame_log(log)
     db = database if database is not None else load_database(dbc_path)
     known = _messages_by_frame(db)
     e2e_configs = _e2e_configs(db)
+    kept = kept_positions(frames, skip_s)
 
     data_mask = np.zeros(len(frames), dtype=bool)
     error_frames = remote_frames = fd_frames = 0
-    for index, msg in enumerate(frames.messages):
+    for index in kept:
+        msg = frames.messages[index]
         if msg.is_error_frame:
             error_frames += 1
         elif msg.is_remote_frame:
@@ -222,6 +265,7 @@ def analyze(log: LogLike, *, database: Database | None = None,
             frame_id=frame_id, is_extended=extended, known=message is not None,
             positions=positions, timestamps=timestamps,
             stats=period_stats(timestamps, cycle_ms, gap_factor=gap_factor),
+            repeated_stamp_positions=positions[repeated_stamps(timestamps)],
         )
         if message is not None and message.name in e2e_configs:
             _check_e2e(timing, frames, e2e_configs[message.name])
@@ -232,8 +276,53 @@ def analyze(log: LogLike, *, database: Database | None = None,
         trigger_name, _, _ = resolve_message(db, trigger)
         response_name, _, _ = resolve_message(db, response)
         latency = _latency(messages, trigger_name, response_name, max_latency_ms)
+    damage = [] if file_damage is None else [Damage("file", 1, None, file_damage.position, str(file_damage))]
+    damage += _stamp_damage(frames, kept, messages, latency)
     return TimingReport(log=frames, messages=messages, latency=latency, error_frames=error_frames,
-                        remote_frames=remote_frames, fd_frames=fd_frames, damage=damage)
+                        remote_frames=remote_frames, fd_frames=fd_frames, damage=damage,
+                        skip_s=float(skip_s))
+
+
+def kept_positions(frames: FrameLog, skip_s: float) -> np.ndarray:
+    """Log positions of the frames stamped at least ``skip_s`` after the earliest stamp."""
+    if skip_s <= 0.0 or not len(frames):
+        return np.arange(len(frames))
+    return np.flatnonzero(frames.timestamps >= frames.timestamps.min() + skip_s)
+
+
+def _stamp_damage(frames: FrameLog, kept: np.ndarray, messages: Mapping[str, MessageTiming],
+                  latency: LatencyTiming | None) -> list[Damage]:
+    def frame(position: int) -> str:
+        msg = frames.messages[position]
+        return f"#{position} {id_label(msg.arbitration_id, msg.is_extended_id)} t={msg.timestamp:.6f} s"
+
+    damage = []
+    t = frames.timestamps[kept]
+    back = steps_back(t)
+    if back.size:
+        first, before = int(kept[back[0]]), int(kept[back[0] - 1])
+        worst_ms = float((t[back - 1] - t[back]).max()) * 1e3
+        damage.append(Damage("stamps_out_of_order", int(back.size), first, f"#{first}",
+                             f"time stamps go back {back.size} times (first {frame(first)}, "
+                             f"{(frames.timestamps[before] - frames.timestamps[first]) * 1e3:.3f} ms before "
+                             f"#{before}; worst {worst_ms:.3f} ms)"))
+    repeated = [m for m in messages.values() if m.repeated_stamp_positions.size]
+    if repeated:
+        first = min(int(m.repeated_stamp_positions[0]) for m in repeated)
+        total = sum(int(m.repeated_stamp_positions.size) for m in repeated)
+        per = ", ".join(f"{m.name} {m.repeated_stamp_positions.size}" for m in repeated)
+        damage.append(Damage("repeated_stamps", total, first, f"#{first}",
+                             f"{total} frames stamped exactly like the previous frame of their id ({per}; "
+                             f"first {frame(first)})"))
+    if latency is not None and latency.negative.size:
+        negative = latency.negative
+        first = int(latency.trigger_positions[negative[0]])
+        damage.append(Damage("negative_latency", int(negative.size), first, f"#{first}",
+                             f"{negative.size} {latency.response} answers stamped before their "
+                             f"{latency.trigger} (first after trigger {frame(first)}: "
+                             f"{latency.latency_s[negative[0]] * 1e3:.3f} ms; worst "
+                             f"{np.min(latency.latency_s[negative]) * 1e3:.3f} ms)"))
+    return damage
 
 
 def _check_e2e(timing: MessageTiming, frames: FrameLog, config: E2EConfig) -> None:
@@ -293,8 +382,9 @@ def format_tables(report: Mapping) -> str:
     def line(cells: list[str]) -> str:
         return "  ".join(c.ljust(w) if i < 2 else c.rjust(w) for i, (c, w) in enumerate(zip(cells, widths)))
 
+    skipped = f", the first {report['skip_s']:g} s left out" if report.get("skip_s") else ""
     out = [f"{report['file']}: {report['frames']} frames over {report['duration_s']:.3f} s "
-           f"(periods in ms)", line(headers), "-" * len(line(headers))]
+           f"(periods in ms{skipped})", line(headers), "-" * len(line(headers))]
     out += [line(r) for r in rows]
     extras = []
     for key in ("error_frames", "remote_frames", "fd_frames"):
@@ -313,6 +403,6 @@ def format_tables(report: Mapping) -> str:
                        f"{lat['triggers']} triggers answered, p50 {_cell(lat['p50_ms'])} ms, "
                        f"p99 {_cell(lat['p99_ms'])} ms, max {_cell(lat['max_ms'])} ms, "
                        f"{lat['unanswered']} unanswered")
-    if report.get("damage"):
-        out.append(f"DAMAGED: {report['damage']}")
+    for damage in report.get("damage") or ():
+        out.append(f"DAMAGED: {damage['text']}")
     return "\n".join(out)

@@ -78,7 +78,8 @@ def test_the_entry_point_on_the_demo_log(tmp_path):
     for name, m in data["messages"].items():
         assert m["p99_dev_ms"] == pytest.approx(0.0, abs=1e-6), name
     assert data["latency"] == {"trigger": "ESC_WheelSpeedFront", "response": "ASC_TorqueComp", "triggers": 150,
-                               "answered": 150, "unanswered": 0, "p50_ms": 0.0, "p99_ms": 0.0, "max_ms": 0.0}
+                               "answered": 150, "unanswered": 0, "p50_ms": 0.0, "p99_ms": 0.0, "max_ms": 0.0,
+                               "min_ms": 0.0, "negative": 0}
 
 
 def test_realtime_replay_keeps_the_recorded_pace():

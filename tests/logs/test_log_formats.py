@@ -197,4 +197,6 @@ def test_damage_names_the_file_and_position_and_keeps_what_was_read(tmp_path, ca
     assert cli_main(["timing", str(bad)]) == 1
     captured = capsys.readouterr()
     assert f"{bad}: {len(partial)} frames" in captured.out and "DAMAGED: " in captured.out
-    assert str(bad) in captured.err and error.position in captured.err
+    assert error.position in captured.out and str(bad) in captured.err
+    # the damage once, not once per stream
+    assert (captured.out + captured.err).count(str(error)) == 1

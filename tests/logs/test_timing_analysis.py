@@ -111,3 +111,12 @@ def test_max_latency_turns_a_late_answer_into_unanswered():
 def test_no_answer_at_all():
     s = latency_stats(match_responses(np.array([0.0, 0.02]), np.array([]))[1])
     assert (s.answered, s.unanswered, s.p99_ms) == (0, 2, None)
+
+
+def test_steps_back_and_repeated_stamps_are_found_by_position():
+    from antishuffle.timing.analysis import repeated_stamps, steps_back
+
+    t = np.array([0.0, 0.02, 0.019, 0.04, 0.04, 0.06])
+    assert steps_back(t).tolist() == [2]
+    assert repeated_stamps(t).tolist() == [4]
+    assert steps_back(np.array([1.0])).size == 0 and repeated_stamps(np.zeros(0)).size == 0
