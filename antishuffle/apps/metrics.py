@@ -1,7 +1,9 @@
 """The metrics of docs/metrics.md, per road segment, from a closed-loop trace.
 
 Window per segment: [tip-in, tip-in + 1.8 s], the tip-in being the first rising demand step
-inside the segment.  Names are exactly those of docs/metrics.md.
+inside the segment.  Names are exactly those of docs/metrics.md; ``ring_frequency_hz`` and
+``damping_ratio`` (``ringing``) characterize the shuffle mode (docs/metrics.md) as the
+spec does for the uncontrolled car ("rings at about 2.8 Hz with a damping ratio near 0.12").
 """
 
 from __future__ import annotations
@@ -9,7 +11,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from scipy.signal import butter, sosfiltfilt
+from scipy.signal import butter, find_peaks, sosfiltfilt
 
 from plant_sim.trace import Trace
 from ecu.regimes import Regime, classify
@@ -19,15 +21,39 @@ RINGING_FROM_S = 0.5
 OVERSHOOT_SPAN_S = 1.0
 SETTLED_SPAN_S = 0.1          # the settled acceleration: mean over the window's last 0.1 s
 SHUFFLE_BAND_HZ = (1.0, 10.0)
+RING_PEAK_SHARE = 0.01        # a peak below 1 % of the largest is no longer ringing
 
 METRIC_NAMES = ("shuffle_rms", "residual_rms", "overshoot", "speed_err_rms", "wheel_err_rms",
                 "t90", "slope_mae", "switch_ok")
+RING_NAMES = ("ring_frequency_hz", "damping_ratio")
 
 
 def shuffle_band(accel_m_s2: np.ndarray, dt_s: float) -> np.ndarray:
     """Zero-phase 1-10 Hz band-pass (2nd-order Butterworth, forward-backward)."""
     sos = butter(2, SHUFFLE_BAND_HZ, btype="bandpass", fs=1.0 / dt_s, output="sos")
     return sosfiltfilt(sos, accel_m_s2)
+
+
+def ringing(t_s: np.ndarray, band_m_s2: np.ndarray) -> tuple[float, float]:
+    """Frequency (Hz) and damping ratio of the ringing in one window of the band-passed
+    acceleration: its positive peaks from the largest on, while each stays above
+    ``RING_PEAK_SHARE`` of the largest; f = (n - 1) / (t_n - t_1), the mean log decrement
+    delta = ln(a_1 / a_n) / (n - 1) and zeta = delta / sqrt(4 pi^2 + delta^2). NaN, NaN
+    with fewer than two such peaks (no ringing to measure)."""
+    peaks, _ = find_peaks(band_m_s2)
+    amplitudes = band_m_s2[peaks]
+    if peaks.size == 0 or amplitudes.max() <= 0.0:
+        return math.nan, math.nan
+    first = int(np.argmax(amplitudes))
+    last = first
+    while last + 1 < peaks.size and amplitudes[last + 1] > RING_PEAK_SHARE * amplitudes[first]:
+        last += 1
+    if last == first:
+        return math.nan, math.nan
+    n = last - first
+    frequency = n / float(t_s[peaks[last]] - t_s[peaks[first]])
+    delta = math.log(amplitudes[first] / amplitudes[last]) / n
+    return frequency, delta / math.sqrt(4.0 * math.pi ** 2 + delta ** 2)
 
 
 def _rms(x: np.ndarray) -> float:
@@ -74,7 +100,7 @@ def compute_metrics(trace: Trace, regimes: tuple[Regime, ...]) -> dict[str, dict
     results: dict[str, dict[str, float | None]] = {}
     for key, start, end in segment_bounds(trace):
         road = key if key in trace.road_ids else key.rsplit("-", 1)[0]
-        m: dict[str, float | None] = {name: math.nan for name in METRIC_NAMES}
+        m: dict[str, float | None] = {name: math.nan for name in METRIC_NAMES + RING_NAMES}
         tips = [tip for tip in trace.tip_ins_s if start <= tip < end]
         if tips:
             tip = tips[0]
@@ -92,6 +118,7 @@ def compute_metrics(trace: Trace, regimes: tuple[Regime, ...]) -> dict[str, dict
             gain = v_ref[-1] - v_ref[0]
             reached = np.flatnonzero(v - v[0] >= 0.9 * gain)
             m["t90"] = float(t[win][reached[0]] - tip) if reached.size else math.nan
+            m["ring_frequency_hz"], m["damping_ratio"] = ringing(t[win], band[win])
         ecu_seg = (trace.ecu_t_s >= start) & (trace.ecu_t_s < end)
         est = trace.ecu_slope_estimate[ecu_seg]
         ok = np.isfinite(est)
