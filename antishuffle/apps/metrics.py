@@ -3,7 +3,8 @@
 Window per segment: [tip-in, tip-in + 1.8 s], the tip-in being the first rising demand step
 inside the segment.  Names are exactly those of docs/metrics.md; ``ring_frequency_hz`` and
 ``damping_ratio`` (``ringing``) characterize the shuffle mode (docs/metrics.md) as the
-spec does for the uncontrolled car ("rings at about 2.8 Hz with a damping ratio near 0.12").
+spec does for the uncontrolled car ("rings at about 2.8 Hz with a damping ratio near 0.12");
+``switch_delay_s`` is how long after a segment's start the switch first chose its weights.
 """
 
 from __future__ import annotations
@@ -26,6 +27,7 @@ RING_PEAK_SHARE = 0.01        # a peak below 1 % of the largest is no longer rin
 METRIC_NAMES = ("shuffle_rms", "residual_rms", "overshoot", "speed_err_rms", "wheel_err_rms",
                 "t90", "slope_mae", "switch_ok")
 RING_NAMES = ("ring_frequency_hz", "damping_ratio")
+EXTRA_NAMES = RING_NAMES + ("switch_delay_s",)  # in the JSON, not in the paper's table
 
 
 def shuffle_band(accel_m_s2: np.ndarray, dt_s: float) -> np.ndarray:
@@ -100,7 +102,7 @@ def compute_metrics(trace: Trace, regimes: tuple[Regime, ...]) -> dict[str, dict
     results: dict[str, dict[str, float | None]] = {}
     for key, start, end in segment_bounds(trace):
         road = key if key in trace.road_ids else key.rsplit("-", 1)[0]
-        m: dict[str, float | None] = {name: math.nan for name in METRIC_NAMES + RING_NAMES}
+        m: dict[str, float | None] = {name: math.nan for name in METRIC_NAMES + EXTRA_NAMES}
         tips = [tip for tip in trace.tip_ins_s if start <= tip < end]
         if tips:
             tip = tips[0]
@@ -124,7 +126,10 @@ def compute_metrics(trace: Trace, regimes: tuple[Regime, ...]) -> dict[str, dict
         ok = np.isfinite(est)
         m["slope_mae"] = float(np.mean(np.abs(est[ok] - trace.ecu_true_slope[ecu_seg][ok]))) if ok.any() else math.nan
         correct = _correct_regime(road, trace.ecu_true_slope[ecu_seg], trace, regimes)
-        m["switch_ok"] = float(np.mean(trace.ecu_regime_index[ecu_seg] == correct)) if ecu_seg.any() else math.nan
+        chosen = trace.ecu_regime_index[ecu_seg] == correct
+        m["switch_ok"] = float(np.mean(chosen)) if ecu_seg.any() else math.nan
+        # how long after the segment's start the switch first chose the segment's weights
+        m["switch_delay_s"] = float(trace.ecu_t_s[ecu_seg][np.argmax(chosen)] - start) if chosen.any() else math.nan
         results[key] = {name: (None if value is None or not math.isfinite(value) else value)
                         for name, value in m.items()}
     return results

@@ -1,7 +1,7 @@
 """How fast the receding-horizon gain converges with the horizon N: the numbers behind
 ``horizon_steps`` in config/ecu.toml.
 
-    python -m antishuffle.apps.bench.gain_convergence [--closed-loop]
+    python -m antishuffle.apps.bench.gain_convergence [--closed-loop] [--json FILE]
 
 For each Table I weight set, at the operating point of its road's tip-in in the `paper`
 scenario (quasi-static at 90 Nm; vehicle speed 5.0 / 9.2 / 12.7 m/s on dry / wet / cobble,
@@ -21,7 +21,9 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import json
 import time
+from pathlib import Path
 
 import numpy as np
 from scipy.linalg import solve_discrete_are
@@ -102,10 +104,18 @@ def closed_loop_table(settings, horizons=(10, 25, 100)) -> None:
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--closed-loop", action="store_true", help="also run ALQT with N = 10, 25, 100")
+    parser.add_argument("--json", type=Path, metavar="FILE", help="write the gain table as JSON")
     args = parser.parse_args()
     limit_blas_threads()
     settings = load_ecu_settings(config_file("ecu.toml"))
-    print_gain_table(gain_table(settings))
+    table = gain_table(settings)
+    print_gain_table(table)
+    if args.json:
+        # per regime, per horizon N ("inf": the DARE gain itself)
+        rows = {name: {("inf" if n == 0 else str(n)): {"relative_gain_error": rel, "spectral_radius": rho,
+                                                       "first_move_us": None if n == 0 else us}
+                       for n, rel, rho, us in table[name]} for name in table}
+        args.json.write_text(json.dumps({"horizon_steps": settings.horizon_steps, "regimes": rows}, indent=2) + "\n")
     if args.closed_loop:
         closed_loop_table(settings)
 

@@ -1,0 +1,729 @@
+"""Every number in README.md has a source: this module renders and checks them.
+
+The registry ``docs/readme-figures.toml`` says where each number of the README comes from:
+
+* **sources**: the JSON a command writes (``antishuffle simulate --json``, ``demo``,
+  ``bench --json``, ...), committed under ``docs/measured/`` as the run the README quotes.
+  ``config`` (the shipped TOML files) and ``dbc`` (the bus contract) are sources too.
+* **figures** and **constants**: a piece of README text with ``{placeholders}``, each
+  placeholder a value of a source (or an expression of several), a format and, for
+  figures, the tolerance a re-run may drift by.  Constants come from ``config`` or ``dbc``.
+* **literals**: README text whose numbers nothing computes (the paper's citation, a
+  requirement, a spec value), each with the reason.
+* **generated blocks** between ``<!-- BEGIN name -->`` and ``<!-- END name -->`` (the DBC
+  table, the telemetry schema, the paper's metric table) are rendered whole.
+
+``render`` rewrites the README from the sources; ``check`` fails when the README differs
+from what the sources give (a number edited by hand), when a registered text is no longer
+in the README, or when a number in the README's prose and tables is covered by nothing
+(fenced code blocks, inline code, HTML comments and link targets are commands, keys and
+examples, not claims).  ``compare_fresh`` compares sources re-run now (CI) with the
+committed ones, each value within its tolerance: a deterministic figure must reproduce; a
+timing figure that drifts is excused only visibly, with both runs' load and machine.
+
+``scripts/readme-figures --help`` is the command line; the README's developer section says
+how to register a figure.
+"""
+
+from __future__ import annotations
+
+import ast
+import dataclasses
+import json
+import math
+import operator
+import re
+import shlex
+import string
+import subprocess
+import sys
+import tempfile
+import tomllib
+from collections.abc import Callable, Iterable, Mapping
+from pathlib import Path
+from typing import Any
+
+REPO = Path(__file__).resolve().parents[2]
+README = REPO / "README.md"
+REGISTRY = REPO / "docs" / "readme-figures.toml"
+
+NUMBER = r"[-−+]?\d+(?:,\d{3})*(?:\.\d+)?(?:[eE][-+]?\d+)?"
+_NUMBER_RE = re.compile(rf"(?<![\w.]){NUMBER}")
+_PLACEHOLDER = re.compile(r"\{(\w+)\}")
+_REF = re.compile(r"\$\(([^)]+)\)")
+BUILT_IN = {"config", "dbc", "code"}   # sources every registry has: shipped config, DBC, code constants
+LOAD_EXCUSE = 1.0      # a timing figure may drift when the re-run's 1-min load was this much higher
+
+
+class FigureError(ValueError):
+    """The registry or a source is wrong (a key that is not there, a bad tolerance, ...)."""
+
+
+# -- sources ------------------------------------------------------------------------------
+
+@dataclasses.dataclass(frozen=True)
+class Source:
+    """A JSON a command writes. ``file``: the committed copy the README quotes; ``command``:
+    how it was made (``{out}``: a fresh directory, ``{json}``: ``{out}/<output>``);
+    ``deterministic``: the check re-runs it and each value must reproduce; else ``fresh``
+    names its file under CI's artifact directory, ``load`` and ``machine`` the JSON paths of
+    the run's 1-min load average and CPU model."""
+
+    name: str
+    file: Path
+    command: str
+    output: str
+    deterministic: bool
+    fresh: str | None = None
+    load: str | None = None
+    machine: str | None = None
+
+    def run(self, out_dir: Path) -> Path:
+        """Run the command; returns the JSON it wrote."""
+        out_dir.mkdir(parents=True, exist_ok=True)
+        target = out_dir / self.output
+        words = [w.replace("{out}", str(out_dir)).replace("{json}", str(target)) for w in shlex.split(self.command)]
+        if words[0] == "antishuffle":
+            words = [sys.executable, "-m", "antishuffle.apps.cli", *words[1:]]
+        elif words[0] == "python":
+            words[0] = sys.executable
+        proc = subprocess.run(words, cwd=REPO, capture_output=True, text=True)
+        if proc.returncode != 0 or not target.exists():
+            raise FigureError(f"source {self.name}: `{self.command}` exited {proc.returncode} without "
+                              f"{self.output}:\n{proc.stdout[-2000:]}\n{proc.stderr[-2000:]}")
+        return target
+
+
+def _config_value(path: str) -> Any:
+    """``ecu.toml:envelope.max_abs_nm``: a value of a shipped config file."""
+    from antishuffle.resources import config_file
+
+    file, _, key = path.partition(":")
+    data = tomllib.loads(config_file(*file.split("/")).read_text())
+    return lookup(data, key, f"config:{file}")
+
+
+def _dbc_value(path: str) -> Any:
+    """``ASC_TorqueComp.cycle_time`` or ``ASC_TorqueComp.TorqueComp.scale``: the DBC's."""
+    from antishuffle.bus import load_database
+
+    parts = path.split(".")
+    try:
+        message = load_database().get_message_by_name(parts[0])
+    except KeyError:
+        raise FigureError(f"dbc: no message {parts[0]}") from None
+    if len(parts) == 2:
+        return getattr(message, parts[1])
+    if len(parts) == 3:
+        return getattr(message.get_signal_by_name(parts[1]), parts[2])
+    raise FigureError(f"dbc:{path}: expected MESSAGE.attribute or MESSAGE.SIGNAL.attribute")
+
+
+def _code_value(path: str) -> Any:
+    """``antishuffle.metrics.WINDOW_S``: a constant of a module (or an attribute path
+    below it, e.g. a dataclass default ``ecu.service_config.TaskSection.recovery_s``)."""
+    import importlib
+
+    parts = path.split(".")
+    for split in range(len(parts) - 1, 0, -1):
+        try:
+            node = importlib.import_module(".".join(parts[:split]))
+        except ImportError:
+            continue
+        for name in parts[split:]:
+            fields = getattr(node, "model_fields", None)
+            if fields is not None and name in fields:       # a pydantic model's default
+                node = fields[name].default
+            elif name.isdigit() and isinstance(node, (tuple, list)):
+                node = node[int(name)]
+            elif hasattr(node, name):
+                node = getattr(node, name)
+            else:
+                raise FigureError(f"code:{path}: no '{name}'")
+        return node
+    raise FigureError(f"code:{path}: no such module")
+
+
+def lookup(data: Any, path: str, where: str) -> Any:
+    """A value by a dotted path: ``a.b.0`` (list index) or ``[key=value]`` (the list item
+    whose ``key`` is ``value``)."""
+    node = data
+    for part in [p for p in re.split(r"\.(?![^\[]*\])", path) if p]:
+        match = re.fullmatch(r"\[(\w+)=([^\]]+)\]", part)
+        if match and isinstance(node, list):
+            found = [item for item in node if isinstance(item, dict) and str(item.get(match[1])) == match[2]]
+            if not found:
+                raise FigureError(f"{where}: no item with {match[1]} = {match[2]} (path {path})")
+            node = found[0]
+        elif isinstance(node, list) and part.lstrip("-").isdigit():
+            node = node[int(part)]
+        elif isinstance(node, dict) and part in node:
+            node = node[part]
+        else:
+            keys = sorted(node) if isinstance(node, dict) else type(node).__name__
+            raise FigureError(f"{where}: no '{part}' in path {path} (there: {keys})")
+    return node
+
+
+# -- values and expressions ---------------------------------------------------------------
+
+_OPS = {ast.Add: operator.add, ast.Sub: operator.sub, ast.Mult: operator.mul, ast.Div: operator.truediv,
+        ast.Pow: operator.pow, ast.USub: operator.neg, ast.UAdd: operator.pos}
+_FUNCS = {"min": min, "max": max, "abs": abs, "round": round}
+
+
+def _evaluate(node: ast.AST, names: Mapping[str, Any]) -> Any:
+    if isinstance(node, ast.Expression):
+        return _evaluate(node.body, names)
+    if isinstance(node, ast.Constant) and isinstance(node.value, (int, float)):
+        return node.value
+    if isinstance(node, ast.Name) and node.id in names:
+        return names[node.id]
+    if isinstance(node, ast.BinOp) and type(node.op) in _OPS:
+        a, b = _evaluate(node.left, names), _evaluate(node.right, names)
+        return None if a is None or b is None else _OPS[type(node.op)](a, b)
+    if isinstance(node, ast.UnaryOp) and type(node.op) in _OPS:
+        a = _evaluate(node.operand, names)
+        return None if a is None else _OPS[type(node.op)](a)
+    if isinstance(node, ast.Call) and isinstance(node.func, ast.Name) and node.func.id in _FUNCS:
+        args = [_evaluate(a, names) for a in node.args]
+        return None if any(a is None for a in args) else _FUNCS[node.func.id](*args)
+    raise FigureError(f"not allowed in a figure expression: {ast.dump(node)}")
+
+
+@dataclasses.dataclass(frozen=True)
+class Tolerance:
+    """How far a re-run may move a value: ``digits`` (it renders the same, or one unit of
+    its last printed digit off), ``abs X``, ``rel X`` or ``xF`` (within a factor F)."""
+
+    kind: str
+    amount: float = 0.0
+
+    @staticmethod
+    def parse(text: str) -> Tolerance:
+        text = text.strip()
+        if text == "digits":
+            return Tolerance("digits")
+        if match := re.fullmatch(r"(abs|rel)\s+([0-9.eE+-]+)", text):
+            return Tolerance(match[1], float(match[2]))
+        if match := re.fullmatch(r"x\s*([0-9.]+)", text):
+            if float(match[1]) < 1.0:
+                raise FigureError(f"tolerance '{text}': a factor is at least 1")
+            return Tolerance("factor", float(match[1]))
+        raise FigureError(f"tolerance '{text}': expected digits, 'abs X', 'rel X' or 'xF'")
+
+    def holds(self, committed: float, fresh: float, unit: float) -> bool:
+        if self.kind == "digits":
+            return abs(fresh - committed) <= unit * (1.0 + 1e-9)
+        if self.kind == "abs":
+            return abs(fresh - committed) <= self.amount
+        if self.kind == "rel":
+            return abs(fresh - committed) <= self.amount * abs(committed)
+        if committed == 0.0 or fresh == 0.0 or committed * fresh < 0.0:
+            return committed == fresh
+        return 1.0 / self.amount <= fresh / committed <= self.amount
+
+    def __str__(self) -> str:
+        return {"digits": "same digits", "abs": f"+-{self.amount:g}", "rel": f"+-{self.amount:.0%}",
+                "factor": f"within x{self.amount:g}"}[self.kind]
+
+
+@dataclasses.dataclass(frozen=True)
+class Value:
+    """One placeholder: ``expr`` is a reference ``source:path`` or an expression with
+    ``$(source:path)`` references; ``fmt`` a Python format spec (``s`` for text);
+    ``none`` the text for a missing value; ``minus`` the minus sign to print."""
+
+    name: str
+    expr: str
+    fmt: str = "g"
+    none: str = "–"
+    minus: str = "-"
+    tol: Tolerance = Tolerance("digits")
+    timing: bool = False
+
+    def refs(self) -> list[str]:
+        found = _REF.findall(self.expr)
+        return found if found else [self.expr]
+
+    def sources(self) -> set[str]:
+        return {ref.split(":", 1)[0] for ref in self.refs()}
+
+    def evaluate(self, resolve: Callable[[str], Any]) -> Any:
+        refs = _REF.findall(self.expr)
+        if not refs:
+            return resolve(self.expr)
+        names = {f"_v{i}": resolve(ref) for i, ref in enumerate(refs)}
+        counter = iter(range(len(refs)))
+        code = _REF.sub(lambda m: f"_v{next(counter)}", self.expr)
+        return _evaluate(ast.parse(code, mode="eval"), names)
+
+    def render(self, value: Any) -> str:
+        if value is None or (isinstance(value, float) and not math.isfinite(value)):
+            return self.none
+        if self.fmt == "s":
+            return str(value)
+        text = format(value, self.fmt)
+        return text.replace("-", self.minus) if self.minus != "-" else text
+
+    def last_digit(self, value: float) -> float:
+        """One unit of the last digit ``value`` is printed with (the ``digits`` tolerance)."""
+        text = format(value, self.fmt).lstrip("+- ").replace(",", "")
+        mantissa, _, exponent = text.rstrip("%").lower().partition("e")
+        places = len(mantissa.partition(".")[2])
+        unit = 10.0 ** (int(exponent or 0) - places)
+        return unit / 100.0 if text.endswith("%") else unit
+
+
+# -- registry entries ---------------------------------------------------------------------
+
+@dataclasses.dataclass
+class Entry:
+    """A registered README text: ``kind`` figure, constant or literal."""
+
+    kind: str
+    text: str
+    values: dict[str, Value]
+    why: str = ""
+    _pattern: re.Pattern | None = dataclasses.field(default=None, repr=False)
+
+    @property
+    def pattern(self) -> re.Pattern:
+        """The text as a regex: placeholders match a number (or their ``none`` text),
+        any run of whitespace matches any run of whitespace (the README wraps lines)."""
+        if self._pattern is None:
+            parts, pos = [], 0
+            for match in _PLACEHOLDER.finditer(self.text):
+                parts.append(_literal(self.text[pos:match.start()]))
+                value = self.values[match[1]]
+                alternatives = [NUMBER + r"%?", re.escape(value.none)]
+                if value.fmt == "s":
+                    alternatives = [r".+?"]
+                parts.append(f"(?P<{match[1]}>{'|'.join(alternatives)})")
+                pos = match.end()
+            parts.append(_literal(self.text[pos:]))
+            self._pattern = re.compile("".join(parts), re.S)
+        return self._pattern
+
+    def label(self) -> str:
+        return " ".join(self.text.split())[:70]
+
+
+def _literal(text: str) -> str:
+    return r"\s+".join(re.escape(word) for word in re.split(r"\s+", text.replace("{{", "{").replace("}}", "}")))
+
+
+def _value(name: str, spec: Any, kind: str) -> Value:
+    if isinstance(spec, str):
+        spec = {"value": spec}
+    if not isinstance(spec, dict) or "value" not in spec:
+        raise FigureError(f"placeholder {{{name}}}: give a reference 'source:path' or a table with 'value'")
+    unknown = set(spec) - {"value", "format", "none", "minus", "tol"}
+    if unknown:
+        raise FigureError(f"placeholder {{{name}}}: unknown keys {sorted(unknown)}")
+    tol = Tolerance.parse(spec.get("tol", "digits"))
+    value = Value(name=name, expr=spec["value"], fmt=spec.get("format", "g"), none=spec.get("none", "–"),
+                  minus=spec.get("minus", "-"), tol=tol, timing=tol.kind not in ("digits",))
+    if kind == "constant" and not value.sources() <= BUILT_IN:
+        raise FigureError(f"constant placeholder {{{name}}}: constants come from config:, dbc: or code:, "
+                          f"got {value.expr}")
+    return value
+
+
+@dataclasses.dataclass
+class Registry:
+    sources: dict[str, Source]
+    entries: list[Entry]
+    blocks: dict[str, str]         # generated block -> source it renders from
+
+    @staticmethod
+    def load(path: Path = REGISTRY) -> Registry:
+        try:
+            data = tomllib.loads(path.read_text())
+        except (OSError, tomllib.TOMLDecodeError) as exc:
+            raise FigureError(f"{path}: {exc}") from None
+        sources = {}
+        for name, spec in data.get("source", {}).items():
+            try:
+                sources[name] = Source(name=name, file=REPO / spec["file"], command=spec["command"],
+                                       output=spec.get("output", Path(spec["file"]).name),
+                                       deterministic=bool(spec.get("deterministic", False)),
+                                       fresh=spec.get("fresh"), load=spec.get("load"), machine=spec.get("machine"))
+            except KeyError as exc:
+                raise FigureError(f"{path}: source.{name}: missing key {exc}") from None
+        entries = []
+        for kind in ("figure", "constant", "literal"):
+            for i, spec in enumerate(data.get(kind, [])):
+                where = f"{path.name}: {kind}[{i}]"
+                text = spec.get("text")
+                if not isinstance(text, str) or not text.strip():
+                    raise FigureError(f"{where}: needs a 'text'")
+                names = _PLACEHOLDER.findall(text)
+                if kind == "literal":
+                    if names or not spec.get("why"):
+                        raise FigureError(f"{where}: a literal has no placeholders and says 'why' ({text!r})")
+                    entries.append(Entry(kind, text, {}, spec["why"]))
+                    continue
+                values = {}
+                for name in names:
+                    if name not in spec:
+                        raise FigureError(f"{where}: placeholder {{{name}}} has no value ({text!r})")
+                    try:
+                        values[name] = _value(name, spec[name], kind)
+                    except FigureError as exc:
+                        raise FigureError(f"{where}: {exc}") from None
+                bare = _PLACEHOLDER.sub(" ", text.replace("{{", "").replace("}}", ""))
+                exempt = _exempt_spans(bare)
+                if any(not _inside(m.start(), exempt) for m in _NUMBER_RE.finditer(bare)):
+                    raise FigureError(f"{where}: a number outside a placeholder has no source ({text!r})")
+                for value in values.values():
+                    missing = value.sources() - set(sources) - BUILT_IN
+                    if missing:
+                        raise FigureError(f"{where}: unknown source {sorted(missing)} in {value.expr}")
+                entries.append(Entry(kind, text, values, spec.get("why", "")))
+        blocks = dict(data.get("block", {}))
+        return Registry(sources, entries, blocks)
+
+
+# -- resolving values ---------------------------------------------------------------------
+
+class Resolver:
+    """Values by reference, from the committed sources (or from ``override`` files)."""
+
+    def __init__(self, registry: Registry, override: Mapping[str, Path] | None = None) -> None:
+        self.registry = registry
+        self.override = dict(override or {})
+        self._cache: dict[str, Any] = {}
+
+    def document(self, source: str) -> Any:
+        if source not in self._cache:
+            spec = self.registry.sources[source]
+            path = self.override.get(source, spec.file)
+            try:
+                self._cache[source] = json.loads(path.read_text())
+            except FileNotFoundError:
+                raise FigureError(f"source {source}: {path} does not exist; make it with "
+                                  f"`scripts/readme-figures --refresh {source}`") from None
+        return self._cache[source]
+
+    def __call__(self, ref: str) -> Any:
+        source, sep, path = ref.partition(":")
+        if not sep:
+            raise FigureError(f"reference '{ref}': expected source:path")
+        if source == "config":
+            return _config_value(path)
+        if source == "dbc":
+            return _dbc_value(path)
+        if source == "code":
+            return _code_value(path)
+        return lookup(self.document(source), path, f"source {source}")
+
+
+# -- generated blocks ---------------------------------------------------------------------
+
+def _paper_table(results: list[dict]) -> str:
+    from antishuffle.apps.metrics import METRIC_NAMES
+    from antishuffle.apps.report import _COLUMNS
+
+    lines = ["| controller | road | " + " | ".join(METRIC_NAMES) + " |",
+             "|" + "---|" * (len(METRIC_NAMES) + 2)]
+    for result in results:
+        for road, metrics in result["segments"].items():
+            cells = []
+            for name in METRIC_NAMES:
+                value = metrics.get(name)
+                cells.append("–" if value is None else _COLUMNS[name][1].format(value))
+            lines.append(f"| {result['controller']} | {road} | " + " | ".join(cells) + " |")
+    return "\n".join(lines)
+
+
+def _gain_table(gain: dict) -> str:
+    names = list(gain["regimes"])
+    horizons = [n for n in gain["regimes"][names[0]] if n != "inf"]
+    lines = ["| N | " + " | ".join(names) + " |", "|---|" + "---|" * len(names)]
+    for n in horizons:
+        cells = [f"{gain['regimes'][name][n]['relative_gain_error']:.1e}" for name in names]
+        mark = f"**{n}**" if int(n) == gain["horizon_steps"] else n
+        lines.append(f"| {mark} | " + " | ".join(cells) + " |")
+    return "\n".join(lines)
+
+
+def block_renderers() -> dict[str, Callable[[Resolver], str]]:
+    """Generated blocks by name: ``<!-- BEGIN name -->`` ... ``<!-- END name -->``."""
+    def dbc_table(_: Resolver) -> str:
+        from antishuffle.bus import load_database, markdown_table
+        return markdown_table(load_database()).strip()
+
+    def telemetry_schema(_: Resolver) -> str:
+        from antishuffle.telemetry.schema import render_markdown
+        return render_markdown().strip()
+
+    return {"dbc-table": dbc_table, "telemetry-schema": telemetry_schema,
+            "paper-table": lambda r: _paper_table(r.document("simulate")),
+            "gain-table": lambda r: _gain_table(r.document("gain"))}
+
+
+_BLOCK = re.compile(r"(<!-- BEGIN ([\w-]+) -->\n)(.*?)([ \t]*<!-- END \2 -->)", re.S)
+
+
+# -- the README ---------------------------------------------------------------------------
+
+@dataclasses.dataclass
+class Problem:
+    line: int
+    text: str
+
+    def __str__(self) -> str:
+        return f"README.md:{self.line}: {self.text}" if self.line else self.text
+
+
+def _line_of(text: str, pos: int) -> int:
+    return text.count("\n", 0, pos) + 1
+
+
+def _exempt_spans(text: str) -> list[tuple[int, int]]:
+    """Where numbers are not claims: generated blocks, fenced code, inline code, HTML
+    comments, link targets and URLs, hex ids, references to equations, figures, tables."""
+    patterns = [_BLOCK.pattern, r"^```.*?^```", r"`[^`\n]+`", r"<!--.*?-->", r"\]\([^)]*\)", r"https?://\S+",
+                r"\b0x[0-9A-Fa-f]+\b", r"\b(?:eqs?|Eqs?)\.\s*\d+(?:\s*[–,-]\s*\d+)*",
+                r"\bFigs?\.\s*\d+[a-z]?(?:\s*(?:[–,-]|and)\s*\d+[a-z]?)*", r"\bTable\s+[IVX]+\b"]
+    spans = []
+    for pattern in patterns:
+        spans += [m.span() for m in re.finditer(pattern, text, re.S | re.M)]
+    return spans
+
+
+def _inside(pos: int, spans: Iterable[tuple[int, int]]) -> bool:
+    return any(a <= pos < b for a, b in spans)
+
+
+def render(text: str, registry: Registry, resolve: Resolver) -> tuple[str, list[Problem]]:
+    """The README with every generated block and registered value as the sources give
+    them; and the problems: texts not found, blocks missing, values that cannot be made."""
+    problems: list[Problem] = []
+    renderers = block_renderers()
+    for match in list(_BLOCK.finditer(text)):
+        if match[2] not in renderers:
+            problems.append(Problem(_line_of(text, match.start()), f"generated block '{match[2]}' has no renderer"))
+    for name, renderer in renderers.items():
+        pattern = re.compile(rf"^([ \t]*)(<!-- BEGIN {name} -->\n)(.*?)([ \t]*<!-- END {name} -->)", re.S | re.M)
+        if not pattern.search(text):
+            problems.append(Problem(0, f"README.md has no generated block '{name}'"))
+            continue
+        try:
+            body = renderer(resolve)
+        except FigureError as exc:
+            problems.append(Problem(0, f"block {name}: {exc}"))
+            continue
+        text = pattern.sub(lambda m: m.group(1) + m.group(2) + "".join(
+            f"{m.group(1)}{line}\n" if line else "\n" for line in body.split("\n")) + m.group(4), text)
+    for entry in registry.entries:
+        if entry.kind == "literal":
+            continue
+        try:
+            rendered = {name: value.render(value.evaluate(resolve)) for name, value in entry.values.items()}
+        except (FigureError, TypeError, ZeroDivisionError) as exc:
+            problems.append(Problem(0, f"{entry.kind} '{entry.label()}': {exc}"))
+            continue
+        matches = list(entry.pattern.finditer(text))
+        if not matches:
+            problems.append(Problem(0, f"{entry.kind} not found in README.md: '{entry.label()}' "
+                                       f"(the text changed? update docs/readme-figures.toml)"))
+            continue
+        for match in reversed(matches):
+            for name in sorted(entry.values, key=lambda n: -match.start(n)):
+                text = text[:match.start(name)] + rendered[name] + text[match.end(name):]
+    return text, problems
+
+
+def unsourced(text: str, registry: Registry) -> list[Problem]:
+    """Numbers of the README's prose and tables that no generated block, figure, constant
+    or literal covers."""
+    covered = _exempt_spans(text)
+    for entry in registry.entries:
+        pattern = entry.pattern if entry.kind != "literal" else re.compile(_literal(entry.text), re.S)
+        covered += [m.span() for m in pattern.finditer(text)]
+    problems = []
+    for match in _NUMBER_RE.finditer(text):
+        if not _inside(match.start(), covered):
+            line = text[text.rfind("\n", 0, match.start()) + 1: text.find("\n", match.end())]
+            problems.append(Problem(_line_of(text, match.start()),
+                                    f"'{match[0]}' has no source (in: {line.strip()[:100]})"))
+    return problems
+
+
+def literal_problems(text: str, registry: Registry) -> list[Problem]:
+    return [Problem(0, f"literal not found in README.md: '{e.label()}'") for e in registry.entries
+            if e.kind == "literal" and not re.search(_literal(e.text), text, re.S)]
+
+
+def check(readme: Path = README, registry_path: Path = REGISTRY) -> list[Problem]:
+    """Everything wrong with ``readme`` against its registry and the committed sources."""
+    registry = Registry.load(registry_path)
+    text = readme.read_text()
+    expected, problems = render(text, registry, Resolver(registry))
+    if expected != text:
+        for number, (old, new) in enumerate(zip(text.splitlines(), expected.splitlines()), start=1):
+            if old != new:
+                problems.append(Problem(number, f"differs from its sources:\n    README:  {old.strip()[:160]}\n"
+                                                f"    sources: {new.strip()[:160]}"))
+    problems += literal_problems(text, registry)
+    problems += unsourced(text, registry)
+    return problems
+
+
+# -- fresh runs ---------------------------------------------------------------------------
+
+@dataclasses.dataclass
+class Drift:
+    entry: Entry
+    value: Value
+    committed: Any
+    fresh: Any
+    excuse: str | None
+
+    def __str__(self) -> str:
+        verdict = f"EXCUSED ({self.excuse})" if self.excuse else "FAILED"
+        return (f"{verdict}: '{self.entry.label()}' {{{self.value.name}}} = {self.value.render(self.fresh)} now, "
+                f"README {self.value.render(self.committed)} ({self.value.tol} allowed)")
+
+
+def compare_fresh(registry: Registry, fresh: Mapping[str, Path]) -> tuple[list[Drift], int]:
+    """Each value whose sources all have a fresh file: fresh vs committed, within its
+    tolerance. Returns the drifts and the number of values compared."""
+    committed, now = Resolver(registry), Resolver(registry, fresh)
+    drifts, compared = [], 0
+    for entry in registry.entries:
+        for value in entry.values.values():
+            names = value.sources() - BUILT_IN
+            if not names or not names <= set(fresh) or value.fmt == "s":
+                continue
+            a, b = value.evaluate(committed), value.evaluate(now)
+            compared += 1
+            if a is None or b is None:
+                if (a is None) != (b is None):
+                    drifts.append(Drift(entry, value, a, b, None))
+                continue
+            if value.tol.holds(float(a), float(b), value.last_digit(float(a))):
+                continue
+            drifts.append(Drift(entry, value, a, b, _excuse(registry, value, committed, now, names)))
+    return drifts, compared
+
+
+def _excuse(registry: Registry, value: Value, committed: Resolver, now: Resolver, names: set[str]) -> str | None:
+    """A timing value may drift when the re-run was measured on a busier or another
+    machine; the reason is printed with the figure."""
+    if not value.timing:
+        return None
+    for name in sorted(names):
+        source = registry.sources[name]
+        if source.deterministic:
+            return None
+        reasons = []
+        if source.load:
+            load_then = lookup(committed.document(name), source.load, name)
+            load_now = lookup(now.document(name), source.load, name)
+            if load_now is not None and load_then is not None and load_now >= load_then + LOAD_EXCUSE:
+                reasons.append(f"1-min load {load_now:.1f} now vs {load_then:.1f} in the quoted run")
+        if source.machine:
+            cpu_then = lookup(committed.document(name), source.machine, name)
+            cpu_now = lookup(now.document(name), source.machine, name)
+            if cpu_then != cpu_now:
+                reasons.append(f"other machine: {cpu_now} (quoted: {cpu_then})")
+        if reasons:
+            return "; ".join(reasons)
+    return None
+
+
+def fresh_files(registry: Registry, artifacts: Path | None, run_deterministic: bool,
+                work: Path) -> dict[str, Path]:
+    """Fresh copies of the sources: CI's artifacts (``fresh`` names), and the deterministic
+    sources re-run now into ``work``."""
+    found = {}
+    for name, source in registry.sources.items():
+        if source.deterministic and run_deterministic:
+            found[name] = source.run(work / name)
+        elif artifacts is not None and source.fresh and (artifacts / source.fresh).exists():
+            found[name] = artifacts / source.fresh
+    return found
+
+
+# -- command line -------------------------------------------------------------------------
+
+def main(argv: list[str] | None = None) -> int:
+    import argparse
+
+    parser = argparse.ArgumentParser(prog="readme-figures", description=__doc__.split("\n\n")[0],
+                                     epilog="Without options: rewrite README.md from the committed sources.")
+    parser.add_argument("--check", action="store_true",
+                        help="exit 1 if README.md differs from its sources or has a number without one")
+    parser.add_argument("--refresh", nargs="+", metavar="SOURCE",
+                        help="run these sources' commands and commit their JSON to docs/measured/ ('all' for every one)")
+    parser.add_argument("--fresh", type=Path, metavar="DIR",
+                        help="compare the sources CI re-ran (their JSON under DIR) with the committed ones")
+    parser.add_argument("--run-deterministic", action="store_true",
+                        help="re-run the deterministic sources (simulate, demo, ...) and compare them too")
+    parser.add_argument("--list", action="store_true", help="every registered value with its source and tolerance")
+    parser.add_argument("--readme", type=Path, default=README, help=argparse.SUPPRESS)
+    parser.add_argument("--registry", type=Path, default=REGISTRY, help=argparse.SUPPRESS)
+    args = parser.parse_args(argv)
+    try:
+        registry = Registry.load(args.registry)
+        if args.list:
+            resolve = Resolver(registry)
+            for entry in registry.entries:
+                for value in entry.values.values():
+                    print(f"{value.render(value.evaluate(resolve)):>12}  {value.expr}  [{value.tol}]  "
+                          f"in '{entry.label()}'")
+            return 0
+        if args.refresh:
+            names = list(registry.sources) if args.refresh == ["all"] else args.refresh
+            for name in names:
+                if name not in registry.sources:
+                    print(f"error: no source '{name}' (known: {', '.join(registry.sources)})", file=sys.stderr)
+                    return 2
+                source = registry.sources[name]
+                print(f"{name}: {source.command}", flush=True)
+                with tempfile.TemporaryDirectory() as tmp:
+                    made = source.run(Path(tmp))
+                    source.file.parent.mkdir(parents=True, exist_ok=True)
+                    source.file.write_text(made.read_text())
+                print(f"  -> {source.file.relative_to(REPO)}")
+        if args.check or args.fresh or args.run_deterministic:
+            failed = False
+            if args.check:
+                problems = check(args.readme, args.registry)
+                for problem in problems:
+                    print(problem, file=sys.stderr)
+                if problems:
+                    print(f"{len(problems)} problem(s): fix README.md or docs/readme-figures.toml, or run "
+                          "scripts/readme-figures to regenerate", file=sys.stderr)
+                failed |= bool(problems)
+            if args.fresh or args.run_deterministic:
+                with tempfile.TemporaryDirectory() as tmp:
+                    fresh = fresh_files(registry, args.fresh, args.run_deterministic, Path(tmp))
+                    drifts, compared = compare_fresh(registry, fresh)
+                for drift in drifts:
+                    print(drift, file=sys.stderr if drift.excuse is None else sys.stdout)
+                hard = [d for d in drifts if d.excuse is None]
+                print(f"fresh runs of {', '.join(sorted(fresh)) or 'no source'}: {compared} values compared, "
+                      f"{len(hard)} drifted beyond their tolerance, {len(drifts) - len(hard)} timing drifts excused")
+                failed |= bool(hard)
+            return 1 if failed else 0
+        if True:
+            text = args.readme.read_text()
+            new, problems = render(text, registry, Resolver(registry))
+            for problem in problems:
+                print(problem, file=sys.stderr)
+            if new != text:
+                args.readme.write_text(new)
+                print(f"{args.readme.name} rewritten from its sources")
+            return 1 if problems else 0
+    except FigureError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
