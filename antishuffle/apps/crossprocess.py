@@ -4,8 +4,10 @@ namespace: ``scripts/in-private-netns python -m antishuffle.apps.crossprocess ..
 Starts the ECU, waits for its "ready" line (never a sleep: imports are slow on some
 machines), runs the plant over the scenario, stops the ECU with SIGTERM, and writes into
 OUT: metrics.json (plant), ecu-stats.json, plant-stats.json, ecu.blf, plant.blf, and
-timing.json (RX->TX latency, period jitter, peak RSS of both processes).  Exits non-zero if
-a process failed.
+timing.json: RX->TX latency, period jitter, peak RSS of both processes, the timing report
+of both logs (``antishuffle timing`` with the first 0.1 s of start-up left out), and the
+machine with the load other jobs put on it during the run (load average, CPU pressure).
+Exits non-zero if a process failed.
 
 ``--realtime-priority N`` runs the ECU with ``[task] realtime_priority = N`` (SCHED_FIFO) from
 a copy of its service config written to OUT; ``--plant-realtime-priority N`` starts the
@@ -26,6 +28,7 @@ import sys
 import time
 from pathlib import Path
 
+from antishuffle.apps.bench.common import CpuPressure, load_average, machine
 from antishuffle.bus import require_loopback_only_namespace
 from antishuffle.memory import rss_kib
 from antishuffle.resources import config_file
@@ -66,6 +69,19 @@ def realtime_service_config(source: Path, priority: int, out_dir: Path) -> Path:
     target.write_text(text)
     load_ecu_service_config(target)   # validated before use, as the ECU will
     return target
+
+
+STARTUP_S = 0.1   # the logs' start-up: the plant's socket holds the ECU's frames until its first cycle
+
+
+def _log_timing(path: Path) -> dict | None:
+    """``antishuffle timing`` of one process's log, the start-up left out."""
+    from antishuffle.timing import LogReadError, analyze, load_log
+
+    try:
+        return analyze(load_log(path), skip_s=STARTUP_S).to_json()
+    except (OSError, LogReadError) as exc:
+        return {"error": str(exc)}
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -110,12 +126,16 @@ def main(argv: list[str] | None = None) -> int:
         if chrt is None:
             raise SystemExit("--plant-realtime-priority needs chrt (util-linux)")
         plant_cmd = [chrt, "-f", str(args.plant_realtime_priority), *plant_cmd]
+    host = machine()
+    pressure = CpuPressure()
     ecu = subprocess.Popen(ecu_cmd, stdout=subprocess.PIPE, text=True, bufsize=1)
     ecu_peak_rss_kb = plant_peak_rss_kb = None
     ecu_lines: list[str] = []
     try:
         ecu_lines = _wait_ready(ecu, args.ready_timeout)
+        pressure.start()
         plant = subprocess.run(plant_cmd, timeout=args.run_timeout)
+        pressure.stop()
         plant_peak_rss_kb = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss  # the only child waited for
     finally:
         ecu_peak_rss_kb = rss_kib(ecu.pid, peak=True)
@@ -153,9 +173,13 @@ def main(argv: list[str] | None = None) -> int:
         "ecu_loop": {key: ecu_stats.get(key) for key in ("triggers_polled", "prewarm_skips", "gc_runs",
                                                          "deadline_holds", "kernels_compiled_in_loop")},
         "ecu_kernels": next((line for line in ecu_lines if "kernels" in line), None),
+        "machine": host,
+        "load_average_end": load_average(),
+        "cpu_pressure_during_plant_run": pressure.share,
+        "logs": {side: _log_timing(out / f"{side}.blf") for side in ("plant", "ecu")},
     }
     (out / "timing.json").write_text(json.dumps(timing, indent=2) + "\n")
-    print(json.dumps(timing, indent=2))
+    print(json.dumps({k: v for k, v in timing.items() if k not in ("logs", "machine")}, indent=2))
     return 0 if ecu.returncode == 0 and plant.returncode == 0 else 1
 
 

@@ -120,26 +120,32 @@ def _dbc_value(path: str) -> Any:
 
 
 def _code_value(path: str) -> Any:
-    """``antishuffle.metrics.WINDOW_S``: a constant of a module (or an attribute path
-    below it, e.g. a dataclass default ``ecu.service_config.TaskSection.recovery_s``)."""
+    """``antishuffle.apps.metrics.WINDOW_S``: a constant of a module; below it attributes,
+    the defaults of dataclass or pydantic fields (``ecu.service_config.TaskSection.recovery_s``),
+    and then a ``lookup`` path into a value (``..._STATIC.[0=controller/horizon_steps].5``)."""
     import importlib
 
-    parts = path.split(".")
+    parts = re.split(r"\.(?![^\[]*\])", path)
     for split in range(len(parts) - 1, 0, -1):
         try:
             node = importlib.import_module(".".join(parts[:split]))
         except ImportError:
             continue
-        for name in parts[split:]:
+        rest = parts[split:]
+        while rest:
+            name = rest[0]
             fields = getattr(node, "model_fields", None)
+            defaults = ({f.name: f.default for f in dataclasses.fields(node)}
+                        if isinstance(node, type) and dataclasses.is_dataclass(node) else {})
             if fields is not None and name in fields:       # a pydantic model's default
                 node = fields[name].default
-            elif name.isdigit() and isinstance(node, (tuple, list)):
-                node = node[int(name)]
-            elif hasattr(node, name):
+            elif name in defaults:                          # a dataclass field's default
+                node = defaults[name]
+            elif name.isidentifier() and hasattr(node, name):
                 node = getattr(node, name)
             else:
-                raise FigureError(f"code:{path}: no '{name}'")
+                return lookup(node, ".".join(rest), f"code:{path}")
+            rest = rest[1:]
         return node
     raise FigureError(f"code:{path}: no such module")
 
@@ -150,12 +156,15 @@ def lookup(data: Any, path: str, where: str) -> Any:
     node = data
     for part in [p for p in re.split(r"\.(?![^\[]*\])", path) if p]:
         match = re.fullmatch(r"\[(\w+)=([^\]]+)\]", part)
-        if match and isinstance(node, list):
-            found = [item for item in node if isinstance(item, dict) and str(item.get(match[1])) == match[2]]
+        if match and isinstance(node, (list, tuple)):
+            key = int(match[1]) if match[1].isdigit() else match[1]
+            found = [item for item in node if (isinstance(item, dict) and str(item.get(key)) == match[2])
+                     or (isinstance(item, (list, tuple)) and isinstance(key, int) and len(item) > key
+                         and str(item[key]) == match[2])]
             if not found:
                 raise FigureError(f"{where}: no item with {match[1]} = {match[2]} (path {path})")
             node = found[0]
-        elif isinstance(node, list) and part.lstrip("-").isdigit():
+        elif isinstance(node, (list, tuple)) and part.lstrip("-").isdigit():
             node = node[int(part)]
         elif isinstance(node, dict) and part in node:
             node = node[part]
@@ -458,7 +467,11 @@ def block_renderers() -> dict[str, Callable[[Resolver], str]]:
         from antishuffle.telemetry.schema import render_markdown
         return render_markdown().strip()
 
-    return {"dbc-table": dbc_table, "telemetry-schema": telemetry_schema,
+    def code_layout(_: Resolver) -> str:
+        from antishuffle.apps.readme_layout import code_layout as layout
+        return layout()
+
+    return {"code-layout": code_layout, "dbc-table": dbc_table, "telemetry-schema": telemetry_schema,
             "paper-table": lambda r: _paper_table(r.document("simulate")),
             "gain-table": lambda r: _gain_table(r.document("gain"))}
 

@@ -8,8 +8,8 @@ import math
 import numpy as np
 import pytest
 
-from antishuffle.closed_loop import run_closed_loop
-from antishuffle.metrics import compute_metrics, ringing
+from antishuffle.apps.closed_loop import run_closed_loop
+from antishuffle.apps.metrics import compute_metrics, ringing
 
 
 @pytest.mark.parametrize("zeta, f_n", [(0.05, 2.8), (0.12, 2.8), (0.3, 5.0)])

@@ -10,7 +10,7 @@ import json
 import pytest
 from logs_helpers import periodic_frames, write_log
 
-from antishuffle.cli import main as cli_main
+from antishuffle.apps.cli import main as cli_main
 from antishuffle.timing import TimingRequirementError, analyze, assert_no_stamp_damage
 
 FRONT, COMP = 0x111, 0x120

@@ -42,6 +42,37 @@ def _version(distribution: str) -> str | None:
         return None
 
 
+def cpu_stall_us() -> int | None:
+    """Total time (us) in which some task waited for a CPU, since boot (Linux PSI); None
+    without /proc/pressure/cpu."""
+    try:
+        some = Path("/proc/pressure/cpu").read_text().splitlines()[0]
+    except (OSError, IndexError):
+        return None
+    return int(some.rsplit("total=", 1)[1])
+
+
+class CpuPressure:
+    """The share of wall time in which some task waited for a CPU, between ``start()`` and
+    ``stop()``: the load other jobs put on this machine while something was measured."""
+
+    def __init__(self) -> None:
+        self._start: tuple[float, int] | None = None
+        self.share: float | None = None
+
+    def start(self) -> CpuPressure:
+        stall = cpu_stall_us()
+        self._start = None if stall is None else (time.monotonic(), stall)
+        return self
+
+    def stop(self) -> float | None:
+        stall = cpu_stall_us()
+        if self._start is not None and stall is not None:
+            elapsed = time.monotonic() - self._start[0]
+            self.share = (stall - self._start[1]) / 1e6 / elapsed if elapsed > 0 else None
+        return self.share
+
+
 def machine() -> dict:
     """CPU model, cores (online and usable by this process), BLAS (threadpoolctl), versions,
     and the load average: the load other jobs put on the machine while this one measured."""

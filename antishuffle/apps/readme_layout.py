@@ -1,9 +1,7 @@
-#!/usr/bin/env python3
-"""Regenerate the README's generated sections: the code layout (from the docstrings of the
-tree), the DBC frame table, the telemetry schema.
+"""The README's code-layout table: every package and module of the three layers, with the
+first sentence of its docstring, and what each other top-level folder holds.
 
-    scripts/update-readme          rewrite README.md in place
-    scripts/update-readme --check  exit 1 if README.md is out of date (tests call this)
+A generated block of ``readme_figures`` (``<!-- BEGIN code-layout -->``).
 """
 
 from __future__ import annotations
@@ -11,14 +9,9 @@ from __future__ import annotations
 import ast
 import re
 import subprocess
-import sys
 from pathlib import Path
 
-from antishuffle.bus import load_database, markdown_table
-from antishuffle.telemetry.schema import render_markdown
-
-REPO = Path(__file__).resolve().parents[1]
-README = REPO / "README.md"
+REPO = Path(__file__).resolve().parents[2]
 
 # The three layers of pyproject.toml's import-linter contracts, top down: (layer, package,
 # sub-packages left out because another row of the table covers them).
@@ -36,7 +29,7 @@ DATA = {
     "docs": "the paper's equations, the plant and scenario values, the metrics, platform notes; the figures",
     "docker": "the image and compose file for vcan0 (README \"Run on vcan0 in Docker\")",
     "scripts": "tools: the loopback-only network namespace, test certificates, the receive fuzzer, the VM "
-               "test, this README's generator",
+               "test, the README's figures (`readme-figures`)",
     "tests": "the test suite (`make test`), one folder per part",
     ".ci": "`run`: what CI runs on a clean clone (the tests, lint-imports, fuzz, soak, bench smoke)",
 }
@@ -46,7 +39,7 @@ def summary(path: Path) -> str:
     """The first sentence of a module's docstring, in Markdown."""
     doc = ast.get_docstring(ast.parse(path.read_text()))
     if not doc:
-        raise SystemExit(f"{path.relative_to(REPO)} has no docstring: say what the module is for")
+        raise ValueError(f"{path.relative_to(REPO)} has no docstring: say what the module is for")
     paragraph = " ".join(doc.strip().split("\n\n")[0].split())
     end = re.search(r"(?<=[.])\s+(?=[A-Z`(])", paragraph)
     first = (paragraph[:end.start()] if end else paragraph).rstrip(":;. ")
@@ -74,40 +67,9 @@ def code_layout() -> str:
     python = {package.split("/", 1)[0] for _, package, _ in LAYERS}
     unknown = sorted(top_dirs - python - set(DATA))
     if unknown:
-        raise SystemExit(f"scripts/update-readme: say in DATA what the top-level folders {unknown} hold")
+        raise ValueError(f"antishuffle/apps/readme_layout.py: say in DATA what the top-level folders {unknown} hold")
     rows = [row for layer in LAYERS for row in package_rows(*layer)]
     rows += [("data and tools", f"`{name}/`", text) for name, text in DATA.items() if name in top_dirs]
     lines = ["| layer | where | what |", "| --- | --- | --- |"]
     lines += [f"| {layer} | {where} | {what} |" for layer, where, what in rows]
     return "\n".join(lines)
-
-
-def sections() -> dict[str, str]:
-    return {"code-layout": code_layout(),
-            "dbc-table": markdown_table(load_database()).strip(),
-            "telemetry-schema": render_markdown().strip()}
-
-
-def render(text: str) -> str:
-    for name, body in sections().items():
-        pattern = re.compile(rf"(<!-- BEGIN {name} -->\n)(?:.*?\n)?(<!-- END {name} -->)", re.S)
-        if not pattern.search(text):
-            raise SystemExit(f"README.md has no generated section '{name}'")
-        text = pattern.sub(lambda m: m.group(1) + body + "\n" + m.group(2), text)
-    return text
-
-
-def main() -> int:
-    text = README.read_text()
-    new = render(text)
-    if "--check" in sys.argv[1:]:
-        if new != text:
-            print("README.md is out of date: run scripts/update-readme", file=sys.stderr)
-            return 1
-        return 0
-    README.write_text(new)
-    return 0
-
-
-if __name__ == "__main__":
-    sys.exit(main())
