@@ -9,6 +9,8 @@ service *sends*; the time comes from a clock the service provides (scenario seco
 Kinds (PARAM in brackets, with its default):
 
     drop[:p=1]           lose the frame with probability p (p = 1: a burst loss)
+    drop_nth[:n=3]       lose every n-th frame of the message in the window (n >= 2: single
+                         losses only, never two in a row; deterministic)
     delay[:ms=30]        send it ms later                     (released by the next send/recv)
     jitter[:ms=10]       send it a uniform 0..ms later
     duplicate            send it twice
@@ -43,9 +45,9 @@ from antishuffle.bus import e2e, load_database
 from antishuffle.bus.contract import ECU_NODE
 from antishuffle.errors import FaultSpecError
 
-DEFAULT_PARAM = {"drop": 1.0, "delay": 30.0, "jitter": 10.0, "corrupt": 30.0, "counter_skip": 3.0,
+DEFAULT_PARAM = {"drop": 1.0, "drop_nth": 3.0, "delay": 30.0, "jitter": 10.0, "corrupt": 30.0, "counter_skip": 3.0,
                  "wrong_dlc": 6.0, "babble": 20.0, "foreign": 100.0}
-KINDS = ("drop", "delay", "jitter", "duplicate", "reorder", "corrupt", "corrupt_crc", "counter_repeat",
+KINDS = ("drop", "drop_nth", "delay", "jitter", "duplicate", "reorder", "corrupt", "corrupt_crc", "counter_repeat",
          "counter_skip", "wrong_dlc", "stuck", "out_of_range", "babble", "foreign", "silence")
 ANY_MESSAGE_KINDS = ("babble", "silence")
 _SPEC = re.compile(r"^(?P<kind>[a-z_]+):(?P<message>\*|[A-Za-z0-9_]+)(?::(?P<param>[^@]+))?"
@@ -90,6 +92,8 @@ def parse_fault(text: str) -> FaultSpec:
             raise FaultSpecError(f"fault '{text}': PARAM must be a number, got '{match['param']}'") from None
     if kind == "drop" and not 0.0 <= param <= 1.0:
         raise FaultSpecError(f"fault '{text}': drop probability must be in 0..1, got {param}")
+    if kind == "drop_nth" and not (param >= 1 and param.is_integer()):
+        raise FaultSpecError(f"fault '{text}': drop_nth needs a whole n >= 1 (every n-th frame), got {param}")
     if kind == "wrong_dlc" and not (0 <= param <= 8 and param.is_integer()):
         raise FaultSpecError(f"fault '{text}': wrong_dlc needs a DLC 0..8, got {param}")
     if kind in ("delay", "jitter", "babble", "counter_skip") and param < 0:
@@ -149,6 +153,7 @@ class FaultInjectingBus:
         self._last_sent: dict[int, can.Message] = {}
         self._frozen: dict[tuple[int, float], dict] = {}
         self._skew: dict[int, int] = {}
+        self._seen: dict[FaultSpec, int] = {}      # drop_nth: frames of the message in the window
         self.injected: dict[str, int] = {}
 
     # -- the bus interface -----------------------------------------------------------------
@@ -189,6 +194,12 @@ class FaultInjectingBus:
         kind = fault.kind
         if kind == "drop":
             if self._rng.random() >= fault.param:
+                return [msg]
+            self._count(fault)
+            return []
+        if kind == "drop_nth":
+            self._seen[fault] = self._seen.get(fault, 0) + 1
+            if self._seen[fault] % int(fault.param):
                 return [msg]
             self._count(fault)
             return []

@@ -58,6 +58,7 @@ class PlantRunStats:
     rejected_frames: dict = field(default_factory=dict)
     answer_latency_us: LogHistogram = field(default_factory=LogHistogram)
     late_cycles: int = 0           # realtime: the plant's own work overran its period
+    faults_injected: dict = field(default_factory=dict)   # per --fault: how many frames it acted on
 
     def summary(self) -> dict:
         return {**{k: v for k, v in self.__dict__.items() if k != "answer_latency_us"},
@@ -107,6 +108,8 @@ class PlantService:
             self._run_scenario(stop, progress)
             if stop.is_set():
                 break
+        if isinstance(self._bus, FaultInjectingBus):
+            self.stats.faults_injected = dict(self._bus.injected)
         return None if self._recorder is None else self._recorder.finish(controller="bus")
 
     def _restart_scenario(self) -> None:

@@ -41,6 +41,37 @@ def fault_run(scenario, settings, tmp_path: Path, faults: list[str], pacing: str
                     telemetry=sink, log=log)
 
 
+def counter_steps(log: Path, name: str) -> list[tuple[float, int]]:
+    """(t, alive-counter step) of each frame of ``name`` after the first, in the log: 1 for
+    a frame that follows its predecessor, 2 after one lost frame, 3 after two ..."""
+    codec = MessageCodec(load_database())
+    frame_id = codec.frame_id(name)
+    modulus = codec.e2e_config(name).counter_modulus
+    counters = []
+    with can.LogReader(str(log)) as reader:
+        for msg in reader:
+            if msg.arbitration_id == frame_id:
+                result = codec.decode(frame_id, bytes(msg.data), dlc=msg.dlc)
+                if result.ok:
+                    counters.append((msg.timestamp, result.counter))
+    return [(t, (c - c0) % modulus) for (_, c0), (t, c) in zip(counters, counters[1:])]
+
+
+def assert_nothing_flagged(fr: FaultRun, *, before_s: float | None = None, after_s: float | None = None) -> None:
+    """No fault flag in the status frames and no fault in the telemetry: over the whole run,
+    or (given ``before_s`` / ``after_s``) in the stretches before ``before_s`` and from
+    ``after_s`` on."""
+    def quiet(t: float) -> bool:
+        if before_s is None and after_s is None:
+            return True
+        return (before_s is not None and t < before_s) or (after_s is not None and t >= after_s)
+
+    flagged = [(round(t, 3), FaultFlag(flags)) for t, flags in fr.status if quiet(t) and flags]
+    assert not flagged, f"fault flags where there is no fault: {flagged[:5]}"
+    named = [(round(t, 3), s["faults"]) for t, s in fr.telemetry.telemetry if quiet(t) and s["faults"]]
+    assert not named, f"faults in the telemetry where there is no fault: {named[:5]}"
+
+
 def assert_envelope(fr: FaultRun, settings) -> None:
     """Every compensation frame on the bus inside the absolute and rate limits."""
     step = settings.envelope.max_rate_nm_s * settings.period_s + 0.05 + 1e-9   # + one DBC LSB
@@ -49,4 +80,4 @@ def assert_envelope(fr: FaultRun, settings) -> None:
     assert np.all(jumps <= step), f"rate limit broken at t = {fr.t_s[1:][jumps > step]}"
 
 
-__all__ = ["SAFE_MODES", "FaultFlag", "assert_envelope", "fault_run"]
+__all__ = ["SAFE_MODES", "FaultFlag", "assert_envelope", "assert_nothing_flagged", "counter_steps", "fault_run"]

@@ -1,5 +1,7 @@
 """Every input fault: detected, reported with its code (status frame and telemetry), the
-compensation ramps out within the envelope, and control resumes after the recovery time.
+compensation ramps out within the envelope, and control resumes after the recovery time;
+nothing is flagged where there is no fault (before the onset, after the recovery, and for
+faults a receiver cannot see); single lost frames are ridden through, two in a row are not.
 
 Scenario: the dry-asphalt tip-in (0.3 s); faults from 0.6 s to 1.2 s, while the controller
 is compensating.  Lockstep over the virtual bus, so every run is deterministic.
@@ -11,7 +13,7 @@ import numpy as np
 import pytest
 
 from antishuffle.bus import AscMode, FaultFlag
-from fault_helpers import SAFE_MODES, assert_envelope, fault_run
+from fault_helpers import SAFE_MODES, assert_envelope, assert_nothing_flagged, counter_steps, fault_run
 
 ONSET_S, END_S = 0.6, 1.2
 CYCLE_S = 0.02
@@ -61,19 +63,55 @@ def test_input_fault(fault, dry_tip_in, settings, tmp_path):
     # resumes after the recovery time once the inputs are valid again
     recovered = (t >= END_S + settings.period_s * 4 + 0.1 + 0.05)
     assert np.all(mode[recovered] == AscMode.ACTIVE), mode[recovered][:20]
-    assert not any(flags & flag for ts, flags in fr.status if ts >= END_S + 0.25)
+    # nothing flagged where there is no fault: before the onset, and once the recovery is over
+    # (a status frame reports what happened in its 100 ms, telemetry the cycle it belongs to)
+    assert_nothing_flagged(fr, before_s=ONSET_S, after_s=END_S + settings.period_s * 4 + 0.1 + 0.1)
 
 
-def test_random_loss_below_the_counter_tolerance_is_ridden_through(dry_tip_in, settings, tmp_path):
-    """Single lost frames (counter step 2) are tolerated; two in a row are a counter error."""
+def test_single_lost_frames_are_ridden_through(dry_tip_in, settings, tmp_path):
+    """Every third ESC_WheelSpeedRear frame lost during the tip-in: each loss is a counter
+    step of 2, which E2E tolerates; no fault is flagged and control never leaves ACTIVE."""
+    fr = fault_run(dry_tip_in, settings, tmp_path, [f"drop_nth:ESC_WheelSpeedRear:3@{ONSET_S}-{END_S}"])
+    assert_envelope(fr, settings)
+    steps = counter_steps(fr.log, "ESC_WheelSpeedRear")
+    lost = [t for t, step in steps if step != 1]
+    assert len(lost) >= 9 and all(step in (1, 2) for _, step in steps), steps      # the losses happened, singly
+    assert np.all(fr.mode == AscMode.ACTIVE) and abs(fr.torque_nm[fr.t_s > ONSET_S]).max() > 1.0
+    assert_nothing_flagged(fr)
+
+
+def test_two_lost_frames_in_a_row_are_detected(dry_tip_in, settings, tmp_path):
+    """Two consecutive ESC_WheelSpeedRear frames lost: a counter step of 3, a counter error
+    (and, 60 ms without the message, its timeout) within one cycle; the ramp-out follows."""
+    fr = fault_run(dry_tip_in, settings, tmp_path, ["drop:ESC_WheelSpeedRear@0.8-0.84"])
+    assert_envelope(fr, settings)
+    steps = counter_steps(fr.log, "ESC_WheelSpeedRear")
+    (t_after, step), = [(t, step) for t, step in steps if step != 1]
+    assert step == 3
+    safe = fr.t_s[np.isin(fr.mode, SAFE_MODES)]
+    assert safe.size and t_after - 1e-9 <= safe[0] <= t_after + CYCLE_S + 1e-9
+    assert any(flags & FaultFlag.COUNTER_ERROR for _, flags in fr.status)
+    assert_nothing_flagged(fr, before_s=0.8, after_s=t_after + settings.period_s * 4 + 0.1 + 0.1)
+
+
+def test_random_loss_is_judged_by_what_was_lost(dry_tip_in, settings, tmp_path):
+    """30 % random loss (the fault layer's fixed seed): whatever pattern it makes, every
+    double loss is a counter error with the ramp-out in the next cycle, and only then; a
+    run of single losses flags nothing."""
     fr = fault_run(dry_tip_in, settings, tmp_path, [f"drop:ESC_WheelSpeedRear:0.3@{ONSET_S}-{END_S}"])
     assert_envelope(fr, settings)
-    flags = 0
-    for _, f in fr.status:
-        flags |= f
-    in_fault = (fr.t_s >= ONSET_S) & (fr.t_s < END_S)
-    if flags & FaultFlag.COUNTER_ERROR:   # a double loss happened: it must have ramped out then
-        assert np.isin(fr.mode[in_fault], SAFE_MODES).any()
+    steps = counter_steps(fr.log, "ESC_WheelSpeedRear")
+    assert any(step != 1 for _, step in steps), "no frame was lost"
+    doubles = [t for t, step in steps if step >= 3]
+    if not doubles:
+        assert np.all(fr.mode == AscMode.ACTIVE)
+        assert_nothing_flagged(fr)
+    for t in doubles:
+        after = fr.mode[(fr.t_s >= t - 1e-9) & (fr.t_s <= t + CYCLE_S + 1e-9)]
+        assert np.isin(after, SAFE_MODES).any(), f"double loss before t = {t:.2f} s not answered"
+    if doubles:
+        assert any(flags & FaultFlag.COUNTER_ERROR for _, flags in fr.status)
+        assert_nothing_flagged(fr, before_s=ONSET_S)
     assert np.all(fr.mode[fr.t_s >= END_S + 0.25] == AscMode.ACTIVE)
 
 
@@ -85,6 +123,9 @@ def test_short_delays_are_not_detectable_and_stay_safe(fault, dry_tip_in, settin
     fr = fault_run(dry_tip_in, settings, tmp_path, [f"{fault}@{ONSET_S}-{END_S}"])
     assert_envelope(fr, settings)
     assert fr.run.plant.unanswered == 0
+    assert sum(fr.run.plant.faults_injected.values()) >= 25, fr.run.plant.faults_injected   # it acted
+    assert np.all(fr.mode == AscMode.ACTIVE)
+    assert_nothing_flagged(fr)
 
 
 def test_long_delay_is_detected_at_its_onset(dry_tip_in, settings, tmp_path):
