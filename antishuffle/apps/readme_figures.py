@@ -64,33 +64,58 @@ class FigureError(ValueError):
 @dataclasses.dataclass(frozen=True)
 class Source:
     """A JSON a command writes. ``file``: the committed copy the README quotes; ``command``:
-    how it was made (``{out}``: a fresh directory, ``{json}``: ``{out}/<output>``);
-    ``deterministic``: the check re-runs it and each value must reproduce; else ``fresh``
-    names its file under CI's artifact directory, ``load`` and ``machine`` the JSON paths of
-    the run's 1-min load average and CPU model."""
+    how it was made (one or more command lines; ``{out}``: a fresh directory, ``{json}``:
+    ``{out}/<output>``; a leading ``NAME=value`` sets an environment variable);
+    ``files``: several JSON files under ``{out}`` (or CI's ``fresh`` directory) kept as one
+    document ``{file name: content}``; ``deterministic``: the check re-runs it and each value
+    must reproduce; else ``fresh`` names its file (or directory, with ``files``) under CI's
+    artifact directory, ``load`` and ``machine`` the JSON paths of the run's 1-min load
+    average and CPU model."""
 
     name: str
     file: Path
-    command: str
+    commands: tuple[str, ...]
     output: str
     deterministic: bool
+    files: tuple[str, ...] = ()
     fresh: str | None = None
     load: str | None = None
     machine: str | None = None
 
     def run(self, out_dir: Path) -> Path:
-        """Run the command; returns the JSON it wrote."""
+        """Run the commands; returns the JSON they wrote (``files``: merged into one)."""
+        import os
+
         out_dir.mkdir(parents=True, exist_ok=True)
         target = out_dir / self.output
-        words = [w.replace("{out}", str(out_dir)).replace("{json}", str(target)) for w in shlex.split(self.command)]
-        if words[0] == "antishuffle":
-            words = [sys.executable, "-m", "antishuffle.apps.cli", *words[1:]]
-        elif words[0] == "python":
-            words[0] = sys.executable
-        proc = subprocess.run(words, cwd=REPO, capture_output=True, text=True)
-        if proc.returncode != 0 or not target.exists():
-            raise FigureError(f"source {self.name}: `{self.command}` exited {proc.returncode} without "
-                              f"{self.output}:\n{proc.stdout[-2000:]}\n{proc.stderr[-2000:]}")
+        for command in self.commands:
+            words = [w.replace("{out}", str(out_dir)).replace("{json}", str(target)) for w in shlex.split(command)]
+            env = dict(os.environ)
+            while words and re.fullmatch(r"[A-Z_][A-Z0-9_]*=.*", words[0]):
+                key, _, value = words.pop(0).partition("=")
+                env[key] = value
+            if words[0] == "antishuffle":
+                words = [sys.executable, "-m", "antishuffle.apps.cli", *words[1:]]
+            words = [sys.executable if w == "python" else w for w in words]
+            proc = subprocess.run(words, cwd=REPO, capture_output=True, text=True, env=env)
+            if proc.returncode != 0:
+                raise FigureError(f"source {self.name}: `{command}` exited {proc.returncode}:\n"
+                                  f"{proc.stdout[-2000:]}\n{proc.stderr[-2000:]}")
+        if self.files:
+            self.merge(out_dir, target)
+        if not target.exists():
+            raise FigureError(f"source {self.name}: the commands wrote no {self.output}")
+        return target
+
+    def merge(self, directory: Path, target: Path) -> Path:
+        """``files`` under ``directory`` as one JSON document at ``target``."""
+        document = {}
+        for name in self.files:
+            path = directory / name
+            if not path.exists():
+                raise FigureError(f"source {self.name}: {path} was not written")
+            document[name] = json.loads(path.read_text())
+        target.write_text(json.dumps(document, indent=2) + "\n")
         return target
 
 
@@ -354,9 +379,12 @@ class Registry:
         sources = {}
         for name, spec in data.get("source", {}).items():
             try:
-                sources[name] = Source(name=name, file=REPO / spec["file"], command=spec["command"],
+                commands = spec["command"]
+                sources[name] = Source(name=name, file=REPO / spec["file"],
+                                       commands=(commands,) if isinstance(commands, str) else tuple(commands),
                                        output=spec.get("output", Path(spec["file"]).name),
                                        deterministic=bool(spec.get("deterministic", False)),
+                                       files=tuple(spec.get("files", ())),
                                        fresh=spec.get("fresh"), load=spec.get("load"), machine=spec.get("machine"))
             except KeyError as exc:
                 raise FigureError(f"{path}: source.{name}: missing key {exc}") from None
@@ -457,6 +485,99 @@ def _gain_table(gain: dict) -> str:
     return "\n".join(lines)
 
 
+def _performance_table(bench: dict) -> str:
+    """The Performance table from ``antishuffle bench --json``: each figure with its target
+    and whether this run met it (a timing never fails the bench; the verdict is the run's)."""
+    def us(x: float) -> str:
+        return f"{x:.0f} µs" if x < 1000 else f"{x / 1e3:.2f} ms"
+
+    def ms(x: float) -> str:
+        return f"{x:.2f} ms"
+
+    target = {row["figure"]: row for row in bench["targets"]}
+
+    def verdict(*names: str) -> str:
+        rows = [target[n] for n in names if n in target]
+        if any(r["met"] is None for r in rows) or not rows:
+            return "not measured"
+        return "met" if all(r["met"] for r in rows) else "**not met**"
+
+    def targets(*names: str) -> str:
+        found = [n for n in names if n in target]
+        if len(found) == 1:
+            return target[found[0]]["target"].replace(" us", " µs")
+        return "; ".join(f"{n.split(',')[-1].strip()} {target[n]['target']}".replace(" us", " µs") for n in found)
+
+    step = bench["control_step_us"]
+    control = bench["control"]
+    horizons = sorted(step, key=int)
+    others = [n for n in horizons if n != "50"]
+    ref = control["reference_step_us"]
+    gain = control["gain_us"]
+    bus = bench["bus"]["configs"]
+    sim = bench["sim"]
+    start = control["start_up_s"]
+    memory = bench["memory"]
+    rows = [
+        ("control step, N = 50 (alqt: operating point, Jacobian, ZOH, Riccati, Kalman, RLS, switch)",
+         f"median {us(step['50']['p50'])}, p99 {us(step['50']['p99'])}, max {us(step['50']['max'])} "
+         f"({step['50']['n']} steps)",
+         targets("control step N=50, median", "control step N=50, p99"),
+         verdict("control step N=50, median", "control step N=50, p99")),
+        (f"control step, N = {' / '.join(others)}",
+         f"median {' / '.join(us(step[n]['p50']) for n in others)}, "
+         f"p99 {' / '.join(us(step[n]['p99']) for n in others)}", "", ""),
+        (f"same step, readable numpy backend, N = {' / '.join(horizons)}",
+         f"median {' / '.join(us(ref[n]['p50']) for n in horizons)} "
+         f"({' / '.join(format(control['speedup_vs_reference'][n], '.0f') + '×' for n in horizons)} slower)", "", ""),
+        ("step with `scipy.linalg.solve_discrete_are` + gain instead of the N-step recursion",
+         f"median {us(bench['dare_step_us']['scipy']['p50'])} "
+         f"({bench['dare_step_us']['ratio_p50_vs_control_step']['scipy']['50']:.0f}× the compiled step at N = 50)",
+         "", ""),
+        ("step with python-control `dlqr` instead",
+         f"median {us(bench['dare_step_us']['dlqr']['p50'])} "
+         f"({bench['dare_step_us']['ratio_p50_vs_control_step']['dlqr']['50']:.0f}×)", "", ""),
+        ("gain alone: compiled N-step recursion (N = 25) / DARE + gain / dlqr",
+         f"{us(gain['riccati_fast']['25']['p50'])} / {us(gain['scipy_dare']['p50'])} / {us(gain['dlqr']['p50'])}",
+         "", ""),
+        (f"RX→TX, ECU process, udp_multicast cross-process ({bench['bus']['scenario']} run, "
+         f"{bus['no-load-normal']['cycles']} cycles)",
+         f"p99 {ms(bus['no-load-normal']['rx_tx_ms']['p99'])}; with a busy loop per core and SCHED_FIFO "
+         f"{ms(bus['load-fifo']['rx_tx_ms']['p99'])}",
+         targets("RX->TX p99, no load added", "RX->TX p99, load + SCHED_FIFO"),
+         verdict("RX->TX p99, no load added", "RX->TX p99, load + SCHED_FIFO")),
+        ("ECU period jitter \\|T − 20 ms\\|",
+         f"p99 {ms(bus['no-load-normal']['jitter_ms']['p99'])}; with the load and SCHED_FIFO "
+         f"{ms(bus['load-fifo']['jitter_ms']['p99'])} (with the load, no SCHED_FIFO: "
+         f"{ms(bus['load-normal']['jitter_ms']['p99'])})",
+         targets("period jitter p99, no load added", "period jitter p99, load + SCHED_FIFO"),
+         verdict("period jitter p99, no load added", "period jitter p99, load + SCHED_FIFO")),
+        ("plant alone (eq. 1 + rigid twin, RK4)",
+         f"{sim['plant_x_realtime']:.0f}× real time in 20 ms calls, {sim['plant_x_realtime_single_call']:.0f}× in "
+         f"one call (readable float code {sim['plant_reference_x_realtime']:.1f}×)",
+         targets("plant alone"), verdict("plant alone")),
+        ("one closed-loop `paper` run, with its trace",
+         f"{sim['closed_loop_x_realtime']:.0f}× real time (readable backends {sim['closed_loop_reference_x_realtime']:.1f}×)",
+         targets("closed loop, one paper run"), verdict("closed loop, one paper run")),
+        (f"batch: {sim['batch']['seeds']} seeds × {len(sim['batch']['controllers'])} controllers on "
+         f"{sim['batch']['workers']} worker processes (`python -m antishuffle.apps.batch`)",
+         f"{sim['batch_sim_s_per_s']:.0f} simulated s per wall s ({sim['batch']['sim_s_per_s_with_start_up']:.0f} "
+         f"counting the {sim['batch']['start_up_s']:.1f} s worker start-up)",
+         targets("batch (2 cores)"), verdict("batch (2 cores)")),
+        ("ECU start-up",
+         f"controller built in {start['warm_cache']['construct_s']:.2f} s with the kernel cache (after "
+         f"{start['warm_cache']['import_s']:.1f} s of imports); {start['cold_cache']['construct_s']:.0f} s the first "
+         "time on a machine (numba compiles, then caches in `__pycache__`)", "", ""),
+        ("peak RSS", f"ECU process {memory['ecu_peak_rss_mib']:.0f} MiB; batch worker "
+                     f"{memory['batch_worker_peak_rss_mib']:.0f} MiB", "", ""),
+    ]
+    if bench.get("quick"):
+        rows.append(("(a `--quick` run: fewer samples)", "", "", ""))
+    lines = ["| figure | measured | target | |", "|---|---|---|---|"]
+    lines += [f"| {a} | {b} | {c.replace('<=', '≤').replace('>=', '≥')} | {d} |" for a, b, c, d in rows]
+    return "\n".join(lines)
+
+
 def block_renderers() -> dict[str, Callable[[Resolver], str]]:
     """Generated blocks by name: ``<!-- BEGIN name -->`` ... ``<!-- END name -->``."""
     def dbc_table(_: Resolver) -> str:
@@ -473,7 +594,8 @@ def block_renderers() -> dict[str, Callable[[Resolver], str]]:
 
     return {"code-layout": code_layout, "dbc-table": dbc_table, "telemetry-schema": telemetry_schema,
             "paper-table": lambda r: _paper_table(r.document("simulate")),
-            "gain-table": lambda r: _gain_table(r.document("gain"))}
+            "gain-table": lambda r: _gain_table(r.document("gain")),
+            "performance-table": lambda r: _performance_table(r.document("bench"))}
 
 
 _BLOCK = re.compile(r"(<!-- BEGIN ([\w-]+) -->\n)(.*?)([ \t]*<!-- END \2 -->)", re.S)
@@ -659,7 +781,14 @@ def fresh_files(registry: Registry, artifacts: Path | None, run_deterministic: b
         if source.deterministic and run_deterministic:
             found[name] = source.run(work / name)
         elif artifacts is not None and source.fresh and (artifacts / source.fresh).exists():
-            found[name] = artifacts / source.fresh
+            fresh = artifacts / source.fresh
+            if source.files:
+                try:
+                    fresh = source.merge(fresh, work / f"{name}.json")
+                except FigureError as exc:
+                    print(f"fresh {name}: {exc}", file=sys.stderr)
+                    continue
+            found[name] = fresh
     return found
 
 
@@ -698,7 +827,7 @@ def main(argv: list[str] | None = None) -> int:
                     print(f"error: no source '{name}' (known: {', '.join(registry.sources)})", file=sys.stderr)
                     return 2
                 source = registry.sources[name]
-                print(f"{name}: {source.command}", flush=True)
+                print(f"{name}: {' && '.join(source.commands)}", flush=True)
                 with tempfile.TemporaryDirectory() as tmp:
                     made = source.run(Path(tmp))
                     source.file.parent.mkdir(parents=True, exist_ok=True)
@@ -716,6 +845,7 @@ def main(argv: list[str] | None = None) -> int:
                 failed |= bool(problems)
             if args.fresh or args.run_deterministic:
                 with tempfile.TemporaryDirectory() as tmp:
+                    Path(tmp).mkdir(exist_ok=True)
                     fresh = fresh_files(registry, args.fresh, args.run_deterministic, Path(tmp))
                     drifts, compared = compare_fresh(registry, fresh)
                 for drift in drifts:
