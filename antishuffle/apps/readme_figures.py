@@ -67,7 +67,7 @@ class Source:
     how it was made (one or more command lines; ``{out}``: a fresh directory, ``{json}``:
     ``{out}/<output>``; a leading ``NAME=value`` sets an environment variable);
     ``files``: several JSON files under ``{out}`` (or CI's ``fresh`` directory) kept as one
-    document ``{file name: content}``; ``deterministic``: the check re-runs it and each value
+    document ``{file name without .json: content}``; ``deterministic``: the check re-runs it and each value
     must reproduce; else ``fresh`` names its file (or directory, with ``files``) under CI's
     artifact directory, ``load`` and ``machine`` the JSON paths of the run's 1-min load
     average and CPU model."""
@@ -114,7 +114,7 @@ class Source:
             path = directory / name
             if not path.exists():
                 raise FigureError(f"source {self.name}: {path} was not written")
-            document[name] = json.loads(path.read_text())
+            document[name.removesuffix(".json")] = json.loads(path.read_text())
         target.write_text(json.dumps(document, indent=2) + "\n")
         return target
 
@@ -297,12 +297,14 @@ class Value:
             return self.none
         if self.fmt == "s":
             return str(value)
+        if self.fmt.endswith("d") and isinstance(value, float) and value.is_integer():
+            value = int(value)
         text = format(value, self.fmt)
         return text.replace("-", self.minus) if self.minus != "-" else text
 
     def last_digit(self, value: float) -> float:
         """One unit of the last digit ``value`` is printed with (the ``digits`` tolerance)."""
-        text = format(value, self.fmt).lstrip("+- ").replace(",", "")
+        text = self.render(value).lstrip("+-−").replace(",", "")
         mantissa, _, exponent = text.rstrip("%").lower().partition("e")
         places = len(mantissa.partition(".")[2])
         unit = 10.0 ** (int(exponent or 0) - places)
@@ -368,7 +370,7 @@ def _value(name: str, spec: Any, kind: str) -> Value:
 class Registry:
     sources: dict[str, Source]
     entries: list[Entry]
-    blocks: dict[str, str]         # generated block -> source it renders from
+    blocks: dict[str, tuple[str, Tolerance, tuple[str, ...]]]   # block -> (source, tolerance, paths compared)
 
     @staticmethod
     def load(path: Path = REGISTRY) -> Registry:
@@ -418,7 +420,12 @@ class Registry:
                     if missing:
                         raise FigureError(f"{where}: unknown source {sorted(missing)} in {value.expr}")
                 entries.append(Entry(kind, text, values, spec.get("why", "")))
-        blocks = dict(data.get("block", {}))
+        blocks = {}
+        for name, spec in data.get("block", {}).items():
+            spec = {"source": spec} if isinstance(spec, str) else spec
+            if spec.get("source") not in sources:
+                raise FigureError(f"{path.name}: block.{name}: unknown source {spec.get('source')!r}")
+            blocks[name] = (spec["source"], Tolerance.parse(spec.get("tol", "digits")), tuple(spec.get("compare", ())))
         return Registry(sources, entries, blocks)
 
 
@@ -722,7 +729,8 @@ class Drift:
     def __str__(self) -> str:
         verdict = f"EXCUSED ({self.excuse})" if self.excuse else "FAILED"
         return (f"{verdict}: '{self.entry.label()}' {{{self.value.name}}} = {self.value.render(self.fresh)} now, "
-                f"README {self.value.render(self.committed)} ({self.value.tol} allowed)")
+                f"README {self.value.render(self.committed)} ({self.value.tol} allowed"
+                + (f"; {self.value.expr}" if self.entry.kind == "block" else "") + ")")
 
 
 def compare_fresh(registry: Registry, fresh: Mapping[str, Path]) -> tuple[list[Drift], int]:
@@ -744,11 +752,50 @@ def compare_fresh(registry: Registry, fresh: Mapping[str, Path]) -> tuple[list[D
             if value.tol.holds(float(a), float(b), value.last_digit(float(a))):
                 continue
             drifts.append(Drift(entry, value, a, b, _excuse(registry, value, committed, now, names)))
+    block_drifts, block_compared = _compare_blocks(registry, committed, now, fresh)
+    return drifts + block_drifts, compared + block_compared
+
+
+def _compare_blocks(registry: Registry, committed: Resolver, now: Resolver,
+                    fresh: Mapping[str, Path]) -> tuple[list[Drift], int]:
+    """Each generated block whose source was re-run: the values at its ``compare`` paths
+    (a timing block: the figures, not the run's sizes), else every number of its rendering,
+    fresh against committed, within the block's tolerance."""
+    renderers = block_renderers()
+    drifts, compared = [], 0
+    for name, (source, tol, paths) in registry.blocks.items():
+        if source not in fresh:
+            continue
+        entry = Entry("block", f"block {name}", {})
+        if paths:
+            for item in paths:
+                path, _, own = item.partition(" ~")        # "path ~x10": a tolerance of its own
+                tolerance = Tolerance.parse(own) if own else tol
+                value = Value(path, f"{source}:{path}", fmt=".3g", tol=tolerance, timing=tolerance.kind != "digits")
+                a, b = value.evaluate(committed), value.evaluate(now)
+                compared += 1
+                if a is None or b is None or not tolerance.holds(float(a), float(b), 0.0):
+                    drifts.append(Drift(entry, value, a, b, _excuse(registry, value, committed, now, {source})))
+            continue
+        old = _NUMBER_RE.findall(renderers[name](committed))
+        new = _NUMBER_RE.findall(renderers[name](now))
+        value = Value(name, f"{source}:", fmt="g", tol=tol, timing=tol.kind != "digits")
+        if len(old) != len(new):
+            drifts.append(Drift(entry, value, len(old), len(new), None))
+            continue
+        for a, b in zip(old, new):
+            x, y = (float(t.replace("−", "-").replace(",", "")) for t in (a, b))
+            compared += 1
+            places = len(a.partition(".")[2].partition("e")[0])
+            unit = 10.0 ** -places
+            if not tol.holds(x, y, unit):
+                drifts.append(Drift(entry, dataclasses.replace(value, fmt=f".{places}f"), x, y,
+                                    _excuse(registry, value, committed, now, {source})))
     return drifts, compared
 
 
 def _excuse(registry: Registry, value: Value, committed: Resolver, now: Resolver, names: set[str]) -> str | None:
-    """A timing value may drift when the re-run was measured on a busier or another
+    """A timing value may drift when the re-run was measured at another load or on another
     machine; the reason is printed with the figure."""
     if not value.timing:
         return None
@@ -760,7 +807,7 @@ def _excuse(registry: Registry, value: Value, committed: Resolver, now: Resolver
         if source.load:
             load_then = lookup(committed.document(name), source.load, name)
             load_now = lookup(now.document(name), source.load, name)
-            if load_now is not None and load_then is not None and load_now >= load_then + LOAD_EXCUSE:
+            if load_now is not None and load_then is not None and abs(load_now - load_then) >= LOAD_EXCUSE:
                 reasons.append(f"1-min load {load_now:.1f} now vs {load_then:.1f} in the quoted run")
         if source.machine:
             cpu_then = lookup(committed.document(name), source.machine, name)

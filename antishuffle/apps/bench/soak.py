@@ -6,7 +6,8 @@ Runs the loopable ``soak`` scenario (12 s, the car returns to its initial speed)
 udp_multicast in a private network namespace, as many loops as fit in ``--duration``,
 and reports: deadline misses (ECU overruns, plant periods that overran), RX->TX latency
 p50/p99/max, ECU period jitter, the resident memory of both processes near the start and at
-the end, frames sent/received/lost in both directions, and the faults counted.
+the end, frames sent/received/lost in both directions, the faults counted, and the machine
+with the load other jobs put on it (load average, CPU pressure during the run).
 Exits 1 if memory grew by more than ``--max-rss-growth-mb``, a frame was lost, or a
 deadline was missed.  A benchmark, not a unit test: CI runs it for 2 minutes.
 """
@@ -26,6 +27,7 @@ import time
 from pathlib import Path
 
 from antishuffle.bus import require_loopback_only_namespace
+from antishuffle.apps.bench.common import CpuPressure, load_average, machine
 from antishuffle.apps.crossprocess import _wait_ready, realtime_service_config
 from antishuffle.memory import rss_kib
 from antishuffle.resources import config_file
@@ -58,6 +60,8 @@ def main(argv: list[str] | None = None) -> int:
     if args.realtime_priority > 0:
         ecu_config = realtime_service_config(ecu_config, args.realtime_priority, out)
         chrt = [shutil.which("chrt") or "chrt", "-f", str(args.realtime_priority)]
+    host = machine()
+    pressure = CpuPressure()
     ecu = subprocess.Popen([py, "-m", "ecu", "--config", str(ecu_config),
                             "--stats-json", str(out / "ecu-stats.json"), "--no-telemetry"],
                            stdout=subprocess.PIPE, text=True, bufsize=1)
@@ -69,6 +73,7 @@ def main(argv: list[str] | None = None) -> int:
                                   "--stats-json", str(out / "plant-stats.json"), "--no-telemetry"],
                                  stdout=subprocess.DEVNULL)
         started = time.monotonic()
+        pressure.start()
         rss_start, rss_end = None, {}
         while plant.poll() is None:
             time.sleep(1.0)
@@ -82,6 +87,7 @@ def main(argv: list[str] | None = None) -> int:
                 now = {"ecu": rss_mb(ecu.pid), "plant": rss_mb(plant.pid)}
                 rss_end = {k: v if v is not None else rss_end.get(k) for k, v in now.items()}
         plant_code = plant.wait()
+        pressure.stop()
     finally:
         ecu.send_signal(signal.SIGTERM)
         try:
@@ -107,6 +113,7 @@ def main(argv: list[str] | None = None) -> int:
                    "plant_fallback_cycles": plant_stats["fallback_cycles"],
                    "plant_rejected_frames": plant_stats["rejected_frames"]},
         "exit_codes": {"ecu": ecu.returncode, "plant": plant_code},
+        "machine": host, "load_average_end": load_average(), "cpu_pressure": pressure.share,
     }
     growth = {k: (rss_end[k] - rss_start[k]) for k in ("ecu", "plant")
               if rss_start and rss_start.get(k) and rss_end.get(k)}
@@ -122,7 +129,7 @@ def main(argv: list[str] | None = None) -> int:
         problems.append(f"exit codes {report['exit_codes']}")
     report["problems"] = problems
     (out / "soak.json").write_text(json.dumps(report, indent=2) + "\n")
-    print(json.dumps(report, indent=2))
+    print(json.dumps({k: v for k, v in report.items() if k != "machine"}, indent=2))
     print("soak: " + ("PASS" if not problems else "FAIL: " + "; ".join(problems)))
     return 0 if not problems else 1
 
