@@ -17,3 +17,15 @@ def _one_blas_thread():
 @pytest.fixture(scope="session")
 def settings():
     return load_ecu_settings(config_file("ecu.toml"))
+
+
+def pytest_terminal_summary(terminalreporter):
+    """Every timing figure checked in this session, with its verdict: met, excused (with the
+    bound derived from the same run and its measured reason), or failed."""
+    from timing_verdicts import summary_lines
+
+    lines = summary_lines()
+    if lines:
+        terminalreporter.section("timing figures (requirement; derived bound and measured reason where excused)")
+        for line in lines:
+            terminalreporter.write_line(line)

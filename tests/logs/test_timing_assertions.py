@@ -103,10 +103,13 @@ def test_helpers_take_a_frame_log_and_the_report_is_reusable(tmp_path):
 
 def test_frames_captured_from_a_live_bus():
     """The same helpers on a list of can.Message received from a (virtual) bus; the bus
-    stamps the frames, so the sender keeps a 20 ms schedule on absolute deadlines."""
+    stamps the frames, so the sender keeps a 20 ms schedule on absolute deadlines. How late
+    the sender's thread woke up is measured in the same run: the bounds allow that much on
+    a loaded machine, and not more."""
     channel = "timing-capture-test"
     cycles = 15
     sent = periodic_frames(cycles=cycles)
+    lateness_s: list[float] = []
     with open_bus({"interface": "virtual", "channel": channel}) as rx, \
             open_bus({"interface": "virtual", "channel": channel}) as tx:
         def send_all() -> None:
@@ -114,6 +117,7 @@ def test_frames_captured_from_a_live_bus():
             for msg in sent:
                 due = start + (msg.timestamp - sent[0].timestamp)
                 time.sleep(max(0.0, due - time.monotonic()))
+                lateness_s.append(max(0.0, time.monotonic() - due))
                 tx.send(msg)
 
         sender = threading.Thread(target=send_all)
@@ -122,7 +126,10 @@ def test_frames_captured_from_a_live_bus():
         sender.join()
     captured: list[can.Message] = list(frames)
     assert len(captured) == len(sent)
-    # bounds for a loaded 2-core machine: a Python thread sleeping to deadlines
-    assert_cycle_time(captured, "ESC_WheelSpeedFront", period_ms=20, p99_dev_ms=8.0, mean_tol_ms=2.0)
-    assert_latency(captured, p99_ms=8.0)
-    assert_no_gaps(captured, "ESC_WheelSpeedFront", gap_factor=2.0)
+    assert [m.arbitration_id for m in captured] == [m.arbitration_id for m in sent]
+    # a period is off by at most the difference of two wake-ups
+    late_ms = 2.0 * max(lateness_s) * 1e3
+    assert_cycle_time(captured, "ESC_WheelSpeedFront", period_ms=20, p99_dev_ms=1.0 + late_ms,
+                      mean_tol_ms=0.5 + late_ms / (cycles - 1))
+    assert_latency(captured, p99_ms=1.5 + late_ms)
+    assert_no_gaps(captured, "ESC_WheelSpeedFront", gap_factor=1.5 + late_ms / 20.0)
