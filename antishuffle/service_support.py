@@ -7,9 +7,8 @@ once, in reverse order, on every exit path (normal end, exception, SIGINT/SIGTER
 from __future__ import annotations
 
 import argparse
-import collections
 import contextlib
-import time
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -17,6 +16,7 @@ import can
 from can.io.logger import MESSAGE_WRITERS
 
 from antishuffle.bus import open_bus
+from antishuffle.bus.node import NodeBus, echo_config
 from antishuffle.buslog import MissingExtraError, log_writer, need_asammdf
 from antishuffle.config.services import BusSection, TelemetrySection
 from antishuffle.telemetry.publisher import TelemetryPublisher
@@ -51,71 +51,53 @@ def log_path_argument(text: str) -> Path:
     return path
 
 
-class NodeBus:
-    """The bus as one node sees it, for its frame log.
+def start_time_argument(text: str) -> float:
+    """argparse ``type`` of ``--start-time``: an ISO-8601 time with its zone
+    (``2026-01-01T00:00:00Z``, ``2026-01-01T01:00:00+01:00``) -> Unix seconds."""
+    import datetime
 
-    A CAN controller sees the frames it sends: with ``frame_log`` each frame this node
-    sends is logged once it is sent (``is_rx`` False, stamped with the wall clock like
-    python-can's receive timestamps). ``udp_multicast`` delivers a sender's own frames back
-    to it: with ``drop_echo`` a received frame equal (id and data) to one of the last
-    ``ECHO_WINDOW`` frames this node sent is taken as that frame's echo and dropped, so a
-    log holds each frame once; a frame of another sender, even with one of this node's
-    ids, is kept. Everything else is the wrapped bus's.
-    """
+    try:
+        when = datetime.datetime.fromisoformat(text.strip().replace("Z", "+00:00"))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not an ISO-8601 time, e.g. 2026-01-01T00:00:00Z") from None
+    if when.tzinfo is None:
+        raise argparse.ArgumentTypeError(f"{text!r} has no time zone: add Z (UTC) or an offset like +01:00")
+    return when.timestamp()
 
-    ECHO_WINDOW = 64
 
-    def __init__(self, bus: can.BusABC, *, drop_echo: bool, frame_log: can.Listener | None = None) -> None:
-        self._bus = bus
-        self._drop_echo = drop_echo
-        self._frame_log = frame_log
-        self._unechoed: collections.deque[tuple[int, bytes]] = collections.deque()
-        # ids in the window: another node's frame (every received input) is told apart
-        # without comparing it against the whole window
-        self._unechoed_ids: collections.Counter[int] = collections.Counter()
+def enter_node_bus(stack: contextlib.ExitStack, cfg: dict[str, Any], *, frame_log: can.Listener | None = None,
+                   clock: Callable[[], float] | None = None) -> NodeBus:
+    """The node's bus (``antishuffle.bus.node``): opened so that the node's own frames echo
+    back where the interface can (their receive stamps are the sent frames' stamps in
+    ``frame_log``), echoes never handed to the service, every frame logged once; on exit
+    the last echoes are read before the bus is shut down. Enter ``frame_log`` first: it is
+    closed after this bus."""
+    opened, echoes = echo_config(cfg, logging=frame_log is not None and clock is None)
+    bus = enter_bus(stack, opened)
+    node = NodeBus(bus, echoes=echoes, frame_log=frame_log, clock=clock,
+                   serialize_sends=cfg.get("interface") == "virtual")
+    stack.callback(node.flush)
+    return node
 
-    def send(self, msg: can.Message, timeout: float | None = None) -> None:
-        self._bus.send(msg, timeout=timeout)
-        if self._drop_echo:
-            if len(self._unechoed) >= self.ECHO_WINDOW:
-                self._forget(self._unechoed.popleft())
-            self._unechoed.append((msg.arbitration_id, bytes(msg.data)))
-            self._unechoed_ids[msg.arbitration_id] += 1
-        if self._frame_log is not None:
-            msg.timestamp = time.time()
-            msg.is_rx = False
-            self._frame_log.on_message_received(msg)
 
-    def _forget(self, key: tuple[int, bytes]) -> None:
-        ids = self._unechoed_ids
-        ids[key[0]] -= 1
-        if not ids[key[0]]:
-            del ids[key[0]]
+def bus_mapping(section: BusSection, args: argparse.Namespace) -> dict[str, Any]:
+    cfg = section.as_mapping()
+    if getattr(args, "interface", None):
+        cfg["interface"] = args.interface
+        if args.interface != section.interface and not getattr(args, "channel", None):
+            cfg["channel"] = {"socketcan": "vcan0", "udp_multicast": "239.74.163.2",
+                              "virtual": section.channel}[args.interface]
+    if getattr(args, "channel", None):
+        cfg["channel"] = args.channel
+    if cfg["interface"] != "udp_multicast":
+        cfg.pop("port", None)
+    return cfg
 
-    def _is_echo(self, msg: can.Message) -> bool:
-        if msg.arbitration_id not in self._unechoed_ids or msg.is_error_frame:
-            return False
-        key = (msg.arbitration_id, bytes(msg.data))
-        if key not in self._unechoed:
-            return False
-        self._unechoed.remove(key)
-        self._forget(key)
-        return True
 
-    def recv(self, timeout: float | None = None) -> can.Message | None:
-        if not self._drop_echo:
-            return self._bus.recv(timeout=timeout)
-        deadline = None if timeout is None else time.monotonic() + timeout
-        while True:
-            remaining = None if deadline is None else max(0.0, deadline - time.monotonic())
-            msg = self._bus.recv(timeout=remaining)
-            if msg is None or not self._is_echo(msg):
-                return msg
-            if remaining == 0.0:
-                return None
-
-    def __getattr__(self, name: str):
-        return getattr(self._bus, name)
+def enter_bus(stack: contextlib.ExitStack, cfg: dict[str, Any]) -> can.BusABC:
+    bus = open_bus(cfg)
+    stack.callback(bus.shutdown)
+    return bus
 
 
 class DeferredFrameLog(can.Listener):
@@ -145,32 +127,6 @@ class DeferredFrameLog(can.Listener):
     def stop(self) -> None:
         self.flush()
         self._writer.stop()
-
-
-def node_bus(bus: can.BusABC, cfg: dict[str, Any], *, frame_log: can.Listener | None = None) -> NodeBus:
-    """``NodeBus`` over ``bus``: echoes dropped on ``udp_multicast``, sent frames logged to
-    ``frame_log`` when given."""
-    return NodeBus(bus, drop_echo=cfg.get("interface") == "udp_multicast", frame_log=frame_log)
-
-
-def bus_mapping(section: BusSection, args: argparse.Namespace) -> dict[str, Any]:
-    cfg = section.as_mapping()
-    if getattr(args, "interface", None):
-        cfg["interface"] = args.interface
-        if args.interface != section.interface and not getattr(args, "channel", None):
-            cfg["channel"] = {"socketcan": "vcan0", "udp_multicast": "239.74.163.2",
-                              "virtual": section.channel}[args.interface]
-    if getattr(args, "channel", None):
-        cfg["channel"] = args.channel
-    if cfg["interface"] != "udp_multicast":
-        cfg.pop("port", None)
-    return cfg
-
-
-def enter_bus(stack: contextlib.ExitStack, cfg: dict[str, Any]) -> can.BusABC:
-    bus = open_bus(cfg)
-    stack.callback(bus.shutdown)
-    return bus
 
 
 def enter_frame_log(stack: contextlib.ExitStack, path: Path | None, *,

@@ -13,8 +13,8 @@ from antishuffle.faults import parse_fault
 from antishuffle.kernel_cache import compiled_signatures, use_cached_kernels
 from antishuffle.physics import _kernels as physics_kernels
 from antishuffle.resources import config_file
-from antishuffle.service_support import (add_bus_arguments, bus_mapping, enter_bus, enter_frame_log, enter_telemetry,
-                                         node_bus)
+from antishuffle.service_support import (add_bus_arguments, bus_mapping, enter_frame_log, enter_node_bus,
+                                         enter_telemetry)
 from antishuffle.shutdown import stop_on_signals
 from ecu import _kernels as ecu_kernels
 from ecu.calibration.exchange import CalibrationExchange
@@ -57,10 +57,9 @@ def run(args: argparse.Namespace) -> int:
     print(use_cached_kernels([ecu_kernels, physics_kernels], "ecu"), flush=True)
     with stop_on_signals() as stop, contextlib.ExitStack() as stack:
         bus_cfg = bus_mapping(cfg.bus, args)
-        bus = enter_bus(stack, bus_cfg)
-        faults = [parse_fault(text) for text in args.fault]
         frame_log = enter_frame_log(stack, args.log, deferred=True)   # written after each cycle
-        bus = node_bus(bus, bus_cfg, frame_log=frame_log)  # log own frames, drop udp echoes
+        bus = enter_node_bus(stack, bus_cfg, frame_log=frame_log)  # every frame once, one clock
+        faults = [parse_fault(text) for text in args.fault]
         telemetry = enter_telemetry(stack, cfg.telemetry, path.parent, args)
         calibration = None
         if cfg.calibration.enabled:

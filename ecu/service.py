@@ -109,7 +109,7 @@ class EcuService:
         self._bus = FaultInjectingBus(bus, faults, self._t_s) if faults else bus
         self._telemetry = telemetry
         self._telemetry_on = not isinstance(telemetry, NullPublisher)   # else no fields are built
-        self._frame_log = frame_log
+        self._frame_log = frame_log   # the node's bus writes into it; flushed after each cycle
         self._calibration = calibration  # online calibration (ecu/calibration/), or None
         self._period_ns = round(settings.period_s * 1e9)
         self.inputs = InputStage(database, settings.params, task.input_timeout_cycles, plausibility)
@@ -175,8 +175,6 @@ class EcuService:
                 rx_ns = clock()
                 if msg is not None:
                     stats.frames_received += 1
-                    if self._frame_log is not None:
-                        self._frame_log.on_message_received(msg)
                     if msg.is_error_frame or msg.is_remote_frame:
                         continue
                     stamp = self._virtual_now_ns() if frames_time else rx_ns

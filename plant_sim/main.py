@@ -18,8 +18,9 @@ from antishuffle.faults import parse_fault
 from antishuffle.kernel_cache import use_cached_kernels
 from antishuffle.physics import _kernels as physics_kernels
 from antishuffle.resources import config_file
-from antishuffle.service_support import (add_bus_arguments, bus_mapping, enter_bus, enter_frame_log, enter_telemetry,
-                                         node_bus)
+from antishuffle.bus.node import LockstepClock, start_epoch
+from antishuffle.service_support import (add_bus_arguments, bus_mapping, enter_bus, enter_frame_log, enter_node_bus,
+                                         enter_telemetry, start_time_argument)
 from antishuffle.shutdown import stop_on_signals
 from plant_sim.scenario import Scenario, load_scenario
 from plant_sim.service import PlantService
@@ -41,6 +42,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--fault", action="append", default=[], metavar="KIND:MESSAGE[:PARAM][@START-END]",
                         help="inject a fault into the frames this plant sends (repeatable), e.g. "
                              "drop:ESC_WheelSpeedRear@3.5-5")
+    parser.add_argument("--start-time", type=start_time_argument, metavar="ISO-8601",
+                        help="lockstep: the date of the log's first frame, e.g. 2026-01-01T00:00:00Z "
+                             "(default: when the run starts); its frames carry this plus simulated time")
     add_bus_arguments(parser)
 
 
@@ -58,17 +62,21 @@ def run_plant(args: argparse.Namespace) -> PlantRun:
     cfg = load_plant_service_config(path)
     scenario = load_scenario(args.scenario or cfg.scenario)
     pacing = cfg.pacing if not args.pacing else cfg.pacing.model_copy(update={"mode": args.pacing})
+    if args.start_time is not None and pacing.mode != "lockstep":
+        raise SystemExit("error: --start-time dates a lockstep log; a realtime log carries the wall clock")
     print(use_cached_kernels([physics_kernels], "plant"), flush=True)   # never compile at start-up
     with stop_on_signals() as stop, contextlib.ExitStack() as stack:
         bus_cfg = bus_mapping(cfg.bus, args)
-        bus = node_bus(enter_bus(stack, bus_cfg), bus_cfg)  # drop udp echoes: each frame logged once
         frame_log = enter_frame_log(stack, args.log, deferred=True)   # written after each period's frames
+        # lockstep: the start epoch plus simulated time; realtime: the wire's stamps
+        clock = LockstepClock(args.start_time or start_epoch()) if pacing.mode == "lockstep" else None
+        bus = enter_node_bus(stack, bus_cfg, frame_log=frame_log, clock=clock)
         faults = [parse_fault(text) for text in args.fault]
         intruder = enter_bus(stack, bus_cfg) if any(f.kind == "foreign" for f in faults) else None
         telemetry = enter_telemetry(stack, cfg.telemetry, path.parent, args)
         service = PlantService(scenario=scenario, pacing=pacing, actuator=cfg.actuator, bus=bus,
                                telemetry=telemetry, seed=args.seed,
-                               noise=False if args.no_noise else None, frame_log=frame_log,
+                               noise=False if args.no_noise else None, frame_log=frame_log, log_clock=clock,
                                faults=faults, intruder=intruder, record=args.loops == 1)
         print(f"plant: scenario {scenario.name} on {bus_cfg['interface']}:{bus_cfg['channel']}, {pacing.mode}"
               f"{f', {args.loops} loops' if args.loops > 1 else ''}", flush=True)

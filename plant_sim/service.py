@@ -6,10 +6,10 @@ delay).  When the ECU's frame is missing, stale or fails E2E, the engine applies
 demand torque alone and the cycle is counted as a fallback.
 
 Pacing: ``lockstep`` waits (bounded) for the ECU's answer to each cycle and runs as fast as
-the two processes can; frames are logged with the simulated time as their timestamps.
+the two processes can; its frame log (kept by the node's bus, ``antishuffle.bus.node``) is
+stamped with the start epoch plus the simulated time of the cycle (``log_clock``).
 ``realtime`` sends on the wall clock; the compensation takes effect inside the period at
-the moment it was received (plus the actuator delay), and logged frames keep the bus's
-receive timestamps.
+the moment it was received (plus the actuator delay), and the log carries the bus's stamps.
 """
 
 from __future__ import annotations
@@ -30,6 +30,7 @@ from antishuffle.bus.contract import (
     control_period_s,
     regime_of_road_class,
 )
+from antishuffle.bus.node import LockstepClock
 from antishuffle.faults import FaultInjectingBus, FaultSpec
 from antishuffle.histogram import LogHistogram
 from antishuffle.physics.driveline import slip_ratio
@@ -72,7 +73,8 @@ class PlantService:
 
     def __init__(self, *, scenario: Scenario, pacing: PacingSection, actuator: ActuatorSection,
                  bus: can.BusABC, telemetry: TelemetrySink, seed: int | None = None, noise: bool | None = None,
-                 frame_log: can.Listener | None = None, faults: list[FaultSpec] | None = None,
+                 frame_log: can.Listener | None = None, log_clock: LockstepClock | None = None,
+                 faults: list[FaultSpec] | None = None,
                  intruder: can.BusABC | None = None, record: bool = True) -> None:
         database = load_database()
         self.scenario = scenario
@@ -82,7 +84,8 @@ class PlantService:
         self._bus = (FaultInjectingBus(bus, faults, lambda: self.plant.time_s, intruder=intruder)
                      if faults else bus)
         self._telemetry = telemetry
-        self._frame_log = frame_log
+        self._frame_log = frame_log     # the node's bus writes into it; a deferred log is flushed per period
+        self._log_clock = log_clock
         self._codec = MessageCodec(database)
         self._ecu = EcuFrames(database, actuator.ecu_timeout_cycles)
         self._sensors = sensor_model(scenario, seed, noise)
@@ -127,7 +130,9 @@ class PlantService:
                 break
             sim_ns = round(self._periods_run * self.period_s * 1e9)
             self._periods_run += 1
-            sent_ns = self._send_cycle(sim_ns if lockstep else None)
+            if self._log_clock is not None:
+                self._log_clock.at(sim_ns / 1e9)
+            sent_ns = self._send_cycle()
             if lockstep:
                 first = self._periods_run == 1
                 timeout = self.pacing.start_timeout_s if first else self.pacing.answer_timeout_s
@@ -156,29 +161,18 @@ class PlantService:
             if progress is not None:
                 progress(self.plant.time_s)
 
-    def _send_cycle(self, stamp_ns: int | None) -> int:
+    def _send_cycle(self) -> int:
         reading = self._sensors.read(self.plant.state)
         demand = self.scenario.demand.torque_nm(self.plant.time_s)
         sent_ns = time.monotonic_ns()
         for frame in sensor_frames(self._codec, reading, demand, demand + self._applied_nm):
-            msg = frame.to_can_message()
-            if self._bus.send(msg) is False:  # taken by an injected fault: never on the bus
+            if self._bus.send(frame.to_can_message()) is False:  # taken by an injected fault: never on the bus
                 continue
             self.stats.frames_sent += 1
-            if self._frame_log is not None:
-                msg.timestamp = stamp_ns / 1e9 if stamp_ns is not None else time.time()
-                self._frame_log.on_message_received(msg)
         return sent_ns
 
-    def _take(self, msg: can.Message, stamp_ns: int, sim_stamp_ns: int | None) -> bool:
+    def _take(self, msg: can.Message, stamp_ns: int) -> bool:
         self.stats.frames_received += 1
-        if self._frame_log is not None:
-            if sim_stamp_ns is not None:
-                msg = can.Message(timestamp=sim_stamp_ns / 1e9, arbitration_id=msg.arbitration_id,
-                                  data=msg.data, dlc=msg.dlc, is_extended_id=msg.is_extended_id,
-                                  is_error_frame=msg.is_error_frame, is_remote_frame=msg.is_remote_frame,
-                                  channel=msg.channel)
-            self._frame_log.on_message_received(msg)
         if msg.is_error_frame or msg.is_remote_frame:
             return False
         accepted = self._ecu.feed(msg.arbitration_id, bytes(msg.data), stamp_ns, msg.dlc, msg.is_extended_id)
@@ -195,7 +189,7 @@ class PlantService:
             msg = self._bus.recv(timeout=remaining)
             if msg is None:
                 continue  # a fault layer may return early to release delayed frames
-            if self._take(msg, stamp_ns, stamp_ns):
+            if self._take(msg, stamp_ns):
                 self.stats.answered += 1
                 self.stats.answer_latency_us.add((time.monotonic_ns() - sent_ns) / 1e3)
                 return 0.0
@@ -211,7 +205,7 @@ class PlantService:
             if msg is None:
                 continue
             now_ns = time.monotonic_ns()
-            if self._take(msg, now_ns, None):
+            if self._take(msg, now_ns):
                 arrival_s = (now_ns - sent_ns) / 1e9
                 self.stats.answered += 1
                 self.stats.answer_latency_us.add(arrival_s * 1e6)
@@ -225,7 +219,7 @@ class PlantService:
         while (remaining := rate.remaining_s) > 0.0:
             # the last early_s before the deadline: poll (timeout 0) instead of sleeping
             msg = self._bus.recv(timeout=remaining - early_s if remaining > early_s else 0.0)
-            if msg is not None and self._take(msg, time.monotonic_ns(), None) and not answered:
+            if msg is not None and self._take(msg, time.monotonic_ns()) and not answered:
                 answered = True
                 self.stats.answered_late += 1
         self.stats.unanswered += not answered

@@ -14,7 +14,8 @@ from typing import Any
 
 from antishuffle.bus.contract import ECU_NODE, ENGINE_NODE
 from antishuffle.faults import FaultSpec, faults_for_node
-from antishuffle.service_support import enter_bus, enter_frame_log
+from antishuffle.bus.node import LockstepClock, start_epoch
+from antishuffle.service_support import enter_bus, enter_frame_log, enter_node_bus
 from antishuffle.telemetry.sink import NullPublisher, TelemetrySink
 from plant_sim.trace import Trace
 from ecu.config import EcuSettings
@@ -36,9 +37,11 @@ def run_over_bus(scenario: Scenario, settings: EcuSettings, controller: str, bus
                  pacing: str = "lockstep", log_path: Path | None = None, seed: int | None = None,
                  noise: bool | None = None, ecu_telemetry: TelemetrySink | None = None,
                  plant_telemetry: TelemetrySink | None = None, faults: list[FaultSpec] | None = None,
-                 answer_timeout_s: float = 1.0, progress=None) -> BusRun:
+                 answer_timeout_s: float = 1.0, progress=None, start_time_s: float | None = None) -> BusRun:
     """Run ``scenario`` with ``controller`` over a bus.  ``faults`` go to the node that sends
-    the message (``antishuffle.faults.faults_for_node``)."""
+    the message (``antishuffle.faults.faults_for_node``).  The log (``log_path``) is the
+    plant's: in lockstep stamped ``start_time_s`` (default: now) plus simulated time, in
+    realtime with the bus's stamps."""
     faults = faults or []
     lockstep = pacing == "lockstep"
     task = TaskSection(trigger="frame", time_base="frames" if lockstep else "monotonic")
@@ -46,16 +49,17 @@ def run_over_bus(scenario: Scenario, settings: EcuSettings, controller: str, bus
     stop_plant = threading.Event()
     failure: list[BaseException] = []
     with contextlib.ExitStack() as stack:
-        ecu_bus = enter_bus(stack, bus_cfg)
-        plant_bus = enter_bus(stack, bus_cfg)
         frame_log = enter_frame_log(stack, log_path)
+        clock = LockstepClock(start_epoch() if start_time_s is None else start_time_s) if lockstep else None
+        ecu_bus = enter_node_bus(stack, bus_cfg)
+        plant_bus = enter_node_bus(stack, bus_cfg, frame_log=frame_log, clock=clock)
         intruder = enter_bus(stack, bus_cfg) if any(f.kind == "foreign" for f in faults) else None
         ecu = EcuService(settings=settings, task=task, mode=controller, bus=ecu_bus,
                          telemetry=ecu_telemetry or NullPublisher(), faults=faults_for_node(faults, ECU_NODE))
         plant = PlantService(scenario=scenario, pacing=PacingSection(mode=pacing, answer_timeout_s=answer_timeout_s),
                              actuator=ActuatorSection(),
                              bus=plant_bus, telemetry=plant_telemetry or NullPublisher(),
-                             seed=seed, noise=noise, frame_log=frame_log,
+                             seed=seed, noise=noise, log_clock=clock,
                              faults=faults_for_node(faults, ENGINE_NODE), intruder=intruder)
 
         def ecu_thread() -> None:

@@ -17,6 +17,7 @@ from antishuffle.faults import parse_fault
 from antishuffle.apps.metrics import compute_metrics
 from antishuffle.apps.report import format_table, run_result, write_json
 from antishuffle.resources import config_file
+from antishuffle.service_support import start_time_argument
 from antishuffle.apps.simulate import write_figures
 from ecu.config import load_ecu_settings
 from ecu.controller import available_modes
@@ -39,6 +40,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--no-plots", action="store_true")
     parser.add_argument("--fault", action="append", default=[], metavar="KIND:MESSAGE[:PARAM][@START-END]",
                         help="inject a fault into the plant's frames (repeatable), e.g. drop:ESC_WheelSpeedRear@3.5-5")
+    parser.add_argument("--start-time", type=start_time_argument, metavar="ISO-8601",
+                        help="lockstep: the date of each log's first frame, e.g. 2026-01-01T00:00:00Z for a "
+                             "reproducible log (default: when the run starts)")
 
 
 def run(args: argparse.Namespace) -> int:
@@ -48,6 +52,9 @@ def run(args: argparse.Namespace) -> int:
     controllers = modes if args.controller == "all" else [args.controller]
     if any(c not in modes for c in controllers):
         print(f"error: unknown controller '{args.controller}' (known: {', '.join(modes)}, all)", file=sys.stderr)
+        return 2
+    if args.start_time is not None and args.pacing != "lockstep":
+        print("error: --start-time dates a lockstep log; a realtime log carries the wall clock", file=sys.stderr)
         return 2
     bus_cfg = {"interface": args.interface, "channel": args.channel or DEFAULT_CHANNELS[args.interface]}
     args.out.mkdir(parents=True, exist_ok=True)
@@ -60,7 +67,7 @@ def run(args: argparse.Namespace) -> int:
             run = run_over_bus(scenario, settings, controller, bus_cfg, pacing=args.pacing, log_path=log_path,
                                seed=args.seed, noise=False if args.no_noise else None,
                                faults=[parse_fault(text) for text in args.fault],
-                               progress=lambda t: bar.update(t - bar.n))
+                               progress=lambda t: bar.update(t - bar.n), start_time_s=args.start_time)
         result = run_result(controller, scenario.name, compute_metrics(run.trace, settings.regimes))
         write_json(args.out / f"metrics-{controller}.json", result)
         lat = run.ecu.summary()["rx_tx_latency_us"]

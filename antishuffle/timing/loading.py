@@ -347,10 +347,13 @@ def capture(bus: can.BusABC, *, duration_s: float | None = None, count: int | No
     return FrameLog(messages, f"<bus {getattr(bus, 'channel_info', 'capture')}>")
 
 
-def decoded_frames(log: LogLike, message: str, *,
-                   codec: MessageCodec | None = None) -> list[tuple[float, dict[str, float]]]:
+def decoded_frames(log: LogLike, message: str, *, codec: MessageCodec | None = None,
+                   relative: bool = False) -> list[tuple[float, dict[str, float]]]:
     """(timestamp, signals) of every frame of ``message`` in ``log`` that passes the
     receive checks of the DBC codec (length, E2E CRC, signal ranges), in log order.
+    ``relative``: the time since the log's first frame instead, to the microsecond (the
+    simulated time of a lockstep log, whose first frame is at its start epoch; a date as a
+    float64 resolves about 0.24 us).
 
     The alive-counter sequence is not checked (a log may hold several runs or senders);
     the signals are physical values without CRC and counter.  A frame that fails is left
@@ -358,11 +361,14 @@ def decoded_frames(log: LogLike, message: str, *,
     needs every frame should count them."""
     codec = codec if codec is not None else MessageCodec(load_database())
     frame_id = codec.frame_id(message)
+    frames = as_frame_log(log)
+    start = float(frames.timestamps[0]) if relative and len(frames) else None
     out = []
-    for msg in as_frame_log(log):
+    for msg in frames:
         if msg.arbitration_id != frame_id or msg.is_extended_id or msg.is_error_frame or msg.is_remote_frame:
             continue
         result = codec.decode(frame_id, bytes(msg.data), dlc=msg.dlc)
         if result.ok:
-            out.append((msg.timestamp, dict(result.signals)))
+            t = msg.timestamp if start is None else round(msg.timestamp - start, 6)
+            out.append((t, dict(result.signals)))
     return out

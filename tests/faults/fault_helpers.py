@@ -14,6 +14,7 @@ from antishuffle.telemetry.sink import RecordingSink
 from antishuffle.timing import decoded_frames
 
 SAFE_MODES = (AscMode.RAMP_OUT, AscMode.SAFE)
+START_TIME_S = 1_767_225_600.0   # 2026-01-01T00:00:00Z: the lockstep log's date; times below are since then
 
 
 @dataclasses.dataclass
@@ -33,11 +34,11 @@ def fault_run(scenario, settings, tmp_path: Path, faults: list[str], pacing: str
     log = tmp_path / "bus.blf"
     run = run_over_bus(scenario, settings, "alqt", {"interface": "virtual", "channel": f"{channel}-{tmp_path.name}"},
                        pacing=pacing, log_path=log, faults=[parse_fault(f) for f in faults],
-                       ecu_telemetry=sink, answer_timeout_s=0.2)
-    comps = decoded_frames(log, "ASC_TorqueComp")
+                       ecu_telemetry=sink, answer_timeout_s=0.2, start_time_s=START_TIME_S)
+    comps = decoded_frames(log, "ASC_TorqueComp", relative=True)
     return FaultRun(run=run, t_s=np.array([t for t, _ in comps]), torque_nm=np.array([s["TorqueComp"] for _, s in comps]),
                     mode=np.array([s["Mode"] for _, s in comps]),
-                    status=[(t, int(s["FaultFlags"])) for t, s in decoded_frames(log, "ASC_Status")],
+                    status=[(t, int(s["FaultFlags"])) for t, s in decoded_frames(log, "ASC_Status", relative=True)],
                     telemetry=sink, log=log)
 
 
@@ -53,7 +54,7 @@ def counter_steps(log: Path, name: str) -> list[tuple[float, int]]:
             if msg.arbitration_id == frame_id:
                 result = codec.decode(frame_id, bytes(msg.data), dlc=msg.dlc)
                 if result.ok:
-                    counters.append((msg.timestamp, result.counter))
+                    counters.append((round(msg.timestamp - START_TIME_S, 6), result.counter))
     return [(t, (c - c0) % modulus) for (_, c0), (t, c) in zip(counters, counters[1:])]
 
 

@@ -74,16 +74,18 @@ def test_the_entry_point_on_the_demo_log(tmp_path):
     proc = run_cli(["timing", str(GOLDEN_LOG), "--json", str(out)])
     assert proc.returncode == 0, proc.stderr
     data = json.loads(out.read_text())
-    # the demo runs lockstep: every frame on the nominal schedule of simulated time
+    # the demo runs lockstep: every frame on the nominal schedule of simulated time (to the
+    # resolution of a float64 date, 2**-22 s ~ 0.24 us, as python-can reads it)
     for name, m in data["messages"].items():
-        assert m["p99_dev_ms"] == pytest.approx(0.0, abs=1e-6), name
+        assert m["p99_dev_ms"] == pytest.approx(0.0, abs=5e-4), name
     assert data["latency"] == {"trigger": "ESC_WheelSpeedFront", "response": "ASC_TorqueComp", "triggers": 150,
                                "answered": 150, "unanswered": 0, "p50_ms": 0.0, "p99_ms": 0.0, "max_ms": 0.0,
                                "min_ms": 0.0, "negative": 0}
 
 
 def test_realtime_replay_keeps_the_recorded_pace():
-    frames = [m for m in load_log(GOLDEN_LOG) if m.timestamp < 0.5]        # 25 cycles
+    golden = load_log(GOLDEN_LOG)
+    frames = [m for m in golden if m.timestamp - golden.timestamps[0] < 0.5]     # 25 cycles
     start = time.monotonic()
     result = replay(frames, realtime=True)
     elapsed = time.monotonic() - start

@@ -138,7 +138,7 @@ class _BrokenSource:
 
 @pytest.mark.parametrize("suffix", [".blf", ".asc", ".log", ".trc", ".csv", ".db"])
 def test_the_ecu_log_is_complete_after_an_exception(tmp_path, monkeypatch, suffix):
-    import ecu.main as ecu_main
+    import antishuffle.service_support as service_support
 
     inputs = [m for m in can.LogReader(str(GOLDEN_LOG)) if m.arbitration_id in INPUT_IDS][:60]
     source = _BrokenSource(inputs)
@@ -147,7 +147,7 @@ def test_the_ecu_log_is_complete_after_an_exception(tmp_path, monkeypatch, suffi
         stack.callback(source.shutdown)
         return source
 
-    monkeypatch.setattr(ecu_main, "enter_bus", broken_bus)
+    monkeypatch.setattr(service_support, "enter_bus", broken_bus)   # under the node's bus
     log = tmp_path / f"ecu{suffix}"
     with pytest.raises(can.CanOperationError, match="the frame source broke"):
         cli_main(["ecu", "--log", str(log), "--no-telemetry"])
@@ -192,14 +192,14 @@ def test_the_plant_log_is_complete_after_sigint_and_sigterm(tmp_path):
 
 
 def test_the_plant_log_is_complete_after_an_exception(tmp_path, monkeypatch):
-    import plant_sim.main as plant_main
+    import antishuffle.service_support as service_support
 
     class NoAnswer(_BrokenSource):
         def __init__(self):
             super().__init__([])
 
     source = NoAnswer()
-    monkeypatch.setattr(plant_main, "enter_bus", lambda stack, cfg: source)
+    monkeypatch.setattr(service_support, "enter_bus", lambda stack, cfg: source)
     log = tmp_path / "plant.blf"
     with pytest.raises(can.CanOperationError):
         cli_main(["plant", "--pacing", "lockstep", "--log", str(log), "--no-telemetry"])

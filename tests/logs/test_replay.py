@@ -172,18 +172,18 @@ def test_the_ecu_in_listen_only_transmits_nothing_while_computing(golden, tmp_pa
     """``antishuffle ecu --listen-only`` on a virtual bus fed with the golden inputs: an
     observer on the bus sees none of the ECU's ids; the stats and the ECU's log show it
     ran every cycle (telemetry off: NullPublisher)."""
-    import ecu.main as ecu_main
+    import antishuffle.service_support as service_support
 
     channel = "listen-only-test"
     opened = threading.Event()
-    real_enter_bus = ecu_main.enter_bus
+    real_enter_bus = service_support.enter_bus
 
     def enter_bus(stack, cfg):
         bus = real_enter_bus(stack, cfg)
         opened.set()
         return bus
 
-    monkeypatch.setattr(ecu_main, "enter_bus", enter_bus)
+    monkeypatch.setattr(service_support, "enter_bus", enter_bus)
     inputs = [m for m in golden if m.arbitration_id in INPUT_IDS]
     seen: list[can.Message] = []
 

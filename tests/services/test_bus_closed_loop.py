@@ -24,7 +24,7 @@ def test_lockstep_over_the_bus_reproduces_offline(settings, paper, offline_alqt,
     bus = run_result("alqt", "paper", compute_metrics(run.trace, settings.regimes))
     assert_metrics_close(bus, offline_alqt, rel=0.03)
     # The log holds every cycle's frames, stamped with the simulated time (nominal schedule).
-    comps = decoded_frames(tmp_path / "bus.blf", "ASC_TorqueComp")
+    comps = decoded_frames(tmp_path / "bus.blf", "ASC_TorqueComp", relative=True)
     assert len(comps) == 500
     assert np.allclose(np.diff([t for t, _ in comps]), settings.period_s, atol=1e-6)
 
@@ -35,7 +35,7 @@ def test_lost_wheel_frames_ramp_to_zero_and_control_resumes(settings, paper, tmp
     run = run_over_bus(paper, settings, "alqt", {"interface": "virtual", "channel": "t-fault"},
                        log_path=log, faults=[parse_fault("drop:ESC_WheelSpeedRear@3.7-4.5")])
     assert run.plant.unanswered == 0
-    comps = decoded_frames(log, "ASC_TorqueComp")
+    comps = decoded_frames(log, "ASC_TorqueComp", relative=True)
     t = np.array([ts for ts, _ in comps])
     torque = np.array([s["TorqueComp"] for _, s in comps])
     mode = np.array([s["Mode"] for _, s in comps])
@@ -52,7 +52,7 @@ def test_lost_wheel_frames_ramp_to_zero_and_control_resumes(settings, paper, tmp
     assert np.all(np.abs(torque[in_fault][1:]) <= np.abs(torque[in_fault][:-1]) + 1e-9)  # ramps toward 0
     assert torque[(t > detected + 1.0) & (t < 4.5)].max(initial=0.0) == 0.0
     # The status frame says why.
-    statuses = decoded_frames(log, "ASC_Status")
+    statuses = decoded_frames(log, "ASC_Status", relative=True)
     flags = [int(s["FaultFlags"]) for ts, s in statuses if detected <= ts < 4.5]
     assert flags and all(f & FaultFlag.ESC_WHEEL_SPEED_REAR_TIMEOUT for f in flags)
     assert not any(int(s["FaultFlags"]) & FaultFlag.ESC_WHEEL_SPEED_REAR_TIMEOUT
@@ -72,7 +72,7 @@ def test_without_the_front_trigger_the_deadline_runs_the_safe_ramp(settings, pap
                        pacing="realtime", log_path=log,
                        faults=[parse_fault("drop:ESC_WheelSpeedFront@0.6-1.2")])
     assert run.ecu.timer_cycles >= 20          # ~30 deadline cycles without trigger
-    comps = decoded_frames(log, "ASC_TorqueComp")
+    comps = decoded_frames(log, "ASC_TorqueComp", relative=True)
     torque = np.array([s["TorqueComp"] for _, s in comps])
     modes = [s["Mode"] for _, s in comps]
     step_nm = settings.envelope.max_rate_nm_s * settings.period_s
