@@ -51,6 +51,17 @@ def log_path_argument(text: str) -> Path:
     return path
 
 
+def time_scale_argument(text: str) -> float:
+    """argparse ``type`` of ``--time-scale``: wall seconds per simulated second, 1..1000."""
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a number") from None
+    if not 1.0 <= value <= 1000.0:
+        raise argparse.ArgumentTypeError(f"{value:g}: a time scale is 1 (real time) to 1000 (1000 times slower)")
+    return value
+
+
 def start_time_argument(text: str) -> float:
     """argparse ``type`` of ``--start-time``: an ISO-8601 time with its zone
     (``2026-01-01T00:00:00Z``, ``2026-01-01T01:00:00+01:00``) -> Unix seconds."""

@@ -14,7 +14,7 @@ from antishuffle.kernel_cache import compiled_signatures, use_cached_kernels
 from antishuffle.physics import _kernels as physics_kernels
 from antishuffle.resources import config_file
 from antishuffle.service_support import (add_bus_arguments, bus_mapping, enter_frame_log, enter_node_bus,
-                                         enter_telemetry)
+                                         enter_telemetry, time_scale_argument)
 from antishuffle.shutdown import stop_on_signals
 from ecu import _kernels as ecu_kernels
 from ecu.calibration.exchange import CalibrationExchange
@@ -33,6 +33,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="service config (default: config/services/ecu-virtual.toml)")
     parser.add_argument("--controller", help="none, flqt-<regime>, alqt (overrides the config)")
     parser.add_argument("--time-base", choices=("monotonic", "frames"), help="override [task] time_base")
+    parser.add_argument("--time-scale", type=time_scale_argument, metavar="K",
+                        help="override [task] time_scale: run K times slower than real time (an emulated target)")
     parser.add_argument("--listen-only", action="store_true",
                         help="shadow mode: compute and publish, transmit nothing")
     parser.add_argument("--max-cycles", type=int, default=None, help="stop after this many cycles")
@@ -52,6 +54,8 @@ def run(args: argparse.Namespace) -> int:
         print(f"error: unknown controller '{mode}' (known: {', '.join(available_modes(settings))})", file=sys.stderr)
         return 2
     task = cfg.task if not args.time_base else cfg.task.model_copy(update={"time_base": args.time_base})
+    if args.time_scale is not None:
+        task = task.model_copy(update={"time_scale": args.time_scale})
     # Never compile at start-up: the kernels come from the warm-up's cache, or the
     # readable backend runs (and says so).
     print(use_cached_kernels([ecu_kernels, physics_kernels], "ecu"), flush=True)

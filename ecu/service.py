@@ -112,6 +112,10 @@ class EcuService:
         self._frame_log = frame_log   # the node's bus writes into it; flushed after each cycle
         self._calibration = calibration  # online calibration (ecu/calibration/), or None
         self._period_ns = round(settings.period_s * 1e9)
+        # realtime slower than real time (task.time_scale): the schedule runs on the wall
+        # clock stretched by the scale; the receive monitor and telemetry see simulated time
+        self._scale = task.time_scale if task.time_base == "monotonic" else 1.0
+        self._wall_period_ns = round(self._period_ns * self._scale)
         self.inputs = InputStage(database, settings.params, task.input_timeout_cycles, plausibility)
         self.outputs = OutputStage(database, settings.period_s)
         self.controller = AntiShuffleController(settings, mode)
@@ -119,7 +123,7 @@ class EcuService:
         self._pending_faults = NO_FAULT
         self._last_status_faults = NO_FAULT
         self._last_output: tuple[EcuOutput, AscMode, bool] | None = None
-        self.stats = EcuRunStats(nominal_period_s=settings.period_s)
+        self.stats = EcuRunStats(nominal_period_s=settings.period_s * self._scale)
         self._t0_ns = time.monotonic_ns()
         self._plausibility_limits = plausibility
         # prewarm: the frames fed since the last cycle, and that cycle's arguments, for the twin
@@ -133,8 +137,8 @@ class EcuService:
     # -- the loop --------------------------------------------------------------------------
     def run(self, stop: threading.Event, max_cycles: int | None = None) -> EcuRunStats:
         frames_time = self.task.time_base == "frames"
-        margin_ns = round(self.task.deadline_margin_s * 1e9)
-        next_deadline_ns = time.monotonic_ns() + self._period_ns + (margin_ns if self.task.trigger == "frame" else 0)
+        margin_ns = round(self.task.deadline_margin_s * 1e9 * self._scale)
+        next_deadline_ns = time.monotonic_ns() + self._wall_period_ns + (margin_ns if self.task.trigger == "frame" else 0)
         stats = self.stats
         clock = time.monotonic_ns
         cpu_clock = time.thread_time_ns
@@ -177,7 +181,7 @@ class EcuService:
                     stats.frames_received += 1
                     if msg.is_error_frame or msg.is_remote_frame:
                         continue
-                    stamp = self._virtual_now_ns() if frames_time else rx_ns
+                    stamp = self._virtual_now_ns() if frames_time else self._sim_ns(rx_ns)
                     triggered = self.inputs.feed(msg.arbitration_id, msg.data, stamp, msg.dlc,
                                                  msg.is_extended_id)
                     if fed is not None:
@@ -192,12 +196,12 @@ class EcuService:
                         marks[S_RX] = rx_ns
                         marks[S_DECODED] = clock()
                         self._cycle(monitor_now_ns=stamp, trigger_rx_ns=rx_ns)
-                        next_deadline_ns = rx_ns + self._period_ns + margin_ns
+                        next_deadline_ns = rx_ns + self._wall_period_ns + margin_ns
                         if early_ns:
                             # follow the sender's schedule: from the earliest arrivals (a late
                             # one was delayed on its way), anew after one outside the window
                             late = not due_ns or rx_ns > due_ns + early_ns
-                            due_ns = (rx_ns if late else min(rx_ns, due_ns)) + self._period_ns
+                            due_ns = (rx_ns if late else min(rx_ns, due_ns)) + self._wall_period_ns
                             wake_ns, spin_until_ns = due_ns - early_ns - self._prewarm_ns, 0
                         continue
                 if frames_time:
@@ -206,11 +210,11 @@ class EcuService:
                 if now_ns >= next_deadline_ns:
                     stats.timer_cycles += frame_trigger
                     stats.stages.start(now_ns, cpu_clock())
-                    self._cycle(monitor_now_ns=now_ns, trigger_rx_ns=None)
+                    self._cycle(monitor_now_ns=self._sim_ns(now_ns), trigger_rx_ns=None)
                     # a timer schedule keeps its phase; a frame-trigger deadline restarts
-                    next_deadline_ns += self._period_ns
+                    next_deadline_ns += self._wall_period_ns
                     if next_deadline_ns < now_ns:
-                        next_deadline_ns = now_ns + self._period_ns
+                        next_deadline_ns = now_ns + self._wall_period_ns
                     if early_ns:
                         # a timer cycle starts at its deadline; a late trigger's next chance is
                         # one period on
@@ -283,6 +287,10 @@ class EcuService:
         return EcuService(settings=self.settings, task=task, mode=self.mode, bus=_SilentBus(),
                           telemetry=NullPublisher(), plausibility=self._plausibility_limits)
 
+    def _sim_ns(self, wall_ns: int) -> int:
+        """A monotonic wall time as simulated time (the same unless ``time_scale`` != 1)."""
+        return wall_ns if self._scale == 1.0 else round(wall_ns / self._scale)
+
     def _virtual_now_ns(self) -> int:
         """``frames`` time base: frames belong to the cycle that comes next."""
         return (self.stats.cycles + 1) * self._period_ns
@@ -332,7 +340,7 @@ class EcuService:
         tx_ns = marks[S_SENT] = clock()
         # -- the command is on the bus: the rest of the cycle only reports ----------------
         compute_ns = tx_ns - start_ns
-        if compute_ns > self._period_ns:
+        if compute_ns > self._wall_period_ns:
             stats.overruns += 1
             faults |= FaultFlag.OVERRUN
         self._pending_faults |= faults
@@ -425,7 +433,7 @@ class EcuService:
     def _t_s(self) -> float:
         if self.task.time_base == "frames":
             return self.stats.cycles * self.settings.period_s
-        return (time.monotonic_ns() - self._t0_ns) / 1e9
+        return (time.monotonic_ns() - self._t0_ns) / 1e9 / self._scale
 
     def _telemetry_fields(self, snapshot, out: EcuOutput, mode: AscMode, active: bool, faults: FaultFlag,
                           compute_us: float, latency_us: float | None) -> dict:

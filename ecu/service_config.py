@@ -38,6 +38,9 @@ class TaskSection(StrictModel):
         if self.prewarm and self.wake_early_us == 0:
             raise ValueError("prewarm = true needs wake_early_us > 0 (the time the twin runs in)")
         return self
+    time_scale: float = Field(1.0, ge=1.0, le=1000.0,
+                              description="monotonic time base: wall seconds per simulated second (> 1: slower "
+                                          "than real time, e.g. for an emulated target); the numerics keep the period")
 
 
 class PlausibilitySection(StrictModel):

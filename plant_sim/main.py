@@ -20,7 +20,7 @@ from antishuffle.physics import _kernels as physics_kernels
 from antishuffle.resources import config_file
 from antishuffle.bus.node import LockstepClock, start_epoch
 from antishuffle.service_support import (add_bus_arguments, bus_mapping, enter_bus, enter_frame_log, enter_node_bus,
-                                         enter_telemetry, start_time_argument)
+                                         enter_telemetry, start_time_argument, time_scale_argument)
 from antishuffle.shutdown import stop_on_signals
 from plant_sim.scenario import Scenario, load_scenario
 from plant_sim.service import PlantService
@@ -42,6 +42,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--fault", action="append", default=[], metavar="KIND:MESSAGE[:PARAM][@START-END]",
                         help="inject a fault into the frames this plant sends (repeatable), e.g. "
                              "drop:ESC_WheelSpeedRear@3.5-5")
+    parser.add_argument("--time-scale", type=time_scale_argument, metavar="K",
+                        help="realtime: run K times slower than real time (override [pacing] time_scale; the ECU "
+                             "needs the same --time-scale)")
     parser.add_argument("--start-time", type=start_time_argument, metavar="ISO-8601",
                         help="lockstep: the date of the log's first frame, e.g. 2026-01-01T00:00:00Z "
                              "(default: when the run starts); its frames carry this plus simulated time")
@@ -62,6 +65,8 @@ def run_plant(args: argparse.Namespace) -> PlantRun:
     cfg = load_plant_service_config(path)
     scenario = load_scenario(args.scenario or cfg.scenario)
     pacing = cfg.pacing if not args.pacing else cfg.pacing.model_copy(update={"mode": args.pacing})
+    if args.time_scale is not None:
+        pacing = pacing.model_copy(update={"time_scale": args.time_scale})
     if args.start_time is not None and pacing.mode != "lockstep":
         raise SystemExit("error: --start-time dates a lockstep log; a realtime log carries the wall clock")
     print(use_cached_kernels([physics_kernels], "plant"), flush=True)   # never compile at start-up

@@ -124,7 +124,8 @@ class PlantService:
     def _run_scenario(self, stop: threading.Event, progress) -> None:
         lockstep = self.pacing.mode == "lockstep"
         self._poll = real_time_scheduling()   # wake_early_us: poll only under SCHED_FIFO
-        rate = None if lockstep else Ratekeeper(self.period_s)
+        scale = 1.0 if lockstep else self.pacing.time_scale   # wall seconds per simulated second
+        rate = None if lockstep else Ratekeeper(self.period_s * scale)
         for k in range(self.n_periods):
             if stop.is_set():
                 break
@@ -141,8 +142,9 @@ class PlantService:
             else:
                 # Wait for the answer at most until half the period is left: the plant must
                 # integrate the period and be ready to send on time at the next deadline.
-                arrival_s = self._receive_realtime(rate, sent_ns, until_s=0.5 * self.period_s)
-                command = self._ecu.command(time.monotonic_ns())
+                arrival_s = self._receive_realtime(rate, sent_ns, until_s=0.5 * self.period_s * scale)
+                command = self._ecu.command(self._sim_ns(time.monotonic_ns()))
+                arrival_s = None if arrival_s is None else arrival_s / scale   # into the period, simulated
             self.stats.fallback_cycles += not command.valid
             new_nm = command.compensation_nm
             status = self._ecu.status()
@@ -205,12 +207,18 @@ class PlantService:
             if msg is None:
                 continue
             now_ns = time.monotonic_ns()
-            if self._take(msg, now_ns):
+            if self._take(msg, self._sim_ns(now_ns)):
                 arrival_s = (now_ns - sent_ns) / 1e9
                 self.stats.answered += 1
                 self.stats.answer_latency_us.add(arrival_s * 1e6)
                 return arrival_s
         return None
+
+    def _sim_ns(self, wall_ns: int) -> int:
+        """A monotonic wall time as simulated time, for the receive monitor (realtime with
+        ``time_scale`` != 1)."""
+        scale = self.pacing.time_scale
+        return wall_ns if scale == 1.0 else round(wall_ns / scale)
 
     def _drain_realtime(self, rate: Ratekeeper, answered: bool) -> None:
         """Realtime: keep receiving (status frames, a late answer) until the deadline."""
@@ -219,7 +227,7 @@ class PlantService:
         while (remaining := rate.remaining_s) > 0.0:
             # the last early_s before the deadline: poll (timeout 0) instead of sleeping
             msg = self._bus.recv(timeout=remaining - early_s if remaining > early_s else 0.0)
-            if msg is not None and self._take(msg, time.monotonic_ns()) and not answered:
+            if msg is not None and self._take(msg, self._sim_ns(time.monotonic_ns())) and not answered:
                 answered = True
                 self.stats.answered_late += 1
         self.stats.unanswered += not answered

@@ -23,6 +23,9 @@ class PacingSection(StrictModel):
         "realtime, under SCHED_FIFO: stop sleeping this long before each period's deadline and wait "
         "for it polling, so that the frames go out on time rather than a wake-up latency late; 0 = "
         "sleep to the deadline"))
+    time_scale: float = Field(1.0, ge=1.0, le=1000.0,
+                              description="realtime: wall seconds per simulated second (> 1: slower than real "
+                                          "time, for an emulated target; the ECU needs the same scale)")
 
 
 class ActuatorSection(StrictModel):

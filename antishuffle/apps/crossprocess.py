@@ -95,6 +95,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--run-timeout", type=float, default=600.0)
     parser.add_argument("--realtime-priority", type=int, default=0, metavar="N",
                         help="ECU under SCHED_FIFO priority N (a copy of its service config); 0 = as configured")
+    parser.add_argument("--time-scale", type=float, default=None, metavar="K",
+                        help="realtime K times slower than real time, both processes (an emulated machine)")
     parser.add_argument("--plant-realtime-priority", type=int, default=0, metavar="N",
                         help="plant under SCHED_FIFO priority N (chrt -f N); 0 = normal scheduling")
     parser.add_argument("--ecu-config", type=Path, default=None,
@@ -121,6 +123,9 @@ def main(argv: list[str] | None = None) -> int:
                  "--log", str(out / "plant.blf"), "--no-telemetry"]
     if args.seed is not None:
         plant_cmd += ["--seed", str(args.seed)]
+    if args.time_scale is not None:
+        ecu_cmd += ["--time-scale", f"{args.time_scale:g}"]
+        plant_cmd += ["--time-scale", f"{args.time_scale:g}"]
     if args.plant_realtime_priority > 0:
         chrt = shutil.which("chrt")
         if chrt is None:

@@ -575,9 +575,16 @@ def _performance_table(bench: dict) -> str:
          f"controller built in {start['warm_cache']['construct_s']:.2f} s with the kernel cache (after "
          f"{start['warm_cache']['import_s']:.1f} s of imports); {start['cold_cache']['construct_s']:.0f} s the first "
          "time on a machine (numba compiles, then caches in `__pycache__`)", "", ""),
-        ("peak RSS", f"ECU process {memory['ecu_peak_rss_mib']:.0f} MiB; batch worker "
-                     f"{memory['batch_worker_peak_rss_mib']:.0f} MiB", "", ""),
     ]
+    cli = bench.get("cli")
+    if cli:
+        rows.append(("`antishuffle --help` start-up (`bench` cli section, against `python -c pass` in the same run)",
+                     f"{cli['help_ratio']:.1f}× ({cli['help_ms']:.0f} ms; `simulate --help`, which loads the "
+                     f"numerics: {cli['simulate_help_ratio']:.0f}×)",
+                     targets("antishuffle --help start / python -c pass"),
+                     verdict("antishuffle --help start / python -c pass")))
+    rows.append(("peak RSS", f"ECU process {memory['ecu_peak_rss_mib']:.0f} MiB; batch worker "
+                             f"{memory['batch_worker_peak_rss_mib']:.0f} MiB", "", ""))
     if bench.get("quick"):
         rows.append(("(a `--quick` run: fewer samples)", "", "", ""))
     lines = ["| figure | measured | target | |", "|---|---|---|---|"]
@@ -707,10 +714,16 @@ def check(readme: Path = README, registry_path: Path = REGISTRY) -> list[Problem
     text = readme.read_text()
     expected, problems = render(text, registry, Resolver(registry))
     if expected != text:
-        for number, (old, new) in enumerate(zip(text.splitlines(), expected.splitlines()), start=1):
-            if old != new:
-                problems.append(Problem(number, f"differs from its sources:\n    README:  {old.strip()[:160]}\n"
-                                                f"    sources: {new.strip()[:160]}"))
+        import difflib
+
+        old_lines, new_lines = text.splitlines(), expected.splitlines()
+        matcher = difflib.SequenceMatcher(a=old_lines, b=new_lines, autojunk=False)
+        for tag, a0, a1, b0, b1 in matcher.get_opcodes():
+            if tag == "equal":
+                continue
+            was = " / ".join(line.strip() for line in old_lines[a0:a1])[:300] or "(nothing)"
+            wanted = " / ".join(line.strip() for line in new_lines[b0:b1])[:300] or "(nothing)"
+            problems.append(Problem(a0 + 1, f"differs from its sources:\n    README:  {was}\n    sources: {wanted}"))
     problems += literal_problems(text, registry)
     problems += unsourced(text, registry)
     return problems

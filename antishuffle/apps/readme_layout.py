@@ -1,5 +1,7 @@
-"""The README's code-layout table: every package and module of the three layers, with the
-first sentence of its docstring, and what each other top-level folder holds.
+"""The README's code-layout table, from the docstrings of the tree.
+
+Every package and module of the three layers with the first sentence of its docstring, and
+what each other top-level folder holds.
 
 A generated block of ``readme_figures`` (``<!-- BEGIN code-layout -->``).
 """

@@ -3,7 +3,11 @@ with the guest's /usr/bin/python3 and the standard library only.
 
 Creates vcan0 with docker/setup-vcan.sh (twice: it must be idempotent), then
 
-* realtime: starts can-utils ``candump -L vcan0`` as an independent logger (ready once a
+* realtime, slower than real time by the factor the guest is slower than the host (its
+  reference loop against the host's, measured by run-vm-test just before the boot, times
+  ``REALTIME_MARGIN``): both services get ``--time-scale K``, so the 20 ms task's schedule
+  holds on the emulated CPU (the functional checks are the same as on the host; the timing
+  ones scale by K); starts can-utils ``candump -L vcan0`` as an independent logger (ready once a
   marker frame sent with ``cansend`` shows up in its log), starts the ECU with the ECU
   container's command and waits for its "ready" line, runs the containers' health check
   once, runs the plant with the plant container's command over the paper scenario, stops
@@ -25,6 +29,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import os
 import platform
 import signal
@@ -53,6 +58,7 @@ START_MARKER, END_MARKER = "A5", "5A"
 READY_TIMEOUT_S = 900.0     # under TCG: imports ~25 s; the kernels load from the warm-up's cache
 PLANT_TIMEOUT_S = 900.0
 STOP_TIMEOUT_S = 120.0
+REALTIME_MARGIN = 1.5       # the guest's time scale: its measured slowdown times this (TCG is uneven)
 
 
 def say(text: str) -> None:
@@ -175,12 +181,13 @@ def warmup_phase(out: Path) -> dict:
     return {"rc": proc.returncode, "s": round(time.monotonic() - started, 2)}
 
 
-def realtime_phase(out: Path) -> dict:
-    result: dict = {}
+def realtime_phase(out: Path, time_scale: float) -> dict:
+    result: dict = {"time_scale": time_scale}
+    scaled = ["--time-scale", f"{time_scale:g}"]
     t0 = time.monotonic()
     candump = Candump(out / "candump.log")
     result["candump_ready_s"] = candump.wait_marker(START_MARKER)
-    ecu = Service("ecu", ECU_COMMAND, out)
+    ecu = Service("ecu", ECU_COMMAND + scaled, out)
     try:
         result["ecu_ready_s"] = ecu.wait_ready(READY_TIMEOUT_S)
         say("ECU ready; health check")
@@ -191,7 +198,7 @@ def realtime_phase(out: Path) -> dict:
                                  "output": (health.stdout + health.stderr).strip()}
         say(f"health check exited {health.returncode}: {result['healthcheck']['output']}")
         say("plant: paper scenario, realtime")
-        plant = Service("plant", PLANT_COMMAND, out)
+        plant = Service("plant", PLANT_COMMAND + scaled, out)
         result["plant_rc"] = plant.wait(PLANT_TIMEOUT_S)
         result["plant_s"] = round(time.monotonic() - plant.started, 2)
     finally:
@@ -255,12 +262,21 @@ def main(argv: list[str] | None = None) -> int:
         calib = subprocess.run(["/opt/antishuffle/bin/python", __file__, "--calibrate"], capture_output=True,
                                text=True, check=True)
         report["calibration_s"] = json.loads(calib.stdout)["calibration_s"]
+        host = OUT / "host-calibration.json"
+        report["host_calibration_s"] = json.loads(host.read_text())["calibration_s"] if host.exists() else None
+        report["slowdown"] = (report["calibration_s"] / report["host_calibration_s"]
+                              if report["host_calibration_s"] else None)
+        report["time_scale"] = (max(1.0, math.ceil(report["slowdown"] * REALTIME_MARGIN))
+                                if report["slowdown"] else 1.0)
+        say(f"{report['slowdown'] or 0:.1f}x slower than the host: realtime at time scale {report['time_scale']:g}")
         say(f"calibration loop: {report['calibration_s']:.3f} s")
         say("warmup: compiling the kernels (install-time step)")
         report["warmup"] = warmup_phase(OUT)
         if report["warmup"]["rc"]:
             raise RuntimeError("antishuffle warmup failed")
-        for name, phase, directory in (("realtime", realtime_phase, OUT), ("lockstep", lockstep_phase, OUT / "lockstep")):
+        phases = (("realtime", lambda d: realtime_phase(d, report["time_scale"]), OUT),
+                  ("lockstep", lockstep_phase, OUT / "lockstep"))
+        for name, phase, directory in phases:
             say(f"{name} phase")
             try:
                 report[name] = phase(directory)

@@ -74,11 +74,10 @@ def assert_nothing_flagged(fr: FaultRun, *, before_s: float | None = None, after
 
 
 def assert_envelope(fr: FaultRun, settings) -> None:
-    """Every compensation frame on the bus inside the absolute and rate limits."""
-    step = settings.envelope.max_rate_nm_s * settings.period_s + 0.05 + 1e-9   # + one DBC LSB
-    assert np.all(np.abs(fr.torque_nm) <= settings.envelope.max_abs_nm + 1e-9), fr.torque_nm.max()
-    jumps = np.abs(np.diff(fr.torque_nm))
-    assert np.all(jumps <= step), f"rate limit broken at t = {fr.t_s[1:][jumps > step]}"
+    """Every compensation frame on the bus inside the configured absolute and rate limits."""
+    from envelope_check import assert_envelope as check
+
+    check(fr.torque_nm, settings, fr.t_s)
 
 
 __all__ = ["SAFE_MODES", "FaultFlag", "assert_envelope", "assert_nothing_flagged", "counter_steps", "fault_run"]

@@ -13,6 +13,7 @@ import pytest
 
 from antishuffle.bus import AscMode, FaultFlag
 from antishuffle.timing import decoded_frames
+from envelope_check import assert_envelope
 
 from netns_probe import NETNS_COMMAND, private_netns_problem
 
@@ -46,7 +47,7 @@ def test_ecu_killed_and_restarted(tmp_path):
     assert after.size > 50 and np.all(after == AscMode.ACTIVE), "the restarted ECU controls again"
 
 
-def test_plant_restarted(tmp_path):
+def test_plant_restarted(tmp_path, settings):
     summary = _drive("plant", tmp_path)
     assert summary["plant2_rc"] == 0 and summary["ecu_rc"] == 0
     comps = decoded_frames(tmp_path / "ecu-1.blf", "ASC_TorqueComp")
@@ -57,8 +58,7 @@ def test_plant_restarted(tmp_path):
     safe = np.isin(mode, (AscMode.RAMP_OUT, AscMode.SAFE))
     assert safe.any()
     assert any(int(s["FaultFlags"]) & FaultFlag.ESC_WHEEL_SPEED_FRONT_TIMEOUT for _, s in statuses)
-    step = 4000.0 * 0.02 + 0.05
-    assert np.all(np.abs(np.diff(torque)) <= step + 1e-9)
+    assert_envelope(torque, settings)
     # ACTIVE with the first plant, SAFE while none runs, ACTIVE again with the new plant
     # (its counters start from 0: accepted after the timeout)
     runs = [int(m) for i, m in enumerate(mode) if i == 0 or m != mode[i - 1]]

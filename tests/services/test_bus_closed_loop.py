@@ -12,6 +12,7 @@ from antishuffle.apps.report import run_result
 from antishuffle.bus import AscMode, FaultFlag
 from antishuffle.faults import parse_fault
 from antishuffle.timing import decoded_frames
+from envelope_check import assert_envelope
 from service_helpers import assert_metrics_close
 
 
@@ -39,10 +40,7 @@ def test_lost_wheel_frames_ramp_to_zero_and_control_resumes(settings, paper, tmp
     t = np.array([ts for ts, _ in comps])
     torque = np.array([s["TorqueComp"] for _, s in comps])
     mode = np.array([s["Mode"] for _, s in comps])
-    step_nm = settings.envelope.max_rate_nm_s * settings.period_s
-    # Never beyond the envelope, on any frame.
-    assert np.all(np.abs(torque) <= settings.envelope.max_abs_nm + 1e-9)
-    assert np.all(np.abs(np.diff(torque)) <= step_nm + 0.05 + 1e-9)  # + one DBC step of 0.05 Nm
+    assert_envelope(torque, settings, t)          # never beyond the envelope, on any frame
     # Detected within the 3-cycle timeout (+1 cycle): safe modes from then on, torque ramps to 0.
     timeout_s = 3 * settings.period_s
     detected = t[np.flatnonzero(np.isin(mode, (AscMode.RAMP_OUT, AscMode.SAFE)))[0]]
@@ -75,8 +73,7 @@ def test_without_the_front_trigger_the_deadline_runs_the_safe_ramp(settings, pap
     comps = decoded_frames(log, "ASC_TorqueComp", relative=True)
     torque = np.array([s["TorqueComp"] for _, s in comps])
     modes = [s["Mode"] for _, s in comps]
-    step_nm = settings.envelope.max_rate_nm_s * settings.period_s
-    assert np.all(np.abs(np.diff(torque)) <= step_nm + 0.05 + 1e-9)
+    assert_envelope(torque, settings)
     assert AscMode.SAFE in modes and modes[-1] == AscMode.ACTIVE
     # The ECU's frames stay valid (SAFE, Active 0): the engine applies the demand alone.
     tr = run.trace

@@ -1,5 +1,14 @@
 """ECU and plant as two OS processes on udp_multicast, inside a private network namespace
-whose only interface is loopback (the test refuses to run anywhere else)."""
+whose only interface is loopback (the test refuses to run anywhere else).
+
+Everything here is functional and asserted on any machine, in both pacings: exit codes,
+cycle counts, every trigger answered (the ECU's own log), every answer taken by the plant
+and none on the demand torque alone, no frame lost or corrupted, undamaged time stamps in
+both logs, the envelope on every ASC_TorqueComp on the bus, and the metrics against the
+offline run. Realtime runs both processes under SCHED_FIFO where the user may (root), as
+each would run on its own ECU: what another job on the same cores does to the timing is
+then not what is tested here; tests/logs/test_timing_crossprocess.py checks the timing.
+"""
 
 from __future__ import annotations
 
@@ -12,16 +21,29 @@ from pathlib import Path
 
 import pytest
 
+from envelope_check import assert_envelope_on_log
 from netns_probe import NETNS_COMMAND, private_netns_problem
 from service_helpers import assert_metrics_close
 
 _problem = private_netns_problem()
 pytestmark = pytest.mark.skipif(_problem is not None, reason=f"no private network namespace: {_problem}")
 
+CYCLES = 500                 # the paper scenario: 10 s of 20 ms periods
+ECU_PRIORITY, PLANT_PRIORITY = 50, 49
+REALTIME_REL = 0.10          # metrics vs offline: the transport delay acts inside the period
+LOCKSTEP_REL = 0.03          # quantization only
+
+
+def may_use_sched_fifo() -> bool:
+    return hasattr(os, "geteuid") and os.geteuid() == 0 and shutil.which("chrt") is not None
+
 
 def _run_pair(out: Path, pacing: str) -> dict:
-    proc = subprocess.run([*NETNS_COMMAND, sys.executable, "-m", "antishuffle.apps.crossprocess", "--out", str(out),
-                           "--pacing", pacing], capture_output=True, text=True, timeout=900)
+    command = [*NETNS_COMMAND, sys.executable, "-m", "antishuffle.apps.crossprocess", "--out", str(out),
+               "--pacing", pacing]
+    if pacing == "realtime" and may_use_sched_fifo():
+        command += ["--realtime-priority", str(ECU_PRIORITY), "--plant-realtime-priority", str(PLANT_PRIORITY)]
+    proc = subprocess.run(command, capture_output=True, text=True, timeout=900)
     assert proc.returncode == 0, f"cross-process run failed:\n{proc.stdout[-3000:]}\n{proc.stderr[-3000:]}"
     artifacts = os.environ.get("ANTISHUFFLE_TEST_ARTIFACTS")
     if artifacts:
@@ -29,46 +51,28 @@ def _run_pair(out: Path, pacing: str) -> dict:
     return json.loads((out / "timing.json").read_text())
 
 
-def _cpu_pressure_avg10() -> float | None:
-    """Share of the last 10 s in which some task waited for a CPU (Linux PSI), in percent."""
-    try:
-        some = Path("/proc/pressure/cpu").read_text().splitlines()[0]
-    except OSError:
-        return None
-    return float(some.split("avg10=")[1].split()[0])
-
-
-# Realtime on a 2-core machine shared with other work: above this CPU pressure the plant
-# and the ECU stall for tens of ms (tests/logs/test_timing_crossprocess.py measured it), and
-# the realtime requirements are reported as expected failures with the figures, not passed.
-LOADED_PRESSURE_PCT = 15.0
-
-
 @pytest.mark.parametrize("pacing", ["realtime", "lockstep"])
-def test_two_processes_on_udp_multicast(pacing, tmp_path, offline_alqt):
+def test_two_processes_on_udp_multicast(pacing, tmp_path, offline_alqt, settings):
     timing = _run_pair(tmp_path, pacing)
-    pressure = _cpu_pressure_avg10()
-    try:
-        _check_run(timing, tmp_path, pacing, offline_alqt)
-    except AssertionError as exc:
-        if pacing == "realtime" and pressure is not None and pressure > LOADED_PRESSURE_PCT:
-            pytest.xfail(f"CPU pressure {pressure:.0f} % (> {LOADED_PRESSURE_PCT:.0f} %) during the realtime "
-                         f"run: {exc}")
-        raise
-
-
-def _check_run(timing: dict, tmp_path: Path, pacing: str, offline_alqt: dict) -> None:
-    # every ECU cycle answered, no timeout on either side
-    assert timing["plant_cycles"] == 500
-    # realtime: an answer after the plant's mid-period cut-off still arrives within the period
-    # and acts one period later; it is counted apart, and none may be missing
-    assert timing["plant_answered"] + timing["plant_answered_late"] == 500
-    assert timing["plant_unanswered"] == 0
-    assert timing["plant_fallback_cycles"] == 0
     assert timing["ecu_exit_code"] == 0 and timing["plant_exit_code"] == 0
-    # measured latency and jitter are written out
-    assert timing["ecu_rx_tx_latency_us"]["p99"] is not None
-    assert timing["ecu_period_jitter_ms"]["p99"] is not None
+    # every period answered and taken: in realtime an answer after the plant's mid-period
+    # cut-off still arrives within the period and acts one period later, counted apart
+    assert timing["plant_cycles"] == CYCLES
+    assert timing["plant_answered"] + timing["plant_answered_late"] == CYCLES
+    assert timing["plant_unanswered"] == 0 and timing["plant_fallback_cycles"] == 0
+    plant, ecu = timing["logs"]["plant"], timing["logs"]["ecu"]
+    for side, log in (("plant", plant), ("ecu", ecu)):
+        assert "error" not in log, f"{side}.blf unreadable: {log}"
+        # time stamps from one clock: never back, no repeated stamp, no answer before its trigger
+        assert log["damage"] == [], f"{side}.blf: {[d['text'] for d in log['damage']]}"
+        for name, m in log["messages"].items():
+            assert m["known"], f"{side}.blf has frames of {m['id']}, not in the DBC"
+            assert (m["counter_jumps"], m["crc_errors"], m["dlc_errors"]) == (0, 0, 0), f"{side}.blf {name}: {m}"
+    # the ECU answered every trigger it received, before the next one
+    assert ecu["latency"]["triggers"] >= CYCLES - 5 and ecu["latency"]["unanswered"] == 0, ecu["latency"]
+    assert ecu["latency"]["negative"] == 0 and plant["latency"]["negative"] == 0
+    # the measured figures are written out
+    assert timing["ecu_rx_tx_latency_us"]["p99"] is not None and timing["ecu_period_jitter_ms"]["p99"] is not None
+    assert assert_envelope_on_log(tmp_path / "plant.blf", settings) >= CYCLES
     metrics = json.loads((tmp_path / "metrics.json").read_text())
-    # realtime adds the measured transport delay (~1-2 ms of a 20 ms period) to quantization
-    assert_metrics_close(metrics, offline_alqt, rel=0.03 if pacing == "lockstep" else 0.10)
+    assert_metrics_close(metrics, offline_alqt, rel=LOCKSTEP_REL if pacing == "lockstep" else REALTIME_REL)

@@ -7,13 +7,17 @@ against the offline run, the timing requirements on candump's log (written by ca
 not by the project), and the services' own statistics.
 
 Real time needs a guest that keeps up: under QEMU's software emulation (TCG, no KVM) the
-guest runs the project's kind of work about 10x slower than the host, and the 20 ms task
-does not fit in 20 ms there.  The guest measures its speed with a fixed reference loop
-(scripts/vm/guest_run.py --calibrate, also run here on the host); when it is more than
-MAX_REALTIME_SLOWDOWN times slower, a failed real-time requirement is reported as XFAIL
-with the measured figures instead of FAIL.  The requirements themselves are not relaxed,
-and the lockstep run (no wall clock) must match the offline run at the bus's quantization
-whatever the speed.
+guest runs the project's kind of work 9-41x slower than the host, and the 20 ms task does
+not fit in 20 ms there.  run-vm-test measures a fixed reference loop on the host just before
+the boot; the guest runs the same loop, and runs the realtime phase that much slower than
+real time (both services with ``--time-scale K``, K = its slowdown times a margin).  So the
+functional checks are the same as on the host and always asserted: every period answered in
+time and acted on, none on the demand torque alone, the metrics within 10 % of offline, the
+envelope on every frame candump saw, no frame lost, the final frame.  The timing
+requirements (at real time) are checked with ``timing_verdicts``: where the guest's
+dilated figure exceeds one, its bound derived from the same run is the requirement times
+K, and the verdict prints both.  The lockstep run (no wall clock) must match the offline run
+at the bus's quantization whatever the speed.
 
 Runs with CI=true or ANTISHUFFLE_VM_TEST=1 (5-9 minutes, both cores busy).  Needs
 qemu-system-x86 and debootstrap (apt-get install -y qemu-system-x86 debootstrap) and, to build
@@ -24,7 +28,6 @@ of booting the VM again.
 
 from __future__ import annotations
 
-import contextlib
 import importlib.util
 import json
 import os
@@ -36,23 +39,20 @@ from pathlib import Path
 
 import pytest
 
+import envelope_check
+import timing_verdicts
 from antishuffle.bus import AscMode, load_database
 from antishuffle.apps.closed_loop import run_closed_loop
 from antishuffle.apps.metrics import compute_metrics
 from antishuffle.resources import config_file
 from antishuffle.runtime import limit_blas_threads
-from antishuffle.timing import (analyze, assert_cycle_time, assert_latency, assert_no_gaps, decoded_frames,
-                                load_log)
+from antishuffle.timing import analyze, decoded_frames, load_log
 from ecu.config import load_ecu_settings
 from plant_sim.scenario import load_scenario
 
 REPO = Path(__file__).resolve().parents[2]
 SCRIPT = REPO / "scripts/vm/run-vm-test"
 GUEST_RUN = REPO / "scripts/vm/guest_run.py"
-
-# Beyond this slowdown against the host, plant (2.4 ms per 20 ms period here) and ECU (1 ms
-# compute) plus their bus and Python overhead cannot hold the 20 ms schedule on 2 vCPUs.
-MAX_REALTIME_SLOWDOWN = 3.0
 
 # The requirements on the bus (realtime run, while the plant drives the ECU):
 PERIOD_MS = 20.0
@@ -100,7 +100,20 @@ class VmRun:
     out: Path
     summary: dict          # vm-run.json (host side)
     guest: dict            # guest-run.json (guest side)
-    slowdown: float        # guest / host seconds of the reference loop
+
+    @property
+    def slowdown(self) -> float:
+        """Guest / host seconds of the reference loop, both measured for this run."""
+        return self.guest["slowdown"]
+
+    @property
+    def time_scale(self) -> float:
+        """How much slower than real time the realtime phase ran."""
+        return self.guest["realtime"]["time_scale"]
+
+    def baseline(self):
+        return timing_verdicts.Baseline(f"time scale {self.time_scale:g} (the guest {self.slowdown:.1f}x slower than "
+                                        "the host, same run)", self.time_scale, "x")
 
     def json(self, name: str) -> dict:
         return json.loads((self.out / name).read_text())
@@ -123,10 +136,9 @@ def vm(tmp_path_factory) -> VmRun:
             shutil.copytree(out, Path(artifacts) / "vm-vcan", dirs_exist_ok=True)
             (Path(artifacts) / "vm-vcan" / "run-vm-test.log").write_text(log)
         assert (out / "guest-run.json").exists(), f"run-vm-test exited {proc.returncode}, no results:\n{log[-5000:]}"
-    host = subprocess.run([sys.executable, str(GUEST_RUN), "--calibrate"], capture_output=True, text=True, check=True)
     guest = json.loads((out / "guest-run.json").read_text())
-    slowdown = guest["calibration_s"] / json.loads(host.stdout)["calibration_s"]
-    return VmRun(out, json.loads((out / "vm-run.json").read_text()), guest, slowdown)
+    assert guest.get("slowdown"), f"the guest measured no slowdown against the host: {guest.get('errors')}"
+    return VmRun(out, json.loads((out / "vm-run.json").read_text()), guest)
 
 
 @pytest.fixture(scope="module")
@@ -145,25 +157,12 @@ def bus_window(vm):
     trigger = load_database().get_message_by_name("ESC_WheelSpeedFront").frame_id
     times = [m.timestamp for m in frames.messages if m.arbitration_id == trigger]
     assert len(times) == CYCLES, f"{len(times)} ESC_WheelSpeedFront frames in candump's log, expected {CYCLES}"
-    window = [m for m in frames.messages if times[0] <= m.timestamp <= times[-1] + PERIOD_MS / 1e3]
+    window = [m for m in frames.messages if times[0] <= m.timestamp <= times[-1] + vm.time_scale * PERIOD_MS / 1e3]
     (vm.out / "timing.json").write_text(json.dumps(analyze(window).to_json(), indent=2, default=str) + "\n")
     artifacts = os.environ.get("ANTISHUFFLE_TEST_ARTIFACTS")
     if artifacts and not os.environ.get("ANTISHUFFLE_VM_RESULTS"):
         shutil.copy2(vm.out / "timing.json", Path(artifacts) / "vm-vcan" / "timing.json")
     return window
-
-
-@contextlib.contextmanager
-def realtime_requirement(vm: VmRun):
-    """A failed assertion is an XFAIL, with the figures, where the guest is too slow for real time."""
-    try:
-        yield
-    except AssertionError as exc:
-        if vm.slowdown > MAX_REALTIME_SLOWDOWN:
-            figures = " | ".join(line.strip() for line in str(exc).splitlines()[:4])
-            pytest.xfail(f"guest ({vm.summary['accel']}) {vm.slowdown:.1f}x slower than this host "
-                         f"(> {MAX_REALTIME_SLOWDOWN}x): no real time there; measured: {figures}")
-        raise
 
 
 def test_vm_ran_the_containers_commands_on_vcan0(vm):
@@ -198,32 +197,56 @@ def test_lockstep_metrics_match_offline(vm, offline):
 
 def test_realtime_metrics_match_offline(vm, offline):
     stats = vm.json("plant-stats.json")
-    with realtime_requirement(vm):
-        assert stats["fallback_cycles"] == 0 and stats["late_cycles"] == 0, (
-            f"plant: {stats['answered']} of {stats['cycles']} answered in time, {stats['fallback_cycles']} on "
-            f"demand torque alone, {stats['late_cycles']} late periods")
-        service_helpers.assert_metrics_close(vm.json("metrics.json"), offline, rel=REALTIME_REL)
+    assert stats["cycles"] == CYCLES and stats["unanswered"] == 0, stats
+    assert stats["fallback_cycles"] == 0 and stats["late_cycles"] == 0, (
+        f"plant at time scale {vm.time_scale:g}: {stats['answered']} of {stats['cycles']} answered in time, "
+        f"{stats['fallback_cycles']} on demand torque alone, {stats['late_cycles']} late periods")
+    service_helpers.assert_metrics_close(vm.json("metrics.json"), offline, rel=REALTIME_REL)
 
 
-def test_realtime_cycle_time_on_candump_log(vm, bus_window):
-    with realtime_requirement(vm):
-        for message in ("ASC_TorqueComp", "ESC_WheelSpeedFront"):
-            assert_cycle_time(bus_window, message, period_ms=PERIOD_MS, p99_dev_ms=CYCLE_P99_DEV_MS)
-        assert_no_gaps(bus_window, ["ESC_WheelSpeedFront", "ASC_TorqueComp"])
+def test_realtime_bus_as_candump_saw_it(vm, bus_window, settings):
+    """What an independent logger saw: every frame in sequence (no loss, no corruption),
+    stamps that never go back, every trigger answered, every compensation in the envelope."""
+    report = analyze(bus_window).to_json()
+    for name, m in report["messages"].items():
+        if m["known"]:
+            assert (m["counter_jumps"], m["crc_errors"], m["dlc_errors"]) == (0, 0, 0), f"{name}: {m}"
+    assert report["damage"] == [], [d["text"] for d in report["damage"]]
+    assert report["latency"]["triggers"] == CYCLES and report["latency"]["unanswered"] == 0, report["latency"]
+    torque = [s["TorqueComp"] for _, s in decoded_frames(bus_window, "ASC_TorqueComp")]
+    envelope_check.assert_envelope(torque, settings)
 
 
-def test_realtime_latency_on_candump_log(vm, bus_window):
-    with realtime_requirement(vm):
-        assert_latency(bus_window, trigger="ESC_WheelSpeedFront", response="ASC_TorqueComp",
-                       p99_ms=LATENCY_P99_MS, max_unanswered=0)
+def test_realtime_timing_on_candump_log(vm, bus_window):
+    """The real-time requirements; the guest ran K times slower than real time, so a figure
+    above its requirement is excused up to K times it (and fails beyond)."""
+    report = analyze(bus_window).to_json()
+    k = vm.time_scale
+    for message in ("ASC_TorqueComp", "ESC_WheelSpeedFront"):
+        # the dilated schedule: the period is K x 20 ms; its deviation is compared in real-time terms
+        p99_dev = _p99_dev_ms(bus_window, message, PERIOD_MS * k)
+        timing_verdicts.check_timing(f"VM candump {message} p99 |T - {PERIOD_MS * k:g} ms| (time scale {k:g})",
+                                     p99_dev, unit="ms", requirement=CYCLE_P99_DEV_MS, baseline=vm.baseline(),
+                                     derived=CYCLE_P99_DEV_MS * k)
+    lat = report["latency"]
+    timing_verdicts.check_timing(f"VM candump trigger -> answer p99 (time scale {k:g})", lat["p99_ms"], unit="ms",
+                                 requirement=LATENCY_P99_MS, baseline=vm.baseline(), derived=LATENCY_P99_MS * k)
+
+
+def _p99_dev_ms(frames, message: str, period_ms: float) -> float:
+    import numpy as np
+
+    frame_id = load_database().get_message_by_name(message).frame_id
+    t = np.array([m.timestamp for m in frames if m.arbitration_id == frame_id])
+    return float(np.percentile(np.abs(np.diff(t) * 1e3 - period_ms), 99))
 
 
 def test_realtime_ecu_statistics(vm):
     ecu = vm.json("ecu-stats.json")
     assert ecu["tx_errors"] == 0
-    with realtime_requirement(vm):
-        lat = ecu["rx_tx_latency_us"]
-        assert ecu["overruns"] == 0 and lat["p99"] <= LATENCY_P99_MS * 1e3, (
-            f"ECU: {ecu['overruns']} overruns, compute p50 {ecu['compute_us']['p50'] / 1e3:.1f} ms "
-            f"p99 {ecu['compute_us']['p99'] / 1e3:.1f} ms, RX->TX p50 {lat['p50'] / 1e3:.1f} ms "
-            f"p99 {lat['p99'] / 1e3:.1f} ms")
+    k = vm.time_scale
+    timing_verdicts.check_timing(f"VM ECU overruns of its {PERIOD_MS * k:g} ms period", ecu["overruns"], unit="",
+                                 requirement=0)
+    timing_verdicts.check_timing(f"VM ECU RX->TX p99 (time scale {k:g})", ecu["rx_tx_latency_us"]["p99"] / 1e3,
+                                 unit="ms", requirement=LATENCY_P99_MS, baseline=vm.baseline(),
+                                 derived=LATENCY_P99_MS * k)
