@@ -160,6 +160,7 @@ def main(argv: list[str] | None = None) -> int:
         "ecu_period_jitter_ms": ecu_stats["period_jitter_ms"],
         "ecu_compute_us": ecu_stats["compute_us"],
         "ecu_overruns": ecu_stats["overruns"],
+        "ecu_cycles": ecu_stats["cycles"],
         "ecu_timer_cycles": ecu_stats["timer_cycles"],
         "plant_cycles": plant_stats["cycles"],
         "plant_answered": plant_stats["answered"],

@@ -634,7 +634,7 @@ def _exempt_spans(text: str) -> list[tuple[int, int]]:
     """Where numbers are not claims: generated blocks, fenced code, inline code, HTML
     comments, link targets and URLs, hex ids, references to equations, figures, tables,
     the numbers of an ordered list."""
-    patterns = [_BLOCK.pattern, r"^```.*?^```", r"`[^`\n]+`", r"<!--.*?-->", r"\]\([^)]*\)", r"https?://\S+",
+    patterns = [_BLOCK.pattern, r"^```.*?^```", r"`[^`\n]+(?:\n[^`\n]+)?`", r"<!--.*?-->", r"\]\([^)]*\)", r"https?://\S+",
                 r"\b0x[0-9A-Fa-f]+\b", r"\b(?:eqs?|Eqs?)\.\s*\d+(?:\s*[–,-]\s*\d+)*",
                 r"\bFigs?\.\s*\d+[a-z]?(?:\s*(?:[–,-]|and)\s*\d+[a-z]?)*", r"\bTable\s+[IVX]+\b",
                 r"^[ \t]*\d+\.(?=\s)"]

@@ -14,7 +14,10 @@ Creates vcan0 with docker/setup-vcan.sh (twice: it must be idempotent), then
   the ECU with SIGTERM (it sends a final frame and exits 0), and stops candump after an end
   marker has reached its log (so the final frame is in it);
 * lockstep: the same two commands with ``--time-base frames`` / ``--pacing lockstep``,
-  outputs under /app/out/lockstep/.
+  outputs under /app/out/lockstep/;
+* player: the lockstep run's plant.blf (dated: start epoch + simulated time), converted to
+  candump's format with python-can, played back onto vcan0 by can-utils ``canplayer`` at
+  its own pace while ``candump -L`` logs it: outputs under /app/out/player/.
 
 Everything goes to /app/out (the results disk, as in the containers): candump.log, the
 services' files, ecu.out / plant.out / healthcheck.out (their output), guest-run.json.
@@ -181,6 +184,34 @@ def warmup_phase(out: Path) -> dict:
     return {"rc": proc.returncode, "s": round(time.monotonic() - started, 2)}
 
 
+class Sleeper(threading.Thread):
+    """A bare task on the realtime phase's dilated 20 ms schedule (absolute deadlines, as
+    the plant's Ratekeeper), running beside the services: how late the guest wakes it up is
+    the emulated machine's own timing, measured in the same run."""
+
+    def __init__(self, period_s: float) -> None:
+        super().__init__(daemon=True)
+        self.period_s = period_s
+        self.lateness_s: list[float] = []
+        self.done = threading.Event()
+
+    def run(self) -> None:
+        deadline = time.monotonic() + self.period_s
+        while not self.done.is_set():
+            time.sleep(max(0.0, deadline - time.monotonic()))
+            now = time.monotonic()
+            self.lateness_s.append(now - deadline)
+            deadline = (now if now - deadline > self.period_s else deadline) + self.period_s
+
+    def summary(self) -> dict:
+        late = sorted(self.lateness_s)
+        p99 = late[min(len(late) - 1, int(0.99 * len(late)))] if late else None
+        return {"period_s": self.period_s, "wakeups": len(late),
+                "lateness_p99_ms": None if p99 is None else round(p99 * 1e3, 3),
+                "lateness_max_ms": round(late[-1] * 1e3, 3) if late else None,
+                "stalls": sum(1 for x in late if x > self.period_s)}
+
+
 def realtime_phase(out: Path, time_scale: float) -> dict:
     result: dict = {"time_scale": time_scale}
     scaled = ["--time-scale", f"{time_scale:g}"]
@@ -198,8 +229,14 @@ def realtime_phase(out: Path, time_scale: float) -> dict:
                                  "output": (health.stdout + health.stderr).strip()}
         say(f"health check exited {health.returncode}: {result['healthcheck']['output']}")
         say("plant: paper scenario, realtime")
+        sleeper = Sleeper(0.02 * time_scale)
+        sleeper.start()
         plant = Service("plant", PLANT_COMMAND + scaled, out)
-        result["plant_rc"] = plant.wait(PLANT_TIMEOUT_S)
+        try:
+            result["plant_rc"] = plant.wait(PLANT_TIMEOUT_S)
+        finally:
+            sleeper.done.set()
+            result["sleeper"] = sleeper.summary()
         result["plant_s"] = round(time.monotonic() - plant.started, 2)
     finally:
         try:
@@ -230,6 +267,36 @@ def lockstep_phase(out: Path) -> dict:
         result["ecu_rc"] = ecu.stop(STOP_TIMEOUT_S)
     result["phase_s"] = round(time.monotonic() - t0, 2)
     result["ok"] = result["plant_rc"] == 0 and result["ecu_rc"] == 0
+    return result
+
+
+# python-can: a log file in candump's format (``(stamp) can0 123#DATA``)
+_TO_CANDUMP = "import can, sys\nwith can.LogReader(sys.argv[1]) as r, can.Logger(sys.argv[2]) as w:\n" \
+              "    [w.on_message_received(m) for m in r]\n"
+
+
+def player_phase(out: Path) -> dict:
+    out.mkdir(parents=True, exist_ok=True)
+    result: dict = {}
+    t0 = time.monotonic()
+    played = out / "lockstep.log"
+    subprocess.run(["/opt/antishuffle/bin/python", "-c", _TO_CANDUMP, str(OUT / "lockstep" / "plant.blf"),
+                    str(played)], check=True)
+    lines = [line for line in played.read_text().splitlines() if line.startswith("(")]
+    interface = lines[0].split()[1]
+    result["frames_in_file"] = len(lines)
+    candump = Candump(out / "replayed.log")
+    try:
+        result["candump_ready_s"] = candump.wait_marker(START_MARKER)
+        proc = subprocess.run(["canplayer", "-I", str(played), f"{CHANNEL}={interface}"], capture_output=True,
+                              text=True, timeout=PLANT_TIMEOUT_S)
+        result["canplayer_rc"] = proc.returncode
+        result["canplayer_output"] = (proc.stdout + proc.stderr).strip()[-2000:]
+        result["candump_end_marker_s"] = candump.wait_marker(END_MARKER)
+    finally:
+        result["candump_rc"] = candump.stop()
+    result["phase_s"] = round(time.monotonic() - t0, 2)
+    result["ok"] = result.get("canplayer_rc") == 0 and result["candump_rc"] == 0
     return result
 
 
@@ -275,7 +342,7 @@ def main(argv: list[str] | None = None) -> int:
         if report["warmup"]["rc"]:
             raise RuntimeError("antishuffle warmup failed")
         phases = (("realtime", lambda d: realtime_phase(d, report["time_scale"]), OUT),
-                  ("lockstep", lockstep_phase, OUT / "lockstep"))
+                  ("lockstep", lockstep_phase, OUT / "lockstep"), ("player", player_phase, OUT / "player"))
         for name, phase, directory in phases:
             say(f"{name} phase")
             try:
@@ -284,7 +351,7 @@ def main(argv: list[str] | None = None) -> int:
                 report["errors"].append(f"{name}: {exc}")
                 say(f"{name} phase failed: {exc}")
         report["vcan0"] = _text(["ip", "-details", "-statistics", "link", "show", CHANNEL])
-        report["ok"] = not report["errors"] and all(report[p]["ok"] for p in ("realtime", "lockstep"))
+        report["ok"] = not report["errors"] and all(report[p]["ok"] for p in ("realtime", "lockstep", "player"))
     except Exception as exc:
         report["errors"].append(str(exc))
         say(f"failed: {exc}")

@@ -92,3 +92,60 @@ def test_cantools_decodes_the_project_candump(project_candump):
     assert any("EMS_EngineData(" in line and "EngineSpeed: 2000.0 rpm" in line for line in lines)
     assert any("ASC_TorqueComp(" in line and "TorqueComp: 1.5 Nm" in line for line in lines)
     assert not any("Unknown frame id" in line for line in lines)
+
+
+# -- lockstep logs carry a date ------------------------------------------------------------------
+
+GOLDEN_START_S = 1_767_225_600.0          # tests/data/golden-scenario.toml: --start-time 2026-01-01T00:00:00Z
+
+
+def test_a_lockstep_log_is_dated_from_its_start_time_and_the_blf_header_says_so(tmp_path):
+    import can
+    from logs_helpers import GOLDEN_LOG
+
+    with can.BLFReader(str(GOLDEN_LOG)) as reader:
+        assert reader.start_timestamp == GOLDEN_START_S
+        first = next(iter(reader))
+    assert first.timestamp == GOLDEN_START_S
+    # without --start-time: the run's wall-clock start
+    import time
+
+    from antishuffle.apps.bus_loop import run_over_bus
+    from antishuffle.resources import config_file
+    from ecu.config import load_ecu_settings
+    from plant_sim.scenario import load_scenario
+
+    scenario = load_scenario(REPO / "tests/data/golden-scenario.toml")
+    before = time.time()
+    log = tmp_path / "now.blf"
+    run_over_bus(scenario, load_ecu_settings(config_file("ecu.toml")), "alqt",
+                 {"interface": "virtual", "channel": "dated-now"}, log_path=log)
+    frames = load_log(log)
+    assert before - 0.001 <= frames.timestamps[0] <= time.time()
+    assert frames.timestamps[-1] - frames.timestamps[0] == pytest.approx(scenario.duration_s - 0.02, abs=1e-3)
+
+
+@needs_canutils
+def test_the_demo_log_through_candump_and_log2asc_keeps_counts_and_mean_periods(tmp_path):
+    """BLF -> candump (python-can) -> can-utils log2asc -> antishuffle timing: one ASC header,
+    the same frame count and, per message, the same mean period (within 0.01 ms) as the BLF.
+    (A log dated 1970 from 0 s made log2asc print a header per frame of the first second and
+    fold that second onto 0.)"""
+    import can
+    from logs_helpers import GOLDEN_LOG
+
+    candump = tmp_path / "bus.log"
+    with can.BLFReader(str(GOLDEN_LOG)) as reader, can.Logger(str(candump)) as writer:
+        for msg in reader:
+            writer.on_message_received(msg)
+    asc = tmp_path / "bus.asc"
+    subprocess.run(["log2asc", "-I", str(candump), "-O", str(asc), *_interfaces(candump)], check=True,
+                   capture_output=True)
+    assert sum(line.startswith("date ") for line in asc.read_text().splitlines()) == 1
+    blf, converted = analyze(load_log(GOLDEN_LOG)).to_json(), analyze(load_log(asc)).to_json()
+    assert converted["frames"] == blf["frames"] and converted["damage"] == []
+    for name, m in blf["messages"].items():
+        c = converted["messages"][name]
+        assert c["count"] == m["count"], name
+        assert c["mean_period_ms"] == pytest.approx(m["mean_period_ms"], abs=0.01), name
+        assert c["mean_period_ms"] == pytest.approx(20.0 if m["cycle_ms"] == 20 else m["cycle_ms"], abs=0.01)

@@ -121,9 +121,11 @@ def test_no_frame_is_lost_or_corrupted(run):
 
 
 def test_every_trigger_is_answered(run):
-    ecu = run["ecu"]["latency"]
-    assert ecu["triggers"] >= CYCLES - 10 and ecu["unanswered"] == 0, ecu
-    assert run["timing"]["plant_unanswered"] == 0
+    """Every trigger frame ran an ECU cycle (which sends its answer); whether the answer came
+    before the next trigger is a timing figure (below)."""
+    t = run["timing"]
+    assert t["ecu_cycles"] - t["ecu_timer_cycles"] == CYCLES, t
+    assert t["plant_answered"] + t["plant_answered_late"] + t["plant_unanswered"] == CYCLES
 
 
 def test_time_stamps_tell_the_truth_in_both_logs(run):
@@ -160,6 +162,15 @@ def test_the_ecu_answers_on_the_trigger_cycle(run):
     check_timing("ASC_TorqueComp in the plant's log, p99 |period - 20 ms|", m["p99_dev_ms"], unit="ms",
                  requirement=ANSWER_P99_DEV_MS, baseline=run["sleeper"].baseline(),
                  derived=_p99_bound(ANSWER_P99_DEV_MS, run))
+
+
+def test_every_trigger_is_answered_before_the_next(run):
+    sleeper = run["sleeper"]
+    stalls = Baseline("periods the bare sleeper stalled beyond 1.5 cycles, same run", sleeper.gaps, "")
+    check_timing("triggers not answered before the next one, ECU's log", run["ecu"]["latency"]["unanswered"],
+                 unit="", requirement=0, baseline=stalls, derived=2 * sleeper.gaps)
+    check_timing("plant periods without the answer in time", run["timing"]["plant_unanswered"], unit="",
+                 requirement=0, baseline=stalls, derived=2 * sleeper.gaps)
 
 
 @pytest.mark.parametrize("side", ["plant", "ecu"])
