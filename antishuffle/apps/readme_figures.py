@@ -633,11 +633,11 @@ def _line_of(text: str, pos: int) -> int:
 def _exempt_spans(text: str) -> list[tuple[int, int]]:
     """Where numbers are not claims: generated blocks, fenced code, inline code, HTML
     comments, link targets and URLs, hex ids, references to equations, figures, tables,
-    the numbers of an ordered list."""
+    the numbers of an ordered list, IPv4 addresses."""
     patterns = [_BLOCK.pattern, r"^```.*?^```", r"`[^`\n]+(?:\n[^`\n]+)?`", r"<!--.*?-->", r"\]\([^)]*\)", r"https?://\S+",
                 r"\b0x[0-9A-Fa-f]+\b", r"\b(?:eqs?|Eqs?)\.\s*\d+(?:\s*[–,-]\s*\d+)*",
                 r"\bFigs?\.\s*\d+[a-z]?(?:\s*(?:[–,-]|and)\s*\d+[a-z]?)*", r"\bTable\s+[IVX]+\b",
-                r"^[ \t]*\d+\.(?=\s)"]
+                r"^[ \t]*\d+\.(?=\s)", r"\b\d{1,3}(?:\.\d{1,3}){3}\b"]
     spans = []
     for pattern in patterns:
         spans += [m.span() for m in re.finditer(pattern, text, re.S | re.M)]
