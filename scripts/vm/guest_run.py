@@ -223,7 +223,9 @@ def realtime_phase(out: Path, time_scale: float) -> dict:
         result["ecu_ready_s"] = ecu.wait_ready(READY_TIMEOUT_S)
         say("ECU ready; health check")
         started = time.monotonic()
-        health = subprocess.run(ECU_HEALTHCHECK, capture_output=True, text=True)
+        # the idle ECU sends on its own deadline: every 20 ms times the time scale
+        health = subprocess.run(ECU_HEALTHCHECK + ["--timeout", f"{max(1.0, 3 * 0.02 * time_scale):g}"],
+                                capture_output=True, text=True)
         (out / "healthcheck.out").write_text(health.stdout + health.stderr)
         result["healthcheck"] = {"rc": health.returncode, "s": round(time.monotonic() - started, 2),
                                  "output": (health.stdout + health.stderr).strip()}

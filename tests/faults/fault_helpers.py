@@ -5,10 +5,11 @@ from __future__ import annotations
 import dataclasses
 from pathlib import Path
 
+import can
 import numpy as np
 
 from antishuffle.apps.bus_loop import BusRun, run_over_bus
-from antishuffle.bus import AscMode, FaultFlag
+from antishuffle.bus import AscMode, FaultFlag, MessageCodec, load_database
 from antishuffle.faults import parse_fault
 from antishuffle.telemetry.sink import RecordingSink
 from antishuffle.timing import decoded_frames
@@ -69,7 +70,7 @@ def assert_nothing_flagged(fr: FaultRun, *, before_s: float | None = None, after
 
     flagged = [(round(t, 3), FaultFlag(flags)) for t, flags in fr.status if quiet(t) and flags]
     assert not flagged, f"fault flags where there is no fault: {flagged[:5]}"
-    named = [(round(t, 3), s["faults"]) for t, s in fr.telemetry.telemetry if quiet(t) and s["faults"]]
+    named = [(round(s["t_s"], 3), s["faults"]) for s in fr.telemetry.telemetry if quiet(s["t_s"]) and s["faults"]]
     assert not named, f"faults in the telemetry where there is no fault: {named[:5]}"
 
 
