@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import argparse
 import contextlib
+import datetime
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
@@ -65,8 +66,6 @@ def time_scale_argument(text: str) -> float:
 def start_time_argument(text: str) -> float:
     """argparse ``type`` of ``--start-time``: an ISO-8601 time with its zone
     (``2026-01-01T00:00:00Z``, ``2026-01-01T01:00:00+01:00``) -> Unix seconds."""
-    import datetime
-
     try:
         when = datetime.datetime.fromisoformat(text.strip().replace("Z", "+00:00"))
     except ValueError:

@@ -144,20 +144,10 @@ def test_the_two_setup_commands():
     assert "make test" in (REPO / ".ci" / "run").read_text()
 
 
-def _update_readme_module():
-    import importlib.machinery
-    import importlib.util
-
-    loader = importlib.machinery.SourceFileLoader("update_readme", str(REPO / "scripts" / "update-readme"))
-    spec = importlib.util.spec_from_loader("update_readme", loader)
-    module = importlib.util.module_from_spec(spec)
-    loader.exec_module(module)
-    return module
-
-
 def test_the_code_layout_table_lists_every_module_and_goes_stale_with_the_tree():
-    update = _update_readme_module()
-    table = update.code_layout()
+    from antishuffle.apps.readme_layout import code_layout
+
+    table = code_layout()
     for root in ("antishuffle", "ecu", "plant_sim"):
         for path in (REPO / root).rglob("*.py"):
             rel = path.relative_to(REPO)
@@ -170,4 +160,6 @@ def test_the_code_layout_table_lists_every_module_and_goes_stale_with_the_tree()
                 assert re.search(rf"`{parent}/` \([^)]*\b{path.stem}\b", table), rel
     text = (REPO / "README.md").read_text()
     stale = text.replace(table.splitlines()[3] + "\n", "")   # one module's row lost
-    assert stale != text and update.render(stale) == text
+    assert stale != text
+    registry = rf.Registry.load()
+    assert rf.render(stale, registry, rf.Resolver(registry))[0] == text

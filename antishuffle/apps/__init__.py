@@ -21,6 +21,8 @@
     metrics.py       the metrics of docs/metrics.md from a trace
     report.py        metrics as a table and as JSON
     plots.py         the figures of the paper (Figs. 3, 6, 7, 8)
+    readme_figures.py  every README number from its source: render, check, compare re-runs
+    readme_layout.py   the README's code-layout table from the tree's docstrings
 
 ``antishuffle ecu`` runs ``ecu/main.py`` directly.
 """

@@ -30,6 +30,7 @@ from pathlib import Path
 
 from antishuffle.apps.bench.common import CpuPressure, load_average, machine
 from antishuffle.bus import require_loopback_only_namespace
+from antishuffle.timing import LogReadError, analyze, load_log
 from antishuffle.memory import rss_kib
 from antishuffle.resources import config_file
 from ecu.service_config import load_ecu_service_config
@@ -76,8 +77,6 @@ STARTUP_S = 0.1   # the logs' start-up: the plant's socket holds the ECU's frame
 
 def _log_timing(path: Path) -> dict | None:
     """``antishuffle timing`` of one process's log, the start-up left out."""
-    from antishuffle.timing import LogReadError, analyze, load_log
-
     try:
         return analyze(load_log(path), skip_s=STARTUP_S).to_json()
     except (OSError, LogReadError) as exc:

@@ -27,14 +27,17 @@ how to register a figure.
 
 from __future__ import annotations
 
+import argparse
 import ast
 import dataclasses
+import difflib
+import importlib
 import json
 import math
 import operator
+import os
 import re
 import shlex
-import string
 import subprocess
 import sys
 import tempfile
@@ -42,6 +45,13 @@ import tomllib
 from collections.abc import Callable, Iterable, Mapping
 from pathlib import Path
 from typing import Any
+
+from antishuffle.apps.metrics import METRIC_NAMES
+from antishuffle.apps.readme_layout import code_layout
+from antishuffle.apps.report import _COLUMNS
+from antishuffle.bus import load_database, markdown_table
+from antishuffle.resources import config_file
+from antishuffle.telemetry.schema import render_markdown
 
 REPO = Path(__file__).resolve().parents[2]
 README = REPO / "README.md"
@@ -84,7 +94,6 @@ class Source:
 
     def run(self, out_dir: Path) -> Path:
         """Run the commands; returns the JSON they wrote (``files``: merged into one)."""
-        import os
 
         out_dir.mkdir(parents=True, exist_ok=True)
         target = out_dir / self.output
@@ -119,9 +128,15 @@ class Source:
         return target
 
 
+def without_machine_paths(text: str) -> str:
+    """A committed source names no path of this machine: the interpreter's environment and
+    the checkout become relative ones (a clone has neither where this one has them)."""
+    env = str(Path(sys.executable).parent.parent)
+    return text.replace(env, ".venv").replace(str(REPO), ".")
+
+
 def _config_value(path: str) -> Any:
     """``ecu.toml:envelope.max_abs_nm``: a value of a shipped config file."""
-    from antishuffle.resources import config_file
 
     file, _, key = path.partition(":")
     data = tomllib.loads(config_file(*file.split("/")).read_text())
@@ -130,7 +145,6 @@ def _config_value(path: str) -> Any:
 
 def _dbc_value(path: str) -> Any:
     """``ASC_TorqueComp.cycle_time`` or ``ASC_TorqueComp.TorqueComp.scale``: the DBC's."""
-    from antishuffle.bus import load_database
 
     parts = path.split(".")
     try:
@@ -148,7 +162,6 @@ def _code_value(path: str) -> Any:
     """``antishuffle.apps.metrics.WINDOW_S``: a constant of a module; below it attributes,
     the defaults of dataclass or pydantic fields (``ecu.service_config.TaskSection.recovery_s``),
     and then a ``lookup`` path into a value (``..._STATIC.[0=controller/horizon_steps].5``)."""
-    import importlib
 
     parts = re.split(r"\.(?![^\[]*\])", path)
     for split in range(len(parts) - 1, 0, -1):
@@ -466,8 +479,6 @@ class Resolver:
 # -- generated blocks ---------------------------------------------------------------------
 
 def _paper_table(results: list[dict]) -> str:
-    from antishuffle.apps.metrics import METRIC_NAMES
-    from antishuffle.apps.report import _COLUMNS
 
     lines = ["| controller | road | " + " | ".join(METRIC_NAMES) + " |",
              "|" + "---|" * (len(METRIC_NAMES) + 2)]
@@ -595,18 +606,15 @@ def _performance_table(bench: dict) -> str:
 def block_renderers() -> dict[str, Callable[[Resolver], str]]:
     """Generated blocks by name: ``<!-- BEGIN name -->`` ... ``<!-- END name -->``."""
     def dbc_table(_: Resolver) -> str:
-        from antishuffle.bus import load_database, markdown_table
         return markdown_table(load_database()).strip()
 
     def telemetry_schema(_: Resolver) -> str:
-        from antishuffle.telemetry.schema import render_markdown
         return render_markdown().strip()
 
-    def code_layout(_: Resolver) -> str:
-        from antishuffle.apps.readme_layout import code_layout as layout
-        return layout()
+    def layout(_: Resolver) -> str:
+        return code_layout()
 
-    return {"code-layout": code_layout, "dbc-table": dbc_table, "telemetry-schema": telemetry_schema,
+    return {"code-layout": layout, "dbc-table": dbc_table, "telemetry-schema": telemetry_schema,
             "paper-table": lambda r: _paper_table(r.document("simulate")),
             "gain-table": lambda r: _gain_table(r.document("gain")),
             "performance-table": lambda r: _performance_table(r.document("bench"))}
@@ -714,7 +722,6 @@ def check(readme: Path = README, registry_path: Path = REGISTRY) -> list[Problem
     text = readme.read_text()
     expected, problems = render(text, registry, Resolver(registry))
     if expected != text:
-        import difflib
 
         old_lines, new_lines = text.splitlines(), expected.splitlines()
         matcher = difflib.SequenceMatcher(a=old_lines, b=new_lines, autojunk=False)
@@ -855,7 +862,6 @@ def fresh_files(registry: Registry, artifacts: Path | None, run_deterministic: b
 # -- command line -------------------------------------------------------------------------
 
 def main(argv: list[str] | None = None) -> int:
-    import argparse
 
     parser = argparse.ArgumentParser(prog="readme-figures", description=__doc__.split("\n\n")[0],
                                      epilog="Without options: rewrite README.md from the committed sources.")
@@ -891,7 +897,7 @@ def main(argv: list[str] | None = None) -> int:
                 with tempfile.TemporaryDirectory() as tmp:
                     made = source.run(Path(tmp))
                     source.file.parent.mkdir(parents=True, exist_ok=True)
-                    source.file.write_text(made.read_text())
+                    source.file.write_text(without_machine_paths(made.read_text()))
                 print(f"  -> {source.file.relative_to(REPO)}")
         if args.check or args.fresh or args.run_deterministic:
             failed = False

@@ -9,6 +9,7 @@
     layout.py      ``FrameLayout``: a message's bit layout, precomputed (the codec's fast path)
     monitor.py     ``ReceiveMonitor``: validity, timeouts, counters, error counts
     interfaces.py  ``open_bus(cfg)`` for socketcan, udp_multicast and virtual
+    node.py        ``NodeBus``: a node's bus and its frame log, every frame once, one clock
     enums.py       ``AscMode``, ``RoadClass``, ``FaultFlag`` mirrors of the DBC
 """
 

@@ -68,8 +68,8 @@ def test_two_processes_on_udp_multicast(pacing, tmp_path, offline_alqt, settings
         for name, m in log["messages"].items():
             assert m["known"], f"{side}.blf has frames of {m['id']}, not in the DBC"
             assert (m["counter_jumps"], m["crc_errors"], m["dlc_errors"]) == (0, 0, 0), f"{side}.blf {name}: {m}"
-    # the ECU answered every trigger it received, before the next one
-    assert ecu["latency"]["triggers"] >= CYCLES - 5 and ecu["latency"]["unanswered"] == 0, ecu["latency"]
+    # every trigger ran an ECU cycle, which sends its answer (and the plant took them all, above)
+    assert timing["ecu_cycles"] - timing["ecu_timer_cycles"] == CYCLES, timing
     assert ecu["latency"]["negative"] == 0 and plant["latency"]["negative"] == 0
     # the measured figures are written out
     assert timing["ecu_rx_tx_latency_us"]["p99"] is not None and timing["ecu_period_jitter_ms"]["p99"] is not None

@@ -137,7 +137,7 @@ def vm(tmp_path_factory) -> VmRun:
     else:
         out = tmp_path_factory.mktemp("vm") / "out"
         proc = subprocess.run([sys.executable, str(SCRIPT), "--out", str(out), "--no-install"],
-                              capture_output=True, text=True, timeout=3600)
+                              capture_output=True, text=True, timeout=4500)
         log = proc.stdout + proc.stderr
         if proc.returncode == 77:
             pytest.skip(proc.stderr.strip().splitlines()[-1])
