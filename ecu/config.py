@@ -191,7 +191,25 @@ def build_regimes(cfg: EcuConfig, roads: dict[str, Road], source: Path | str) ->
             input_weight=np.array([[entry.R]]),
         ))
     regimes.sort(key=lambda r: -r.min_slope)
+    _check_threshold_order(cfg, regimes, roads, source)
     return tuple(regimes)
+
+
+def _check_threshold_order(cfg: EcuConfig, regimes: list[Regime], roads: dict[str, Road],
+                           source: Path | str) -> None:
+    """Table I's thresholds keep the order of their road models: a regime with a higher
+    threshold assumes a stiffer road (a larger slope at zero slip).  Otherwise a set meant
+    for dry asphalt would act below the cobble band, where Table I says "no compensation"."""
+    for upper, lower in zip(regimes, regimes[1:]):
+        stiff_upper = roads[upper.road_model].tyre.slope(0.0)
+        stiff_lower = roads[lower.road_model].tyre.slope(0.0)
+        if stiff_upper < stiff_lower:
+            index = next(i for i, entry in enumerate(cfg.regimes) if entry.name == lower.name)
+            raise ConfigError(source, f"regimes[{index}].min_slope",
+                              f"threshold {lower.min_slope:g} of '{lower.name}' (road '{lower.road_model}', "
+                              f"slope {stiff_lower:.1f} at zero slip) is below {upper.min_slope:g} of "
+                              f"'{upper.name}' (road '{upper.road_model}', {stiff_upper:.1f}): thresholds must "
+                              f"keep the order of their road models")
 
 
 def load_ecu_settings(path: Path | str) -> EcuSettings:

@@ -149,8 +149,10 @@ class EcuLink:
             put_key, payload = f"{PARAMS_PREFIX}/{key}", value
         else:
             put_key, payload = BATCH_KEY, {"changes": changes}
+        # the source id names this session, so that the ECU finds the certificate CN of its link
         self.session.zenoh.put(put_key, json.dumps(payload), encoding=zenoh.Encoding.APPLICATION_JSON,
-                               attachment=json.dumps({"request_id": request_id, "source": source}))
+                               attachment=json.dumps({"request_id": request_id, "source": source}),
+                               source_info=zenoh.SourceInfo(self._subscriber.id, 0))
         deadline = time.monotonic() + self.timeout_s
         while (remaining := deadline - time.monotonic()) > 0:
             try:
@@ -206,8 +208,9 @@ def _parse_pairs(pairs: list[str]) -> dict[str, Any]:
     for key, text in zip(pairs[::2], pairs[1::2]):
         try:
             changes[key.strip("/")] = json.loads(text)
-        except ValueError:
-            raise ValueError(f"{key}: the value {text!r} is not JSON (a number, or a list like [1, 2, 3])") from None
+        except (ValueError, RecursionError):
+            shown = text if len(text) <= 40 else f"{text[:30]}... ({len(text)} characters)"
+            raise ValueError(f"{key}: the value {shown!r} is not JSON (a number, or a list like [1, 2, 3])") from None
     return changes
 
 
@@ -256,7 +259,8 @@ def _watch(link: EcuLink, count: int | None, duration_s: float | None, as_json: 
                     print(json.dumps(c), flush=True)
                 else:
                     print(f"t = {c['t_s']:.3f} s cycle {c['cycle']}: {c['key']} {_value_text(c['old'])} -> "
-                          f"{_value_text(c['new'])} {c['unit']} ({c['source']}; change {c['change_count']})",
+                          f"{_value_text(c['new'])} {c['unit']} (by {c.get('writer') or 'unknown'}, {c['source']}; "
+                          f"change {c['change_count']})",
                           flush=True)
     finally:
         subscriber.undeclare()

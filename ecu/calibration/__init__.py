@@ -5,7 +5,9 @@
     checks.py         the value checks of a write (type, shape, limits), ``CalibrationError``
     parameter_set.py  ``CalibrationSet``: a configuration document, its settings, a validated change
     documents.py      an ecu.toml document's file references, made absolute or re-pointed
-    exchange.py       the hand-over of a validated set from the calibration thread to the 50 Hz task
+    exchange.py       the hand-over of a validated set from the calibration thread to the 50 Hz
+                      task; ``submit``, the one decision point of every writer (Zenoh, XCP)
+    writes.py         a write as it arrives (key, payload bytes) to its decision, never raising
     service.py        the Zenoh side: reads, guarded writes, the change log
 
 All but service.py are free of Zenoh and of file output, so they are tested directly.  The

@@ -20,6 +20,7 @@ Steps 2 and 3 are ``check_value``; 1 and 4 are ``CalibrationSet.with_changes``
 from __future__ import annotations
 
 import math
+import reprlib
 from typing import Any
 
 import numpy as np
@@ -37,12 +38,28 @@ class CalibrationError(ValueError):
         super().__init__(f"{key}: {reason}" if key else reason)
 
 
+_SHORT = reprlib.Repr()   # (keyword arguments only from Python 3.12)
+_SHORT.maxlevel, _SHORT.maxlist, _SHORT.maxdict = 2, 4, 4
+_SHORT.maxstring = _SHORT.maxlong = _SHORT.maxother = 30
+
+
 def _is_number(value: Any) -> bool:
     return isinstance(value, (int, float)) and not isinstance(value, bool)
 
 
 def _describe_type(value: Any) -> str:
-    return f"{type(value).__name__} {value!r}"[:80]
+    """``list [1, 2, ...]``: short whatever the value (a 400-digit integer, a list nested a
+    thousand deep), so that a reason never costs more than it says."""
+    return f"{type(value).__name__} {_SHORT.repr(value)}"[:80]
+
+
+def _as_float(v: Any) -> float | None:
+    """``v`` as a finite float, or None (an integer too large for a float is not finite)."""
+    try:
+        f = float(v)
+    except OverflowError:
+        return None
+    return f if math.isfinite(f) else None
 
 
 def check_value(param: Parameter, value: Any) -> Any:
@@ -53,9 +70,10 @@ def check_value(param: Parameter, value: Any) -> Any:
     def number(v: Any, what: str = "") -> float:
         if not _is_number(v):
             raise CalibrationError(key, f"{what}must be a number, got {_describe_type(v)}")
-        if not math.isfinite(v):
-            raise CalibrationError(key, f"{what}must be finite, got {v!r}")
-        return float(v)
+        f = _as_float(v)
+        if f is None:
+            raise CalibrationError(key, f"{what}must be finite, got {_describe_type(v)}")
+        return f
 
     if param.kind == NUMBER:
         v = number(value)
@@ -66,7 +84,8 @@ def check_value(param: Parameter, value: Any) -> Any:
         if isinstance(value, bool) or not isinstance(value, int):
             raise CalibrationError(key, f"must be an integer, got {_describe_type(value)}")
         if not low <= value <= high:
-            raise CalibrationError(key, f"{value} is outside the calibration limits [{low:g}, {high:g}] {param.unit}")
+            raise CalibrationError(key, f"{_SHORT.repr(value)} is outside the calibration limits "
+                                        f"[{low:g}, {high:g}] {param.unit}")
         return value
     if param.kind == BOUNDS:
         if not isinstance(value, list) or len(value) != 2:

@@ -25,9 +25,10 @@ class Request:
     """One write, validated: the changes it makes (empty when it changed nothing)."""
 
     request_id: str
-    source: str
+    source: str                  # the writer's own label (e.g. user@host): claimed, not checked
     changes: tuple[Change, ...]
     received_unix_s: float
+    writer: str = ""             # who the transport authenticated (a certificate CN, "xcp"), if known
 
 
 @dataclass(frozen=True, slots=True)
@@ -86,22 +87,31 @@ class CalibrationExchange:
         """What the next cycle will run on (the running set plus what is staged)."""
         return self._latest
 
-    def submit(self, changes: Mapping[str, Any], *, source: str, request_id: str) -> Request:
-        """Validate ``changes`` against the latest set and stage them for the next cycle.
+    def submit(self, changes: Mapping[str, Any], *, source: str, request_id: str, writer: str = "") -> Request:
+        """Validate ``changes`` against the latest set and stage them for the next cycle: the
+        one decision point of every writer (Zenoh, XCP).
 
         Raises ``CalibrationError`` (nothing staged) when writes are disabled or a value is
-        invalid.  A request whose values equal the current ones is returned with no changes
-        and stages nothing.
+        invalid; so does any other exception while validating (the reason names it): a write
+        is refused, never half taken.  A request whose values equal the current ones is
+        returned with no changes and stages nothing.
         """
         if not self.writes_enabled:
             raise CalibrationError("", "calibration writes are disabled in this ECU's config "
                                        "([calibration] writes = false)")
         with self._submit_lock:
-            return self._stage(changes, source=source, request_id=request_id)
+            return self._stage(changes, source=source, request_id=request_id, writer=writer)
 
-    def _stage(self, changes: Mapping[str, Any], *, source: str, request_id: str) -> Request:
-        new_set, changed = self._latest.with_changes(changes)
-        request = Request(request_id=request_id, source=source, changes=changed, received_unix_s=self._clock())
+    def _stage(self, changes: Mapping[str, Any], *, source: str, request_id: str, writer: str) -> Request:
+        try:
+            new_set, changed = self._latest.with_changes(changes)
+        except CalibrationError:
+            raise
+        except Exception as exc:  # noqa: BLE001 - whatever a value does to the checks, it is refused
+            raise CalibrationError("", f"the write could not be validated ({type(exc).__name__}: "
+                                       f"{str(exc)[:120]})") from None
+        request = Request(request_id=request_id, source=source, changes=changed, received_unix_s=self._clock(),
+                          writer=writer)
         if not changed:
             return request
         with self._lock:

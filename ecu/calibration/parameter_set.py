@@ -59,11 +59,11 @@ class CalibrationSet:
             return self, ()
         try:
             cfg = validate_model(EcuConfig, document, self.settings.source)
+            settings = settings_from_config(cfg, self.settings)   # also checks the threshold order
         except ConfigError as exc:
             keys = ", ".join(c.key for c in applied)
             reason = exc.reason.removeprefix("Value error, ")
             where = f"{exc.key}: " if exc.key else ""
             raise CalibrationError(keys if len(applied) == 1 else "",
                                    f"the configuration would be invalid: {where}{reason}") from None
-        settings = settings_from_config(cfg, self.settings)
         return CalibrationSet(document=document, settings=settings, parameters=self.parameters), tuple(applied)

@@ -10,16 +10,18 @@ Keys (``P`` = ``antishuffle/ecu/params``; parameter keys as in ``ecu/calibration
     P/document     query: {"document": the live ecu.toml tree, "source", "change_count",
                    "writes_enabled"} (``antishuffle calib save`` writes it as TOML)
     P/results      published by the ECU, one sample per write:
-                   {"request_id", "source", "status": "applied" | "unchanged" | "rejected",
-                   "reason", "changes": [{"key", "old", "new", "unit"}], "cycle", "t_s",
-                   "unix_time_s", "change_count"}
-    P/changes      published by the ECU, one sample per changed parameter:
-                   {"unix_time_s", "t_s", "cycle", "key", "old", "new", "unit", "source",
-                   "request_id", "change_count"}
+                   {"request_id", "source", "writer", "status": "applied" | "unchanged" |
+                   "rejected", "reason", "changes": [{"key", "old", "new", "unit"}], "cycle",
+                   "t_s", "unix_time_s", "change_count"}
+    P/changes      published by the ECU, one sample per changed parameter (the audit log):
+                   {"unix_time_s", "t_s", "cycle", "key", "old", "new", "unit", "writer",
+                   "source", "request_id", "change_count"}
 
-A write's optional attachment is JSON ``{"request_id": "...", "source": "..."}``: the
-``request_id`` comes back in its result, ``source`` (a free label, e.g. user@host) goes into
-the change log.  Writes are puts, not queries with a payload, because Zenoh's access control
+``writer`` is the CN of the client certificate the write came in with (``WriterLinks``);
+a write's optional attachment is JSON ``{"request_id": "...", "source": "..."}``: the
+``request_id`` comes back in its result, ``source`` (the writer's own label, e.g. user@host,
+not checked) goes into the change log next to it.  Every write that reaches the ECU gets a
+result, whatever its bytes (ecu/calibration/writes.py).  Writes are puts, not queries with a payload, because Zenoh's access control
 tells them apart by message type: reading (``query``) is open to every client that connects,
 writing (``put`` on the parameter keys) only to the configured identity.  A put that the
 access control denies is dropped by Zenoh before it reaches the ECU: it gets no result.
@@ -27,20 +29,22 @@ access control denies is dropped by Zenoh before it reaches the ECU: it gets no 
 ``cycle`` is the first ECU cycle (0-based, equal to that cycle's ``ecu/telemetry`` seq) that
 ran on the new values; a write is applied at the start of the cycle after it was validated.
 
-Threads: Zenoh's callbacks only put events into a queue (no Zenoh call in a Zenoh callback);
-one worker thread answers queries, validates writes and publishes results and changes; the
-control task only swaps a validated set in (``CalibrationExchange``) and queues the record.
+Threads: Zenoh's callbacks only put events into a bounded queue (no Zenoh call in a Zenoh
+callback, never a wait); one worker thread answers queries, validates writes and publishes
+results and changes; the control task only swaps a validated set in (``CalibrationExchange``)
+and hands the record over.
 """
 
 from __future__ import annotations
 
+import collections
 import contextlib
 import json
 import logging
 import queue
 import threading
 import time
-import uuid
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -58,6 +62,7 @@ from ecu.calibration.checks import CalibrationError
 from ecu.calibration.exchange import Applied, CalibrationExchange
 from ecu.calibration.parameter_set import CalibrationSet
 from ecu.calibration.table import WRITABLE_GROUPS
+from ecu.calibration.writes import BATCH, REJECTED, STAGED, Decision, decide, parse_attachment
 from ecu.config import EcuSettings
 from ecu.service_config import CalibrationSection
 
@@ -66,17 +71,22 @@ log = logging.getLogger(__name__)
 PARAMS_PREFIX = "antishuffle/ecu/params"
 CHANGES_KEY = f"{PARAMS_PREFIX}/changes"
 RESULTS_KEY = f"{PARAMS_PREFIX}/results"
-BATCH_KEY = f"{PARAMS_PREFIX}/batch"
+BATCH_KEY = f"{PARAMS_PREFIX}/{BATCH}"
 DOCUMENT_KEY = f"{PARAMS_PREFIX}/document"
 
 TLS_FILE_KEYS = tuple(f"transport/link/tls/{name}" for name in (
     "root_ca_certificate", "listen_private_key", "listen_certificate", "connect_private_key", "connect_certificate"))
 
-_MAX_LABEL = 200
 _STOP = object()
+_WAKE = object()
 # The worker validates at most one write per this long: validating holds the GIL for ~1 ms
 # (the schema's eigenvalue checks), and a burst must not starve the 50 Hz task of it.
 WRITE_SPACING_S = 0.002
+EVENT_QUEUE_SIZE = 64     # requests waiting for the worker
+# A full answer (29 parameters) costs the worker ~1.5 ms of GIL: at 20 per second that is
+# under 4 % of the control task's CPU, whoever asks; a person at `calib get` asks far less.
+QUERY_RATE_HZ = 20.0
+QUERY_BURST = 40
 
 
 class CalibrationConfigError(ConfigError):
@@ -199,20 +209,82 @@ def open_calibration_session(section: CalibrationSection, base: Path) -> tuple[T
 
 # -- the service -----------------------------------------------------------------------------
 
-def _strict_json(data: bytes) -> Any:
-    def no_constant(name: str) -> Any:
-        raise ValueError(f"{name} is not a JSON number")
-
-    return json.loads(data.decode("utf-8"), parse_constant=no_constant)
-
-
 def _encode(obj: Any) -> bytes:
     return json.dumps(obj, separators=(",", ":"), allow_nan=False).encode()
+
+
+class TokenBucket:
+    """``rate_hz`` events per second on average, ``burst`` at once; ``take`` never blocks."""
+
+    def __init__(self, rate_hz: float, burst: int, clock: Callable[[], float] = time.monotonic) -> None:
+        self._rate = rate_hz
+        self._burst = float(burst)
+        self._tokens = float(burst)
+        self._clock = clock
+        self._last = clock()
+        self._lock = threading.Lock()
+
+    def take(self) -> bool:
+        with self._lock:
+            now = self._clock()
+            self._tokens = min(self._burst, self._tokens + (now - self._last) * self._rate)
+            self._last = now
+            if self._tokens < 1.0:
+                return False
+            self._tokens -= 1.0
+            return True
+
+
+class WriterLinks:
+    """Which certificate CN is behind which Zenoh session, from the session's authenticated
+    links (mutual TLS: the link's auth identifier is the client certificate's CN).
+
+    Kept from link events (a dict update in Zenoh's callback, nothing else), so a writer that
+    closes its session right after its put is still named.  ``writer_of`` attributes a write:
+    the CN of the link whose session the sample names as its source (``antishuffle calib``
+    sets it), else the only writer connected; several writers and no source: all of them.
+    """
+
+    def __init__(self, writers: tuple[str, ...], keep_closed_s: float = 30.0) -> None:
+        self._writers = set(writers)
+        self._keep_closed_s = keep_closed_s
+        self._links: dict[str, tuple[str, float | None]] = {}   # zid -> (CN, closed at)
+        self._lock = threading.Lock()
+
+    def on_event(self, event: zenoh.LinkEvent) -> None:  # Zenoh's thread
+        cn = event.link.auth_identifier
+        if not cn:
+            return
+        zid = str(event.link.zid)
+        with self._lock:
+            if event.kind == zenoh.SampleKind.PUT:
+                self._links[zid] = (cn, None)
+            elif zid in self._links:
+                self._links[zid] = (cn, time.monotonic())
+
+    def writer_of(self, source_zid: str | None) -> str:
+        now = time.monotonic()
+        with self._lock:
+            for zid, (_cn, closed) in list(self._links.items()):
+                if closed is not None and now - closed > self._keep_closed_s:
+                    del self._links[zid]
+            if source_zid is not None and source_zid in self._links:
+                return self._links[source_zid][0]
+            writers = sorted({cn for cn, closed in self._links.values() if cn in self._writers and closed is None})
+        if len(writers) == 1:
+            return writers[0]
+        return f"one of {', '.join(writers)}" if writers else "unknown"
 
 
 class CalibrationService:
     """Serves a running ECU's parameters on a Zenoh session and feeds validated writes to
     ``exchange`` (pass that to ``EcuService(calibration=...)``).
+
+    Bounded everywhere, so that no client can grow the ECU's memory or take its 50 Hz task's
+    CPU: at most ``EVENT_QUEUE_SIZE`` requests wait (a write beyond is answered ``rejected``,
+    a query beyond gets no reply), queries are rate-limited (``QUERY_RATE_HZ``, bursts of
+    ``QUERY_BURST``), writes are validated one per ``WRITE_SPACING_S``, and results and changes
+    are published with congestion control DROP (a slow subscriber never blocks the worker).
 
     The session is not owned: close this service first, then the session.  ``close()`` is
     idempotent; the service is a context manager.
@@ -222,29 +294,35 @@ class CalibrationService:
                  writes_enabled: bool, endpoints: list[str] | None = None,
                  writers: tuple[str, ...] = (), other_writers: bool = False) -> None:
         self._zenoh = session.zenoh if isinstance(session, TelemetrySession) else session
-        self._events: queue.SimpleQueue = queue.SimpleQueue()
+        self._events: queue.Queue = queue.Queue(maxsize=EVENT_QUEUE_SIZE)
+        self._applied: collections.deque[Applied] = collections.deque()   # from the control task
+        self._overflow: collections.deque[tuple[str, bytes | None]] = collections.deque(maxlen=EVENT_QUEUE_SIZE)
+        self._queries = TokenBucket(QUERY_RATE_HZ, QUERY_BURST)
         self.writes_enabled = writes_enabled          # over Zenoh
         # ``other_writers``: another front end (the XCP slave) writes through this exchange too;
         # its changes are published here like Zenoh's own
         self.exchange = CalibrationExchange(initial, writes_enabled=writes_enabled or other_writers,
-                                            on_applied=lambda record: self._events.put(("applied", record)))
+                                            on_applied=self._on_applied)
         self.endpoints = list(endpoints or [])
         self.writers = tuple(writers)
+        self._links = WriterLinks(self.writers)
         self.results_published = 0
+        self.queries_dropped = 0      # over the rate limit or the queue full: no reply
+        self.writes_refused_busy = 0  # the queue full: answered rejected (while the overflow list holds them)
         self._closed = True
         self._declared: list[Any] = []
         self._thread = threading.Thread(target=self._work, name="calibration", daemon=True)
         try:
             json_encoding = zenoh.Encoding.APPLICATION_JSON
-            self._results = self._zenoh.declare_publisher(RESULTS_KEY, encoding=json_encoding,
-                                                          congestion_control=zenoh.CongestionControl.BLOCK)
+            drop = zenoh.CongestionControl.DROP
+            self._results = self._zenoh.declare_publisher(RESULTS_KEY, encoding=json_encoding, congestion_control=drop)
             self._declared.append(self._results)
-            self._changes = self._zenoh.declare_publisher(CHANGES_KEY, encoding=json_encoding,
-                                                          congestion_control=zenoh.CongestionControl.BLOCK)
+            self._changes = self._zenoh.declare_publisher(CHANGES_KEY, encoding=json_encoding, congestion_control=drop)
             self._declared.append(self._changes)
             # Callbacks run on Zenoh's threads: they only queue (no Zenoh call from in there).
-            self._queryable = self._zenoh.declare_queryable(
-                f"{PARAMS_PREFIX}/**", lambda query: self._events.put(("query", query)))
+            self._link_listener = self._zenoh.info.declare_link_events_listener(self._links.on_event, history=True)
+            self._declared.append(self._link_listener)
+            self._queryable = self._zenoh.declare_queryable(f"{PARAMS_PREFIX}/**", self._on_query)
             self._declared.append(self._queryable)
             self._subscriber = self._zenoh.declare_subscriber(
                 f"{PARAMS_PREFIX}/**", self._on_put, allowed_origin=zenoh.Locality.REMOTE)
@@ -263,28 +341,58 @@ class CalibrationService:
                     f"(mutual TLS + Zenoh access control; {PARAMS_PREFIX}/**)")
         return f"calibration read-only on {where} ({PARAMS_PREFIX}/**); writes are refused"
 
-    # -- Zenoh's threads -------------------------------------------------------------------
+    # -- Zenoh's threads and the control task: queue, never block -----------------------------
+    def _on_query(self, query: zenoh.Query) -> None:
+        if not self._queries.take() or not self._offer(("query", query)):
+            self.queries_dropped += 1   # the query ends without a reply when Zenoh drops it
+
     def _on_put(self, sample: zenoh.Sample) -> None:
         attachment = sample.attachment.to_bytes() if sample.attachment is not None else None
-        self._events.put(("write", str(sample.key_expr), sample.payload.to_bytes(), attachment))
+        source = sample.source_info
+        zid = str(source.source_id.zid) if source is not None else None
+        if not self._offer(("write", str(sample.key_expr), sample.payload.to_bytes(), attachment, zid)):
+            self._overflow.append((str(sample.key_expr), attachment))
+            self._wake()
+
+    def _on_applied(self, record: Applied) -> None:  # the control task
+        self._applied.append(record)
+        self._wake()
+
+    def _offer(self, event: tuple) -> bool:
+        try:
+            self._events.put_nowait(event)
+        except queue.Full:
+            return False
+        return True
+
+    def _wake(self) -> None:
+        with contextlib.suppress(queue.Full):   # full: the worker is awake anyway
+            self._events.put_nowait(_WAKE)
 
     # -- the worker thread -----------------------------------------------------------------
     def _work(self) -> None:
         while True:
             event = self._events.get()
+            # results of applied writes first: they are what a writer is waiting for
+            while self._applied:
+                self._guarded("applied", self._publish_applied, self._applied.popleft())
+            while self._overflow:
+                self._guarded("busy", self._refuse_busy, *self._overflow.popleft())
             if event is _STOP:
                 return
-            try:
-                kind = event[0]
-                if kind == "query":
-                    self._answer(event[1])
-                elif kind == "write":
-                    self._write(*event[1:])
-                    time.sleep(WRITE_SPACING_S)  # releases the GIL: the control task goes first
-                elif kind == "applied":
-                    self._publish_applied(event[1])
-            except Exception:  # noqa: BLE001 - one bad request must not end the service
-                log.exception("calibration: %s failed", event[0])
+            if event is _WAKE:
+                continue
+            if event[0] == "query":
+                self._guarded("query", self._answer, event[1])
+            else:
+                self._guarded("write", self._write, *event[1:])
+                time.sleep(WRITE_SPACING_S)  # releases the GIL: the control task goes first
+
+    def _guarded(self, what: str, handler: Callable[..., None], *args: Any) -> None:
+        try:
+            handler(*args)
+        except Exception as exc:  # noqa: BLE001 - one bad request must not end the service
+            log.warning("calibration: %s failed: %s: %s", what, type(exc).__name__, str(exc)[:200])
 
     def _answer(self, query: zenoh.Query) -> None:
         try:
@@ -313,55 +421,51 @@ class CalibrationService:
         finally:
             query.drop()  # the final reply: the client's get ends now, not at its timeout
 
-    def _write(self, key: str, payload: bytes, attachment: bytes | None) -> None:
-        request_id, source = uuid.uuid4().hex, "unknown"
-        if attachment:
-            with contextlib.suppress(ValueError, UnicodeDecodeError, AttributeError):
-                meta = _strict_json(attachment)
-                request_id = str(meta.get("request_id") or request_id)[:_MAX_LABEL]
-                source = str(meta.get("source") or source)[:_MAX_LABEL]
-        relative = key[len(PARAMS_PREFIX) + 1:] if key.startswith(PARAMS_PREFIX + "/") else key
+    @staticmethod
+    def _relative(key: str) -> str:
+        return key[len(PARAMS_PREFIX) + 1:] if key.startswith(PARAMS_PREFIX + "/") else key
+
+    def _write(self, key: str, payload: bytes, attachment: bytes | None, source_zid: str | None) -> None:
         if key in (CHANGES_KEY, RESULTS_KEY, DOCUMENT_KEY):
             return  # not writable; the access control already refuses these to everybody
-        try:
-            try:
-                value = _strict_json(payload)
-            except (ValueError, UnicodeDecodeError) as exc:
-                raise CalibrationError(relative, f"the payload is not JSON: {exc}") from None
-            if key == BATCH_KEY:
-                if not isinstance(value, dict) or not isinstance(value.get("changes"), dict):
-                    raise CalibrationError("batch", 'expected {"changes": {"<key>": value, ...}}')
-                changes = value["changes"]
-            else:
-                changes = {relative: value}
-            if not self.writes_enabled:
-                raise CalibrationError("", "calibration writes are disabled in this ECU's config "
-                                           "([calibration] writes = false)")
-            request = self.exchange.submit(changes, source=source, request_id=request_id)
-        except CalibrationError as exc:
-            log.info("calibration write %s from %s rejected: %s", request_id, source, exc)
-            self._publish_result({"request_id": request_id, "source": source, "status": "rejected",
-                                  "reason": str(exc), "changes": [], "cycle": None, "t_s": None,
-                                  "unix_time_s": None, "change_count": self.exchange.change_count})
-            return
-        if not request.changes:
-            self._publish_result({"request_id": request_id, "source": source, "status": "unchanged",
-                                  "reason": "the values are the ones in force", "changes": [], "cycle": None,
-                                  "t_s": None, "unix_time_s": None, "change_count": self.exchange.change_count})
-        # else: the result follows once the control task has applied it (_publish_applied)
+        writer = self._links.writer_of(source_zid)
+        if not self.writes_enabled:   # the exchange may take XCP's writes; this front end's are off
+            request_id, source = parse_attachment(attachment)
+            decision = Decision(REJECTED, request_id, source, writer, reason="calibration writes are disabled in "
+                                "this ECU's config ([calibration] writes = false)")
+        else:
+            decision = decide(self.exchange, self._relative(key), payload, attachment, writer=writer)
+        if decision.status == REJECTED:
+            log.info("calibration write %s from %s (%s) rejected: %s", decision.request_id, decision.writer,
+                     decision.source, decision.reason)
+        if decision.status != STAGED:   # a staged write's result follows once applied
+            self._publish_result(self._result(decision.request_id, decision.source, decision.writer, decision.status,
+                                              decision.reason or "the values are the ones in force"))
+
+    def _refuse_busy(self, key: str, attachment: bytes | None) -> None:
+        self.writes_refused_busy += 1
+        request_id, source = parse_attachment(attachment)
+        self._publish_result(self._result(request_id, source, self._links.writer_of(None), REJECTED,
+                                          f"{self._relative(key)}: the ECU is busy ({EVENT_QUEUE_SIZE} calibration "
+                                          "requests waiting); write again"))
+
+    def _result(self, request_id: str, source: str, writer: str, status: str, reason: str | None) -> dict[str, Any]:
+        return {"request_id": request_id, "source": source, "writer": writer, "status": status, "reason": reason,
+                "changes": [], "cycle": None, "t_s": None, "unix_time_s": None,
+                "change_count": self.exchange.change_count}
 
     def _publish_applied(self, record: Applied) -> None:
         request = record.request
         first_count = record.change_count - len(request.changes)
         for index, change in enumerate(request.changes, start=1):
-            log.info("calibration: %s %r -> %r (%s, cycle %d)", change.key, change.old, change.new,
-                     request.source, record.cycle)
+            log.info("calibration: %s %r -> %r by %s (%s, cycle %d)", change.key, change.old, change.new,
+                     request.writer, request.source, record.cycle)
             self._changes.put(_encode({
                 "unix_time_s": record.unix_time_s, "t_s": record.t_s, "cycle": record.cycle,
-                **change.as_dict(), "source": request.source, "request_id": request.request_id,
-                "change_count": first_count + index}))
-        self._publish_result({"request_id": request.request_id, "source": request.source, "status": "applied",
-                              "reason": None, "changes": [c.as_dict() for c in request.changes],
+                **change.as_dict(), "writer": request.writer, "source": request.source,
+                "request_id": request.request_id, "change_count": first_count + index}))
+        self._publish_result({"request_id": request.request_id, "source": request.source, "writer": request.writer,
+                              "status": "applied", "reason": None, "changes": [c.as_dict() for c in request.changes],
                               "cycle": record.cycle, "t_s": record.t_s, "unix_time_s": record.unix_time_s,
                               "change_count": record.change_count})
 

@@ -12,7 +12,7 @@ format the ECU loads at start):
     rls/forgetting, rls/max_covariance, rls/min_slip, rls/min_wheel_speed_rad_s, rls/slope_bounds
     kalman/measurement_sigma/*   V, as standard deviations (V = diag(sigma^2)), like ecu.toml
     kalman/process_sigma/*       W per period, likewise
-    envelope/max_abs_nm, envelope/max_rate_nm_s
+    envelope/max_abs_nm, envelope/max_rate_nm_s   (only ever lowered: limits bind, tightened online)
 
 Each has a kind (how its JSON value must look), a unit, *calibration limits* (tighter than
 the start-up schema: what may change while the car drives) and a description.  The other
@@ -58,8 +58,12 @@ class Parameter:
                 "limits": [self.low, self.high], "description": self.description}
 
 
+# A safety limit may only be tightened while the car drives: its upper calibration limit is
+# the value of the document the ECU started with.
+LIMIT_AT_START = None
+
 # key, document path, kind, unit, low, high, description
-_STATIC: tuple[tuple[str, tuple[str, ...], str, str, float, float, str], ...] = (
+_STATIC: tuple[tuple[str, tuple[str, ...], str, str, float, float | None, str], ...] = (
     ("controller/horizon_steps", ("controller", "horizon_steps"), INTEGER, "steps", 1, 100,
      "N, the receding horizon (eq. 9-11); the step's compute time grows with N"),
     ("switch/hysteresis", ("switch", "hysteresis"), NUMBER, "1", 0.0, 0.45,
@@ -88,10 +92,11 @@ _STATIC: tuple[tuple[str, tuple[str, ...], str, str, float, float, str], ...] = 
      NUMBER, "rad", 1e-9, 0.1, "W: shaft twist model error per period (standard deviation)"),
     ("kalman/process_sigma/vehicle_speed_m_s", ("kalman", "process_sigma", "vehicle_speed_m_s"),
      NUMBER, "m/s", 1e-6, 5.0, "W: vehicle speed model error per period (standard deviation)"),
-    ("envelope/max_abs_nm", ("envelope", "max_abs_nm"), NUMBER, "N m", 0.1, 150.0,
-     "bound on |compensation torque|"),
-    ("envelope/max_rate_nm_s", ("envelope", "max_rate_nm_s"), NUMBER, "N m/s", 1.0, 10000.0,
-     "bound on the compensation torque's rate of change"),
+    # the upper limits of these two are the start-up file's values (parameter_table)
+    ("envelope/max_abs_nm", ("envelope", "max_abs_nm"), NUMBER, "N m", 0.1, LIMIT_AT_START,
+     "bound on |compensation torque|; online only lower than at start"),
+    ("envelope/max_rate_nm_s", ("envelope", "max_rate_nm_s"), NUMBER, "N m/s", 1.0, LIMIT_AT_START,
+     "bound on the compensation torque's rate of change; online only lower than at start"),
 )
 
 # Top-level groups a writer may put to (the Zenoh access control is built from these).
@@ -99,9 +104,13 @@ WRITABLE_GROUPS = ("regimes", "controller", "switch", "rls", "kalman", "envelope
 
 
 def parameter_table(document: Mapping[str, Any]) -> dict[str, Parameter]:
-    """Every calibratable parameter of ``document`` (an ecu.toml tree), by key."""
-    table = {key: Parameter(key, path, kind, unit, low, high, text)
-             for key, path, kind, unit, low, high, text in _STATIC}
+    """Every calibratable parameter of ``document`` (an ecu.toml tree), by key; the safety
+    limits' upper calibration limits are ``document``'s own values (pass the start-up file's)."""
+    table = {}
+    for key, path, kind, unit, low, high, text in _STATIC:
+        if high is LIMIT_AT_START:
+            high = float(value_at(document, path))
+        table[key] = Parameter(key, path, kind, unit, low, high, text)
     for index, regime in enumerate(document.get("regimes", [])):
         name = regime.get("name", "")
         if not name or set(name) & _KEY_CHARS_FORBIDDEN:

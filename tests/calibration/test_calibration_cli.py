@@ -100,7 +100,7 @@ def test_calib_commands_against_a_running_ecu(tmp_path, certs, capsys):
         assert done.returncode == 0, done.stderr
         assert "applied at cycle" in done.stdout and "regimes/wet/R: 0.04 -> 0.4 1/(N m)^2" in done.stdout
         watched, _ = watch.communicate(timeout=30)
-        assert watch.returncode == 0 and "regimes/wet/R 0.04 -> 0.4 1/(N m)^2 (test; change 1)" in watched
+        assert watch.returncode == 0 and "regimes/wet/R 0.04 -> 0.4 1/(N m)^2 (by calib-writer, test; change 1)" in watched
 
         bad = calib("set", "regimes/wet/Q", "[[1, 2, 0], [2, 1, 0], [0, 0, 1]]", "--config", writer)
         assert bad.returncode == 1 and "rejected: regimes/wet/Q: must be positive semidefinite" in bad.stderr
@@ -140,6 +140,13 @@ def test_antishuffle_calib_without_an_ecu_says_so(tmp_path, certs):
     writer = write_json5(tmp_path / "writer.json5", client_config(certs, free_port(), "calib-writer"))
     got = calib("get", "--config", str(writer))   # `antishuffle calib` as a user runs it
     assert got.returncode == 1 and "is the ECU running" in got.stderr
+
+
+@pytest.mark.parametrize("value", ["[" * 20000 + "]" * 20000, "[1, 2", "NaN-ish"])
+def test_a_value_that_is_not_json_is_one_line_before_any_connection(capsys, value):
+    got = Calib(capsys)("set", "regimes/wet/F", value)
+    assert got.returncode == 2 and got.stderr.count("\n") == 1 and "is not JSON" in got.stderr
+    assert len(got.stderr) < 200
 
 
 def test_shipped_calibration_configs_load(certs, tmp_path, monkeypatch):

@@ -15,6 +15,7 @@ from antishuffle.config.toml_writer import dumps_toml
 from ecu.calibration.checks import CalibrationError
 from ecu.calibration.documents import relocate_document
 from ecu.calibration.exchange import CalibrationExchange
+from ecu.calibration.parameter_set import CalibrationSet
 from ecu.calibration.table import diff_documents
 from ecu.config import EcuConfig, load_ecu_settings, settings_from_config
 from ecu.controller import AntiShuffleController, EcuInputs, resolve_backend
@@ -71,11 +72,22 @@ def test_a_valid_change_changes_that_weight_only(initial):
     assert full.settings.regime("wet").output_weight[0, 1] == 1.0
 
 
-def test_kalman_sigmas_become_covariances_and_thresholds_re_sort(initial):
+def test_kalman_sigmas_become_covariances_and_thresholds_move_within_their_order(initial):
     new, _ = initial.with_changes({"kalman/measurement_sigma/engine_speed_rad_s": 0.5,
-                                   "regimes/cobble/min_slope": 30.0})
+                                   "regimes/cobble/min_slope": 5.0, "regimes/wet/min_slope": 20.0})
     assert new.settings.measurement_cov[0, 0] == pytest.approx(0.25)
-    assert [r.name for r in new.settings.regimes] == ["cobble", "dry", "wet"]  # by falling threshold
+    assert [(r.name, r.min_slope) for r in new.settings.regimes] == [("dry", 23.6), ("wet", 20.0), ("cobble", 5.0)]
+
+
+@pytest.mark.parametrize("changes, misplaced", [
+    ({"regimes/dry/min_slope": 0.1}, "'dry'"),          # dry weights below the cobble band (issue 12)
+    ({"regimes/cobble/min_slope": 30.0}, "'dry'"),      # cobble above dry: dry now sits below it
+    ({"regimes/wet/min_slope": 3.0}, "'wet'"),
+])
+def test_thresholds_keep_the_order_of_their_road_models(initial, changes, misplaced):
+    with pytest.raises(CalibrationError, match="keep the order of their road models") as info:
+        initial.with_changes(changes)
+    assert misplaced in str(info.value)
 
 
 def test_same_values_are_no_change(initial):
@@ -107,6 +119,9 @@ def test_same_values_are_no_change(initial):
     ({"controller/period_s": 0.01}, "not a calibratable parameter"),
     ({}, "at least one parameter"),
     ({"regimes/wet/R": 0.4, "regimes/dry/R": -1.0}, "regimes/dry/R"),  # one bad value rejects the write
+    ({"regimes/wet/R": 10 ** 400}, "must be finite"),     # a 401-digit JSON integer (issue 12: OverflowError)
+    ({"controller/horizon_steps": 10 ** 400}, "outside the calibration limits"),
+    ({"regimes/wet/F": [10 ** 400, 1.0, 1.0]}, "must be finite"),
 ])
 def test_invalid_values_are_rejected_with_the_reason(initial, changes, reason):
     with pytest.raises(CalibrationError) as info:
@@ -215,3 +230,35 @@ def test_diff_lists_calibratable_and_other_differences(initial):
     assert diff_documents(initial.document, {**initial.document,
                                              "regimes": [{**r, "Q": np.diag(r["Q"]).tolist()}
                                                          for r in initial.document["regimes"]]}) == ([], [])
+
+
+def test_limits_are_only_ever_tightened_online(initial):
+    """The envelope may come down while the car drives, never go above the start-up file's
+    values (issue 12: 150 Nm and 10 000 Nm/s were accepted)."""
+    start = initial.settings.envelope
+    for key, at_start, issue_value in (("envelope/max_abs_nm", start.max_abs_nm, 150.0),
+                                       ("envelope/max_rate_nm_s", start.max_rate_nm_s, 10000.0)):
+        assert initial.parameters[key].high == at_start
+        for above in (at_start * 1.0001, at_start + 1.0, issue_value):
+            with pytest.raises(CalibrationError, match="outside the calibration limits"):
+                initial.with_changes({key: above})
+        lower, _ = initial.with_changes({key: at_start / 2})
+        assert lower.value(key) == at_start / 2
+        # once lowered, the way back up ends at the start-up value, not at the lowered one
+        back, _ = lower.with_changes({key: at_start})
+        assert back.value(key) == at_start
+        with pytest.raises(CalibrationError, match="outside the calibration limits"):
+            lower.with_changes({key: at_start + 1.0})
+
+
+def test_any_exception_while_validating_is_a_rejection(initial, monkeypatch):
+    """Whatever a value does to the checks, the write is refused with the reason, never lost."""
+    exchange = CalibrationExchange(initial, writes_enabled=True)
+
+    def explode(*_args, **_kwargs):
+        raise RecursionError("maximum recursion depth exceeded")
+
+    monkeypatch.setattr(CalibrationSet, "with_changes", explode)
+    with pytest.raises(CalibrationError, match="could not be validated .RecursionError: maximum recursion"):
+        exchange.submit({"regimes/wet/R": 0.4}, source="t", request_id="1")
+    assert exchange.take_update() is None and exchange.latest is initial

@@ -29,7 +29,10 @@ from antishuffle.telemetry.session import TelemetryConnectError, open_session
 from ecu.calibration.service import (
     CHANGES_KEY,
     DOCUMENT_KEY,
+    EVENT_QUEUE_SIZE,
     PARAMS_PREFIX,
+    QUERY_BURST,
+    QUERY_RATE_HZ,
     RESULTS_KEY,
     CalibrationConfigError,
     enter_calibration,
@@ -178,6 +181,62 @@ def test_malformed_payloads_are_rejected(endpoint, settings):
         assert ecu.exchange.change_count == 0
 
 
+def test_odd_payloads_get_a_rejected_answer_with_the_reason(endpoint, settings):
+    """Issue 12: a 401-digit integer raised OverflowError, deep nesting RecursionError, and no
+    result was published (the client was told the access control had dropped its write)."""
+    cases = [("regimes/wet/R", ("1" + "0" * 400).encode(), "must be finite"),
+             ("regimes/wet/F", ("[" * 20000 + "]" * 20000).encode(), "nested too deeply"),
+             ("regimes/wet/R", b'{"a":' * 5000 + b"1" + b"}" * 5000, "nested too deeply"),
+             ("regimes/wet/R", b"Infinity", "not JSON"),
+             ("regimes/wet/R", b"\xff\xfe", "not JSON"),
+             ("regimes/wet/R", b"1" * 70_000, "more than"),
+             ("envelope/max_abs_nm", json.dumps(settings.envelope.max_abs_nm + 1).encode(), "calibration limits")]
+    with calibration_ecu(endpoint, settings) as ecu, link(endpoint, "writer") as writer:
+        results: queue.SimpleQueue = queue.SimpleQueue()
+        sub = writer.session.zenoh.declare_subscriber(RESULTS_KEY, lambda s: results.put(json.loads(s.payload.to_bytes())))
+        time.sleep(0.2)
+        for n, (key, payload, reason) in enumerate(cases):
+            writer.session.zenoh.put(f"{PARAMS_PREFIX}/{key}", payload, attachment=json.dumps({"request_id": str(n)}))
+            result = results.get(timeout=2.0)
+            assert result["request_id"] == str(n) and result["status"] == "rejected", (key, result)
+            assert reason in result["reason"], (key, result["reason"])
+        sub.undeclare()
+        assert ecu.exchange.change_count == 0 and ecu.exchange.latest is ecu.exchange.running
+
+
+def test_the_change_log_names_the_writers_certificate(endpoint, settings):
+    """The audit log's ``writer`` is the CN of the client certificate; ``source`` is only the
+    label the client chose (issue 12: the label was all there was)."""
+    changes: queue.SimpleQueue = queue.SimpleQueue()
+    with calibration_ecu(endpoint, settings), link(endpoint, "viewer") as viewer, link(endpoint, "writer") as writer:
+        sub = viewer.session.zenoh.declare_subscriber(CHANGES_KEY, lambda s: changes.put(json.loads(s.payload.to_bytes())))
+        time.sleep(0.2)
+        result = writer.write({"regimes/wet/R": 0.4}, source="the-boss@anywhere")
+        assert result["status"] == "applied" and result["writer"] == "calib-writer"
+        record = changes.get(timeout=2.0)
+        assert (record["writer"], record["source"]) == ("calib-writer", "the-boss@anywhere")
+        # a put without a source id (any Zenoh client): the only writer connected
+        writer.session.zenoh.put(f"{PARAMS_PREFIX}/regimes/wet/R", b"0.5")
+        assert changes.get(timeout=2.0)["writer"] == "calib-writer"
+        sub.undeclare()
+
+
+def test_a_flood_of_queries_is_rate_limited(endpoint, settings):
+    """2000 queries at once: the ECU answers at most its rate, drops the rest (no reply), and
+    keeps answering afterwards (issue 12: an unbounded queue of 2000 events, 10 s of work)."""
+    with calibration_ecu(endpoint, settings) as ecu, link(endpoint, "viewer") as viewer:
+        replies = []
+        t0 = time.monotonic()
+        for _ in range(2000):
+            viewer.session.zenoh.get(f"{PARAMS_PREFIX}/regimes/wet/R", lambda reply: replies.append(reply.ok is not None))
+        time.sleep(1.5)
+        elapsed_s = time.monotonic() - t0
+        assert ecu.queries_dropped > 0
+        assert sum(replies) <= QUERY_BURST + QUERY_RATE_HZ * elapsed_s + 1, (sum(replies), elapsed_s)
+        time.sleep(2.5)  # the bucket fills again
+        assert values(viewer, "regimes/wet/R")["regimes/wet/R"]["value"] == 0.04
+
+
 def test_a_client_without_write_rights_is_denied_by_zenoh_access_control(endpoint, settings):
     with calibration_ecu(endpoint, settings) as ecu, link(endpoint, "viewer", timeout_s=1.0) as viewer:
         with pytest.raises(NoAnswer, match="access control"):
@@ -275,7 +334,9 @@ def test_a_change_takes_effect_on_the_next_cycle_and_shows_in_telemetry(monkeypa
 
 def test_a_burst_of_writes_during_a_realtime_run_misses_no_deadline(monkeypatch, endpoint, settings, wet_scenario):
     """100 writes back to back (10 of them invalid) during a 3 s realtime run: every cycle of
-    the ECU still ends within its 20 ms period, every write is answered.
+    the ECU still ends within its 20 ms period, every write is answered.  The ECU queues at
+    most EVENT_QUEUE_SIZE requests: the others are answered "busy", and every write it took
+    is decided on its value.
 
     The plant, a thread of the same process, is not held to zero late answers: it misses
     some without any calibration when the machine is loaded (measured: 6 late, 2 unanswered
@@ -313,8 +374,12 @@ def test_a_burst_of_writes_during_a_realtime_run_misses_no_deadline(monkeypatch,
         r = results.get()
         answers[r["request_id"]] = r
     assert len(sent) == 100 and set(answers) == {rid for rid, _ in sent}, "every write is answered"
+    busy = {rid for rid, a in answers.items() if "the ECU is busy" in (a["reason"] or "")}
+    assert len(busy) <= 100 - EVENT_QUEUE_SIZE, len(busy)     # never more refused than the bound needs
     for request_id, valid in sent:
-        assert (answers[request_id]["status"] != "rejected") == valid, answers[request_id]
+        if request_id not in busy:
+            assert (answers[request_id]["status"] != "rejected") == valid, answers[request_id]
+    assert all(a["writer"] == "calib-writer" for a in answers.values())
     applied = [a for a in answers.values() if a["status"] == "applied"]
     assert applied and change_count == sum(len(a["changes"]) for a in applied)
     assert len({a["cycle"] for a in applied}) < len(applied)     # a burst folds into few cycles
