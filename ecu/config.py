@@ -17,6 +17,7 @@ from antishuffle.config.physics import Road, load_roads, load_vehicle
 from antishuffle.config.schema import StrictModel
 from antishuffle.physics import VehicleParams
 from ecu import DT_ECU_S
+from ecu.envelope import MIN_RAMP_OUT_S
 from ecu.regimes import NO_COMPENSATION, Regime
 from ecu.weights import as_weight_matrix, weight_problem
 
@@ -122,8 +123,10 @@ class SwitchSection(StrictModel):
 
 
 class EnvelopeSection(StrictModel):
-    max_abs_nm: float = Field(gt=0.0)
-    max_rate_nm_s: float = Field(gt=0.0)
+    max_abs_nm: float = Field(gt=0.0, description="bound on |compensation|")
+    max_rate_nm_s: float = Field(gt=0.0, description="bound on its change, per second")
+    ramp_out_s: float = Field(ge=MIN_RAMP_OUT_S, le=1.0,
+                              description="safe state and stop: time from full scale (max_abs_nm) to 0")
 
 
 class EcuConfig(StrictModel):

@@ -111,7 +111,7 @@ class AntiShuffleController:
         self._dt_s = settings.period_s
         self._b = input_matrix(p)
         self._c_cost = output_matrix(p)
-        self._envelope = TorqueEnvelope(settings.envelope.max_abs_nm, settings.envelope.max_rate_nm_s)
+        self._envelope = TorqueEnvelope.of(settings.envelope)
         self._friction = FrictionEstimator(p, self._dt_s, settings.friction_filter_time_constant_s)
         self._reference = RigidReference(p, settings.speed_anchor_time_constant_s,
                                          settings.reference_substeps)
@@ -357,7 +357,7 @@ class AntiShuffleController:
         return tuple(out[0:4]), tuple(out[4:8])
 
     def _safe_output(self, numeric_fault: bool) -> EcuOutput:
-        self._compensation_nm = self._envelope.limit(0.0, self._compensation_nm, self._dt_s)
+        self._compensation_nm = self._envelope.limit(0.0, self._compensation_nm, self._dt_s, ramping_out=True)
         nan4 = (math.nan,) * 4
         return EcuOutput(
             compensation_nm=self._compensation_nm,

@@ -8,8 +8,10 @@
 
 Time bases: ``monotonic`` (wall clock; realtime with a deadline) or ``frames`` (one period
 per trigger frame: lockstep with a simulator that runs faster or slower than real time).
-On stop (SIGINT/SIGTERM set the stop flag) the cycle in progress finishes and one last
-ASC_TorqueComp with compensation 0 and Mode OFF is sent.
+Every ASC_TorqueComp passes the output envelope last (ecu/envelope.py): normal, deadline,
+safe-state and the frames of the stop.  On stop (SIGINT/SIGTERM set the stop flag) the cycle
+in progress finishes, the compensation ramps out at the safe state's rate, one frame per
+period, and one last ASC_TorqueComp with compensation 0 and Mode OFF is sent.
 """
 
 from __future__ import annotations
@@ -33,6 +35,7 @@ from ecu.bus_io import INPUT_MESSAGES, InputGate, InputStage, OutputStage
 from ecu.calibration.exchange import CalibrationExchange
 from ecu.config import EcuSettings
 from ecu.controller import MODE_NONE, AntiShuffleController, EcuOutput
+from ecu.envelope import OutputEnvelope, TorqueEnvelope
 from ecu.plausibility import PlausibilityLimits
 from ecu.service_config import TaskSection
 
@@ -67,6 +70,7 @@ class EcuRunStats:
     gc_runs: int = 0                # collections run at the end of a cycle
     triggers_polled: int = 0        # wake_early_us: triggers that found the task awake, polling
     prewarm_skips: int = 0          # prewarm: cycles without the twin (it took too long)
+    stop_ramp_frames: int = 0       # ramp-out frames sent on stop, before the final frame
     frames_received: int = 0
     frames_sent: int = 0
     compute_us: LogHistogram = field(default_factory=LogHistogram)
@@ -88,6 +92,7 @@ class EcuRunStats:
                 "deadline_holds": self.deadline_holds, "overruns": self.overruns,
                 "tx_errors": self.tx_errors, "safe_cycles": self.safe_cycles, "gc_runs": self.gc_runs,
                 "triggers_polled": self.triggers_polled, "prewarm_skips": self.prewarm_skips,
+                "stop_ramp_frames": self.stop_ramp_frames,
                 "frames_received": self.frames_received, "frames_sent": self.frames_sent,
                 "compute_us": self.compute_us.summary(), "rx_tx_latency_us": self.rx_tx_latency_us.summary(),
                 "period_ms": self.period_ms.summary(), "period_jitter_ms": self.period_jitter_ms.summary(),
@@ -119,10 +124,12 @@ class EcuService:
         self.inputs = InputStage(database, settings.params, task.input_timeout_cycles, plausibility)
         self.outputs = OutputStage(database, settings.period_s)
         self.controller = AntiShuffleController(settings, mode)
+        # the last stage before the bus: every ASC_TorqueComp, whatever produced it
+        self._output = OutputEnvelope(TorqueEnvelope.of(settings.envelope), settings.period_s)
         self._gate = InputGate(task.recovery_s)
         self._pending_faults = NO_FAULT
         self._last_status_faults = NO_FAULT
-        self._last_output: tuple[EcuOutput, AscMode, bool] | None = None
+        self._last_output: tuple[EcuOutput, bool] | None = None   # (output, safe state)
         self.stats = EcuRunStats(nominal_period_s=settings.period_s * self._scale)
         self._t0_ns = time.monotonic_ns()
         self._plausibility_limits = plausibility
@@ -320,20 +327,22 @@ class EcuService:
             # The trigger is late but the inputs are still in time: send the last command
             # again, on time, without stepping the controller (its model advances one period
             # per sample); a real timeout makes the next deadline cycle ramp out.
-            out, mode, active = self._last_output
+            out, safe = self._last_output
             stats.deadline_holds += 1
         else:
             usable = self._gate.update(clean, self.settings.period_s)
             out = self.controller.step(snapshot.inputs, inputs_valid=usable)
             marks[S_STEPPED] = clock()
-            mode, active = self._mode(out, usable)
-            self._last_output = (out, mode, active)
+            safe = not usable or out.numeric_fault
+            self._last_output = (out, safe)
+        torque_nm = self._output.apply(out.compensation_nm, ramping_out=safe)
+        mode, active = self._mode(out, torque_nm, safe)
         if out.numeric_fault:
             faults |= FaultFlag.NUMERIC_FAULT
         if mode is AscMode.SAFE or mode is AscMode.RAMP_OUT:
             stats.safe_cycles += 1
         marks[S_ENVELOPED] = clock()
-        frame = self.outputs.compensation(out.compensation_nm, mode, active)
+        frame = self.outputs.compensation(torque_nm, mode, active)
         marks[S_ENCODED] = clock()
         if not self.listen_only:
             faults |= self._send(frame)
@@ -357,7 +366,7 @@ class EcuService:
         latency_us = None if trigger_rx_ns is None else (tx_ns - trigger_rx_ns) / 1e3
         if self._telemetry_on:
             self._telemetry.publish_telemetry(self._t_s(), self._telemetry_fields(
-                snapshot, out, mode, active, faults, compute_ns / 1e3, latency_us))
+                snapshot, out, torque_nm, mode, active, faults, compute_ns / 1e3, latency_us))
             marks[S_TELEMETRY] = clock()
         if self._frame_log is not None:
             self._flush_frame_log()
@@ -397,15 +406,18 @@ class EcuService:
             return
         self.settings = update.settings
         self.controller = self.controller.recalibrated(update.settings)
+        self._output.envelope = TorqueEnvelope.of(update.settings.envelope)
         self._calibration.applied(update, cycle=self.stats.cycles, t_s=self._t_s())
 
-    def _mode(self, out: EcuOutput, usable: bool) -> tuple[AscMode, bool]:
-        moving = out.compensation_nm != 0.0
+    def _mode(self, out: EcuOutput, torque_nm: float, safe: bool) -> tuple[AscMode, bool]:
+        """Mode and Active of a frame carrying ``torque_nm``: a torque the engine must apply
+        is always Active (the ramp-out of the safe state included)."""
+        moving = torque_nm != 0.0
         if self.mode == MODE_NONE:
             return AscMode.OFF, False
         if self.listen_only:
             return AscMode.PASSIVE, False
-        if not usable or out.numeric_fault:
+        if safe:
             return (AscMode.RAMP_OUT, True) if moving else (AscMode.SAFE, False)
         return AscMode.ACTIVE, out.active or moving
 
@@ -422,12 +434,26 @@ class EcuService:
         return NO_FAULT
 
     def _send_final_frame(self) -> None:
+        """On stop: the compensation ramps out first, one frame per period at the safe
+        state's rate (0 Nm at once would be the very torque step the ECU exists to avoid),
+        then the final frame, 0 Nm and Mode OFF, the last ASC_TorqueComp of the run."""
         if self.listen_only:
             return
+        for _ in range(self._output.cycles_to_zero()):
+            time.sleep(self._wall_period_ns / 1e9)
+            torque_nm = self._output.apply(0.0, ramping_out=True)
+            if torque_nm == 0.0:   # this period's frame is the final one
+                break
+            self._send_blocking(self.outputs.compensation(torque_nm, AscMode.RAMP_OUT, True), "ramp-out")
+            self.stats.stop_ramp_frames += 1
+        self._send_blocking(self.outputs.compensation(self._output.apply(0.0, ramping_out=True), AscMode.OFF, False),
+                            "final")
+
+    def _send_blocking(self, frame, what: str) -> None:
         try:
-            self._bus.send(self.outputs.compensation(0.0, AscMode.OFF, False).to_can_message(), timeout=0.1)
+            self._bus.send(frame.to_can_message(), timeout=0.1)
         except can.CanError as exc:
-            log.warning("final ASC_TorqueComp not sent: %s", exc)
+            log.warning("%s ASC_TorqueComp not sent: %s", what, exc)
 
     # -- telemetry -------------------------------------------------------------------------
     def _t_s(self) -> float:
@@ -435,8 +461,8 @@ class EcuService:
             return self.stats.cycles * self.settings.period_s
         return (time.monotonic_ns() - self._t0_ns) / 1e9 / self._scale
 
-    def _telemetry_fields(self, snapshot, out: EcuOutput, mode: AscMode, active: bool, faults: FaultFlag,
-                          compute_us: float, latency_us: float | None) -> dict:
+    def _telemetry_fields(self, snapshot, out: EcuOutput, torque_nm: float, mode: AscMode, active: bool,
+                          faults: FaultFlag, compute_us: float, latency_us: float | None) -> dict:
         inp = snapshot.inputs
         nan = float("nan")
         x = out.estimated_state
@@ -449,7 +475,7 @@ class EcuService:
             "est_shaft_twist_rad": x[2], "est_vehicle_speed_m_s": x[3],
             "slope_estimate": out.slope_estimate,
             "road_class": out.regime, "regime": out.regime,
-            "compensation_nm": out.compensation_nm, "active": active, "mode": mode.name,
+            "compensation_nm": torque_nm, "active": active, "mode": mode.name,
             "compute_time_us": compute_us,
             "rx_tx_latency_us": nan if latency_us is None else latency_us,
             "fault_flags": int(faults), "faults": [f.name for f in FaultFlag if f in faults],

@@ -26,15 +26,17 @@ def regime_names_of(settings: EcuSettings) -> tuple[str, ...]:
 
 def run_closed_loop(scenario: Scenario, settings: EcuSettings, mode: str, *,
                     seed: int | None = None, noise: bool | None = None,
-                    progress: Callable[[float], None] | None = None, backend: str = "auto") -> Trace:
+                    progress: Callable[[float], None] | None = None, backend: str = "auto",
+                    controller_type: type[AntiShuffleController] = AntiShuffleController) -> Trace:
     """Run ``scenario`` with the controller ``mode`` and return the trace.
 
     ``progress`` is called with the simulated time after every ECU period.  ``backend``
     ("auto", "fast" or "reference") selects the compiled or the readable implementation of
     both the ECU numerics and the plant (they agree to round-off: tests/core/test_kernels.py).
+    ``controller_type`` may be a subclass (a study's faulty controller, for one).
     """
     p = scenario.params
-    controller = AntiShuffleController(settings, mode, backend=backend)
+    controller = controller_type(settings, mode, backend=backend)
     plant = Plant(scenario, backend=backend)
     sensors = sensor_model(scenario, seed, noise)
     n_periods, per_period = scenario.periods(settings.period_s)

@@ -11,18 +11,14 @@ from hypothesis import given, settings as hyp_settings
 from hypothesis import strategies as st
 
 from antishuffle.physics.driveline import quasi_static_state
-from ecu.config import EnvelopeSection
 from ecu.controller import AntiShuffleController, EcuInputs, available_modes
-
-SLOW_RATE_NM_S = 500.0       # 10 Nm per period: a ramp of several periods to observe
-
+from ecu.envelope import MIN_RAMP_OUT_S, TorqueEnvelope
 
 @pytest.fixture(scope="module")
 def slow_settings(settings):
-    """The shipped settings with a rate limit low enough that the ramp takes several periods
-    (the shipped 4000 Nm/s ramps the whole 80 Nm range in one period)."""
-    return dataclasses.replace(settings, envelope=EnvelopeSection(
-        max_abs_nm=settings.envelope.max_abs_nm, max_rate_nm_s=SLOW_RATE_NM_S))
+    """The shipped settings: their safe state ramps out over several periods (ramp_out_s)."""
+    assert settings.envelope.ramp_out_s >= MIN_RAMP_OUT_S
+    return settings
 
 
 def _cruise_inputs(settings, torque_nm=90.0, speed_m_s=5.0, engine_offset=0.0) -> EcuInputs:
@@ -43,7 +39,7 @@ def _wound_up(settings, mode="alqt"):
 
 
 def _assert_safe_ramp(ctrl, start_nm, step_fn, settings):
-    step = settings.envelope.max_rate_nm_s * settings.period_s
+    step = TorqueEnvelope.of(settings.envelope).ramp_out_rate_nm_s * settings.period_s
     previous = start_nm
     periods = math.ceil(abs(start_nm) / step - 1e-9)
     outs = [step_fn(ctrl) for _ in range(periods + 3)]

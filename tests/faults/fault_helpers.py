@@ -75,10 +75,11 @@ def assert_nothing_flagged(fr: FaultRun, *, before_s: float | None = None, after
 
 
 def assert_envelope(fr: FaultRun, settings) -> None:
-    """Every compensation frame on the bus inside the configured absolute and rate limits."""
+    """Every compensation frame on the bus inside the configured absolute and rate limits,
+    and every frame of the safe state within its ramp-out."""
     from envelope_check import assert_envelope as check
 
-    check(fr.torque_nm, settings, fr.t_s)
+    check(fr.torque_nm, settings, fr.t_s, modes=fr.mode)
 
 
 __all__ = ["SAFE_MODES", "FaultFlag", "assert_envelope", "assert_nothing_flagged", "counter_steps", "fault_run"]

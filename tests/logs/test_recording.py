@@ -21,7 +21,7 @@ from logs_helpers import GOLDEN_LOG, PYTHON, REPO, child_env
 from netns_probe import NETNS_COMMAND, private_netns_problem
 
 import antishuffle.apps.record as record_module
-from antishuffle.bus import open_bus
+from antishuffle.bus import load_database, open_bus
 from antishuffle.apps.cli import main as cli_main
 from antishuffle.timing import load_log
 
@@ -84,10 +84,10 @@ def test_the_ecu_log_is_complete_after_a_signal(ecu_runs, index):
     # under load: the log is compared with what the ECU saw, not with what was sent)
     assert ids.count(0x111) >= stats["cycles"] - stats["timer_cycles"] > 100
     assert run["frames_fed"] == 450 and 0.97 * 450 <= sum(i in INPUT_IDS for i in ids) <= 450
-    # the ECU's own frames, each once (the udp echo is dropped): one per cycle, and the
-    # final frame sent on stop (Mode OFF, Active 0)
+    # the ECU's own frames, each once (the udp echo is dropped): one per cycle, the ramp-out
+    # frames of the stop and the final frame (Mode OFF, Active 0)
     own = [m for m in log if m.arbitration_id == 0x120]
-    assert len(own) == stats["cycles"] + 1
+    assert len(own) == stats["cycles"] + stats["stop_ramp_frames"] + 1
     assert ids.count(0x300) == stats["cycles"] // 5
     assert bytes(own[-1].data)[1] >> 4 == 0
     assert run["ecu_frames_seen"] > 0
@@ -155,7 +155,10 @@ def test_the_ecu_log_is_complete_after_an_exception(tmp_path, monkeypatch, suffi
     received = [m for m in frames if m.arbitration_id in INPUT_IDS]
     own = [m for m in frames if m.arbitration_id == 0x120]
     assert len(received) == 60                                   # everything seen before the failure
-    assert len(own) == len([m for m in source.sent if m.arbitration_id == 0x120]) == 20 + 1  # + final
+    sent = [m for m in source.sent if m.arbitration_id == 0x120]
+    assert len(own) == len(sent) and len(sent) >= 20 + 1                # + the stop's ramp-out and final
+    modes = [str(load_database().decode_message(0x120, bytes(m.data))["Mode"]) for m in own]
+    assert modes[-1] == "OFF" and set(modes[20:-1]) <= {"RAMP_OUT"}
 
 
 # -- the plant --------------------------------------------------------------------------------

@@ -28,6 +28,13 @@ def test_lockstep_over_the_bus_reproduces_offline(settings, paper, offline_alqt,
     comps = decoded_frames(tmp_path / "bus.blf", "ASC_TorqueComp", relative=True)
     assert len(comps) == 500
     assert np.allclose(np.diff([t for t, _ in comps]), settings.period_s, atol=1e-6)
+    # The limits bind (issue 12: 80 Nm and 80 Nm per cycle were never approached): this healthy
+    # run uses at least 60 % of each and never exceeds them (to one DBC step of 0.05 Nm).
+    torque = np.array([s["TorqueComp"] for _, s in comps])
+    peak_nm, peak_step_nm = np.abs(torque).max(), np.abs(np.diff(torque)).max()
+    max_abs, max_step = settings.envelope.max_abs_nm, settings.envelope.max_rate_nm_s * settings.period_s
+    assert 0.6 * max_abs <= peak_nm <= max_abs + 0.025, (peak_nm, max_abs)
+    assert 0.6 * max_step <= peak_step_nm <= max_step + 0.05 + 1e-9, (peak_step_nm, max_step)
 
 
 def test_lost_wheel_frames_ramp_to_zero_and_control_resumes(settings, paper, tmp_path):

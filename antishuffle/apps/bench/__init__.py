@@ -1,4 +1,5 @@
-"""The benchmarks: the ECU step, the simulation, the bus and the command line's start-up.
+"""The benchmarks and studies: the ECU step, the simulation, the bus, the command line's
+start-up, the horizon and the output envelope.
 
     suite.py             ``antishuffle bench [--quick] [--json FILE]``: all of the below but
                          the soak and the horizon study, each figure next to its target
@@ -10,10 +11,13 @@
     floor.py             the machine's floor: wake-up latency, polling, a step with cold caches
     soak.py              ECU and plant for a long time: memory growth, losses, deadlines
     gain_convergence.py  the horizon study behind ``horizon_steps``
+    command_envelope.py  the envelope study behind ``[envelope]``: the commands of a healthy
+                         ALQT with the envelope lifted, the limits against them (``--check``)
     common.py            the machine, percentiles, the command line of one benchmark
 
 Each runs alone too: ``python -m antishuffle.apps.bench.<name> [--quick] [--json FILE]``.
 Figures are medians and percentiles, every comparison is a ratio measured in the same run,
-and nothing here asserts a time: on a shared machine a timing is a measurement, not a
+and nothing here asserts a time (``command_envelope --check`` checks torques of
+deterministic runs): on a shared machine a timing is a measurement, not a
 pass/fail criterion.
 """
