@@ -189,7 +189,9 @@ class CalibrationMemory:
                 values[(element - cell.address) // cell.element_size] = cell.unpack(raw)[0]
             changes[key] = cell.decode(values, old)
         try:
-            self._exchange.submit(changes, source=source or "xcp", request_id=f"xcp-{uuid.uuid4().hex[:12]}")
+            # writer: what authenticated the master (XCP's seed & key unlocked CAL/PAG)
+            self._exchange.submit(changes, source=source or "xcp", request_id=f"xcp-{uuid.uuid4().hex[:12]}",
+                                  writer="xcp seed & key")
         except CalibrationError as exc:
             raise XcpError(ErrorCode.ERR_OUT_OF_RANGE, str(exc)) from None
 

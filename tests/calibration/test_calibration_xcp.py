@@ -180,7 +180,7 @@ def test_a_wet_r_written_over_udp_is_applied_at_a_cycle_boundary_and_in_the_zeno
         write_f64(master, address, 0.4)
         record = ecu.changes.get(timeout=5.0)
         assert {k: record[k] for k in ("key", "old", "new")} == {"key": "regimes/wet/R", "old": 0.04, "new": 0.4}
-        assert record["source"].startswith("xcp/udp 127.0.0.1:")
+        assert record["source"].startswith("xcp/udp 127.0.0.1:") and record["writer"] == "xcp seed & key"
         assert cycles_before <= record["cycle"] <= ecu.service.stats.cycles    # at the start of a later cycle
         assert ecu.exchange.running.value("regimes/wet/R") == 0.4
         assert ecu.service.settings.regime("wet").input_weight[0, 0] == 0.4   # the controller runs on it
