@@ -31,7 +31,7 @@ def test_every_readme_number_has_a_source_and_matches_it():
 @pytest.mark.parametrize("old, new", [
     ("rings at\n  2.82 Hz", "rings at\n  2.83 Hz"),                          # a figure in the prose
     ("| alqt | dry | 0.263 | 0.054 |", "| alqt | dry | 0.263 | 0.050 |"),     # the generated table
-    ("≤ 80 Nm and ≤ 4000 Nm/s", "≤ 90 Nm and ≤ 4000 Nm/s"),                   # a constant of config/
+    ("≤ 50 Nm and ≤ 3000 Nm/s", "≤ 90 Nm and ≤ 3000 Nm/s"),                   # a constant of config/
 ])
 def test_a_number_edited_by_hand_fails_the_check(tmp_path, old, new):
     text = (REPO / "README.md").read_text()

@@ -12,6 +12,8 @@ from __future__ import annotations
 import gc
 import json
 import math
+import subprocess
+import sys
 import threading
 import time
 
@@ -21,7 +23,6 @@ from hypothesis import HealthCheck, event, given, settings
 from hypothesis import strategies as st
 
 from antishuffle.bus import open_bus
-from load_probe import LOADED_PRESSURE_PCT, cpu_pressure_avg10
 from antishuffle.config.loader import validate_model
 from antishuffle.telemetry.sink import NullPublisher
 from ecu.calibration.exchange import CalibrationExchange
@@ -33,6 +34,7 @@ from ecu.config import EcuConfig
 from ecu.service import EcuService
 from ecu.service_config import TaskSection
 from ecu.weights import as_weight_matrix, weight_problem
+from timing_verdicts import Baseline, check_timing
 
 EXAMPLES = 3000   # README "Online calibration": the fuzz of the calibration API
 
@@ -151,6 +153,21 @@ def test_every_write_is_answered_and_only_sound_sets_are_staged(start):
 WRITES: list[tuple[str, bytes, bytes | None]] = []   # what the property test sent, for the replay below
 
 
+# A bare 20 ms task in a process of its own (no GIL shared with the ECU): how late this
+# machine wakes a task up meanwhile; SIGTERM ends it and it prints its worst lateness in ms.
+SLEEPER = """
+import signal, sys, time
+period, worst = 0.02, [0.0]
+signal.signal(signal.SIGTERM, lambda *_: (print(worst[0] * 1e3, flush=True), sys.exit(0)))
+deadline = time.monotonic() + period
+while True:
+    time.sleep(max(0.0, deadline - time.monotonic()))
+    now = time.monotonic()
+    worst[0] = max(worst[0], now - deadline)
+    deadline = (now if now - deadline > period else deadline) + period
+"""
+
+
 def test_the_50_hz_task_misses_no_deadline_while_they_arrive(start, settings):
     """The writes of the property test again, now as the ECU process meets them: decided on
     the calibration worker's thread at its pace (one per WRITE_SPACING_S) while the ECU
@@ -165,7 +182,7 @@ def test_the_50_hz_task_misses_no_deadline_while_they_arrive(start, settings):
     gc.freeze()   # as ecu.main does after start-up: a full collection then costs ~0 instead of ~60 ms
     stop = threading.Event()
     thread = threading.Thread(target=service.run, args=(stop,), daemon=True)
-    pressure_before = cpu_pressure_avg10()
+    sleeper = subprocess.Popen([sys.executable, "-c", SLEEPER], stdout=subprocess.PIPE, text=True)
     thread.start()
     try:
         time.sleep(0.1)
@@ -178,17 +195,19 @@ def test_the_50_hz_task_misses_no_deadline_while_they_arrive(start, settings):
         thread.join(timeout=5.0)
         bus.shutdown()
         gc.unfreeze()
-    pressure = max(p for p in (pressure_before, cpu_pressure_avg10()) if p is not None) if pressure_before else None
+        sleeper.terminate()
+    sleeper_worst_ms = float(sleeper.communicate(timeout=10)[0])
     stats = service.stats.summary()
     period_ms = settings.period_s * 1e3
     print(f"{len(WRITES)} writes while the ECU ran {stats['cycles']} cycles, {exchange.change_count} changes applied; "
-          f"compute {stats['compute_us']}, period {stats['period_ms']}, CPU pressure {pressure} %")
+          f"compute {stats['compute_us']}, period {stats['period_ms']}; a bare sleeper's worst lateness "
+          f"{sleeper_worst_ms:.1f} ms")
     assert exchange.change_count > 0
-    # functional: the cycle itself, calibration swap included, always fits the period
+    # functional: the cycle itself, calibration swap included, always fits its period
     assert stats["overruns"] == 0 and stats["compute_us"]["max"] < period_ms * 1e3, stats
-    # timing: no cycle starts a whole period late (the timer would drop it)
-    late = stats["period_ms"]["max"] >= 2 * period_ms
-    if late and pressure is not None and pressure > LOADED_PRESSURE_PCT:
-        pytest.xfail(f"a cycle started {stats['period_ms']['max']:.0f} ms after the previous one; CPU pressure "
-                     f"{pressure:.0f} % (> {LOADED_PRESSURE_PCT:.0f} %): the machine, not the ECU, held it")
-    assert not late, stats["period_ms"]
+    # timing: no cycle starts a whole period late (the timer would drop one)
+    check_timing(f"ECU timer period, longest, while {len(WRITES)} calibration writes arrive", stats["period_ms"]["max"],
+                 unit="ms", requirement=2 * period_ms,
+                 baseline=Baseline("a bare 20 ms sleeper's worst wake-up lateness (own process), same run",
+                                   sleeper_worst_ms, "ms"),
+                 derived=2 * period_ms + 2 * sleeper_worst_ms)

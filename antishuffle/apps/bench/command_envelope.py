@@ -21,7 +21,8 @@ with the output envelope lifted, then with the envelope of each ECU config, and 
 ``--check`` exits 1 unless every config keeps >= 99.9 % of the healthy cycles unclipped, its
 ramp-out from full scale takes >= 100 ms, the paper run uses >= 60 % of both limits and the
 faulty controller stays within max_abs_nm.  The README's "Output envelope" figures come from
-``--json`` (docs/measured/command-envelope.json).
+``--json`` (docs/measured/command-envelope.json; the runs are deterministic: the README
+figures' check re-runs it, docs/readme-figures.toml).
 """
 
 from __future__ import annotations
@@ -31,7 +32,6 @@ import concurrent.futures
 import dataclasses
 import itertools
 import json
-import math
 import multiprocessing
 import sys
 import tempfile
@@ -73,6 +73,7 @@ VEHICLES = {   # name -> changes to config/vehicle.toml (the plant's car; the EC
     "low-damping": {"shaft_damping_nm_s_rad": 3.3},
 }
 ROADS = ("dry", "wet", "cobble")
+TIP_IN_NM = (40.0, 115.0)      # the tip-ins' targets, drawn uniformly
 TIP_IN_SHAPES = (("step", 0.0), ("ramp", 0.1), ("ramp", 0.25), ("raised_cosine", 0.15), ("raised_cosine", 0.3))
 TIP_OUT_SHAPES = (("raised_cosine", 0.5), ("step", 0.0), ("ramp", 0.2))
 SEGMENT_S = 10.0 / 3.0
@@ -107,7 +108,7 @@ def generate_scenarios(directory: Path, count: int, seed: int = 12) -> list[Path
             from_s = 0.0 if i == 0 else (start_s - 1.4 if rng.random() < 0.2 else start_s)
             roads.append(f'[[road_sequence]]\nroad = "{road}"\nfrom_s = {from_s:.3f}\n')
             kind, duration_s = TIP_IN_SHAPES[rng.integers(len(TIP_IN_SHAPES))]
-            events.append(_event(kind, start_s + 0.3, duration_s, float(rng.uniform(40.0, 115.0))))
+            events.append(_event(kind, start_s + 0.3, duration_s, float(rng.uniform(*TIP_IN_NM))))
             kind, duration_s = TIP_OUT_SHAPES[rng.integers(len(TIP_OUT_SHAPES))]
             events.append(_event(kind, start_s + 2.3, duration_s, base_nm))
         path = directory / f"broad-{k:03d}.toml"
@@ -246,7 +247,7 @@ def study(configs: list[Path], scenarios: list[Path], workers: int | None, dt_s:
     t0 = time.perf_counter()
     runs = run_all(jobs, workers)
     result = {"scenarios": len(everything), "runs": len(jobs), "wall_s": time.perf_counter() - t0,
-              "full_scale_nm": full_scale[0], "configs": {}}
+              "full_scale_nm": full_scale[0], "configs": []}
     for config in configs:
         settings = load_ecu_settings(config)
         envelope = TorqueEnvelope.of(settings.envelope)
@@ -266,16 +267,16 @@ def study(configs: list[Path], scenarios: list[Path], workers: int | None, dt_s:
                   "ramp_out": ramp_out_s >= MIN_RAMP_OUT_S - 1e-12,
                   "paper_uses_limits": min(paper_use.values()) >= PAPER_USE_TARGET,
                   "faulty_held": faulty["configured"]["peak_abs_nm"] <= envelope.max_abs_nm + AT_LIMIT_TOL_NM}
-        result["configs"][_name(config)] = {
-            "max_abs_nm": envelope.max_abs_nm, "max_rate_nm_s": envelope.max_rate_nm_s,
+        result["configs"].append({
+            "name": _name(config), "max_abs_nm": envelope.max_abs_nm, "max_rate_nm_s": envelope.max_rate_nm_s,
             "max_step_nm": envelope.max_rate_nm_s * dt_s, "ramp_out_rate_nm_s": envelope.ramp_out_rate_nm_s,
             "ramp_out_from_full_scale_s": ramp_out_s,
             "lifted": distribution(healthy, dt_s),
             "lifted_beyond_limits": clipped(healthy, envelope.max_abs_nm, envelope.max_rate_nm_s, dt_s),
-            "candidates": [{"max_abs_nm": a, "max_rate_nm_s": r,
+            "candidates": [{"pair": f"{a:g}/{r:g}", "max_abs_nm": a, "max_rate_nm_s": r,
                             "unclipped_share": clipped(healthy, a, r, dt_s)["unclipped_share"]}
                            for a in CANDIDATE_ABS_NM for r in CANDIDATE_RATE_NM_S],
-            "with_limits": with_limits, "paper_share_of_limit": paper_use, "faulty": faulty, "checks": checks}
+            "with_limits": with_limits, "paper_share_of_limit": paper_use, "faulty": faulty, "checks": checks})
     result["_lifted_runs"] = {str(c): runs[where[f"{c}:lifted"]] for c in configs}   # for the plot, not saved
     return result
 
@@ -290,7 +291,8 @@ def _name(config: Path) -> str:
 def report(result: dict) -> list[str]:
     lines = [f"ALQT over paper + {result['scenarios'] - 1} scenarios ({result['source']}): {result['runs']} runs in "
              f"{result['wall_s']:.0f} s"]
-    for name, c in result["configs"].items():
+    for c in result["configs"]:
+        name = c["name"]
         a, r = c["lifted"]["abs_nm"], c["lifted"]["rate_nm_s"]
         w, use, f = c["with_limits"], c["paper_share_of_limit"], c["faulty"]
         lines += [
@@ -324,8 +326,6 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--json", type=Path, default=None, metavar="FILE")
     parser.add_argument("--plot", type=Path, default=None, metavar="DIR")
     parser.add_argument("--check", action="store_true", help="exit 1 unless the acceptance of issue 12 holds")
-    parser.add_argument("--compare", type=Path, default=None, metavar="FILE",
-                        help="exit 1 unless every figure equals FILE's (an earlier --json; the runs are deterministic)")
     args = parser.parse_args(argv)
     limit_blas_threads()
     configs = args.ecu_config or default_configs()
@@ -338,32 +338,15 @@ def main(argv: list[str] | None = None) -> int:
     lifted_runs = result.pop("_lifted_runs")
     lines = report(result)
     if args.plot:
-        limits = {name: {"max_abs_nm": c["max_abs_nm"], "max_rate_nm_s": c["max_rate_nm_s"]}
-                  for name, c in result["configs"].items()}
+        limits = {c["name"]: {"max_abs_nm": c["max_abs_nm"], "max_rate_nm_s": c["max_rate_nm_s"]}
+                  for c in result["configs"]}
         lines.append(f"figure {plot(lifted_runs[str(configs[0])], limits, dt_s, args.plot)}")
     print("\n".join(lines))
     if args.json:
         args.json.parent.mkdir(parents=True, exist_ok=True)
         args.json.write_text(json.dumps(result, indent=2) + "\n")
-    ok = all(all(c["checks"].values()) for c in result["configs"].values()) or not args.check
-    if args.compare:
-        differences = compare(json.loads(args.compare.read_text()), json.loads(json.dumps(result)))
-        for line in differences[:20]:
-            print(f"differs from {args.compare}: {line}")
-        ok &= not differences
-    return 0 if ok else 1
-
-
-def compare(expected, got, path: str = "") -> list[str]:
-    """Where two results differ (the wall time aside; numbers to 1e-9 relative)."""
-    if isinstance(expected, dict) and isinstance(got, dict):
-        keys = (set(expected) | set(got)) - {"wall_s"}
-        return [d for k in sorted(keys) for d in compare(expected.get(k), got.get(k), f"{path}.{k}")]
-    if isinstance(expected, list) and isinstance(got, list) and len(expected) == len(got):
-        return [d for i, (a, b) in enumerate(zip(expected, got)) for d in compare(a, b, f"{path}[{i}]")]
-    if isinstance(expected, float) and isinstance(got, (int, float)) and not isinstance(got, bool):
-        return [] if math.isclose(expected, got, rel_tol=1e-9, abs_tol=1e-12) else [f"{path}: {expected} -> {got}"]
-    return [] if expected == got else [f"{path}: {expected!r} -> {got!r}"]
+    ok = all(all(c["checks"].values()) for c in result["configs"])
+    return 0 if ok or not args.check else 1
 
 
 if __name__ == "__main__":
