@@ -12,6 +12,8 @@ from antishuffle.apps.metrics import METRIC_NAMES
 _COLUMNS = {
     "shuffle_rms": ("shuffle_rms", "{:.3f}"),
     "residual_rms": ("residual_rms", "{:.3f}"),
+    "shuffle_vs_rigid_rms": ("shuffle_vs_rigid_rms", "{:.3f}"),
+    "residual_vs_rigid_rms": ("residual_vs_rigid_rms", "{:.4f}"),
     "overshoot": ("overshoot", "{:.3f}"),
     "speed_err_rms": ("speed_err_rms", "{:.4f}"),
     "wheel_err_rms": ("wheel_err_rms", "{:.3f}"),

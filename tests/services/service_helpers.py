@@ -7,7 +7,8 @@ import math
 
 # The bus quantizes (wheel speed 0.005 rad/s, engine speed 0.25 rpm, torques 0.05-0.1 Nm):
 # a bus run may differ from offline by this much relative, plus an absolute floor per metric.
-ABS_FLOOR = {"shuffle_rms": 0.005, "residual_rms": 0.003, "overshoot": 0.02, "speed_err_rms": 0.002,
+ABS_FLOOR = {"shuffle_rms": 0.005, "residual_rms": 0.003, "shuffle_vs_rigid_rms": 0.005,
+             "residual_vs_rigid_rms": 0.003, "overshoot": 0.02, "speed_err_rms": 0.002,
              "wheel_err_rms": 0.01, "t90": 0.02}
 
 

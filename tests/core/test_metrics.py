@@ -1,0 +1,111 @@
+"""The shuffle metrics against traces with a known answer.
+
+A synthetic run: one road, one tip-in at 2 s, 6 s long at the plant's 0.5 ms step.  The
+rigid-driveline reference accelerates along a smooth curve; the car is the reference plus
+a chosen disturbance of its acceleration.  Against itself the reference scores 0 in the
+``_vs_rigid`` metrics; a sinusoid added to it scores its own RMS through the 1-10 Hz
+band-pass (the zero-phase filter's gain |H(f)|^2), over the window or from tip-in + 0.5 s.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+from scipy.signal import butter, sosfreqz
+
+from antishuffle.apps.metrics import (
+    RINGING_FROM_S,
+    SHUFFLE_BAND_HZ,
+    WINDOW_S,
+    accel_vs_rigid_m_s2,
+    compute_metrics,
+)
+from plant_sim.trace import Trace
+
+DT_S = 0.0005
+DURATION_S = 6.0
+TIP_IN_S = 2.0
+ECU_DT_S = 0.02
+
+
+def _reference(t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(speed, acceleration) of a smooth tip-in: the acceleration rises from 0.3 to 1.5 m/s^2
+    with a 0.15 s time constant after the tip-in (what a rigid driveline does)."""
+    tau = 0.15
+    after = np.clip(t - TIP_IN_S, 0.0, None)
+    accel = 0.3 + 1.2 * (1.0 - np.exp(-after / tau))
+    speed = 5.0 + 0.3 * t + 1.2 * (after - tau * (1.0 - np.exp(-after / tau)))
+    return speed, accel
+
+
+def _trace(extra_accel_m_s2: np.ndarray | None = None) -> Trace:
+    t = np.arange(round(DURATION_S / DT_S)) * DT_S
+    v_ref, a_ref = _reference(t)
+    extra = np.zeros_like(t) if extra_accel_m_s2 is None else extra_accel_m_s2
+    ecu_t = np.arange(round(DURATION_S / ECU_DT_S)) * ECU_DT_S
+    nan_ecu = np.full(ecu_t.shape, np.nan)
+    return Trace(
+        scenario="synthetic", controller="none", road_ids=("dry",), regime_names=("none", "dry"),
+        tip_ins_s=[TIP_IN_S], t_s=t, engine_speed_rad_s=np.zeros_like(t),
+        wheel_speed_rad_s=v_ref / 0.3, shaft_twist_rad=np.zeros_like(t),
+        # the car's speed is not what the shuffle metrics read: only its acceleration
+        vehicle_speed_m_s=v_ref, accel_m_s2=a_ref + extra, engine_torque_nm=np.zeros_like(t),
+        demand_torque_nm=np.zeros_like(t), true_slope=np.zeros_like(t),
+        ref_wheel_speed_rad_s=v_ref / 0.3, ref_vehicle_speed_m_s=v_ref,
+        road_index=np.zeros(t.shape, dtype=np.int32), ecu_t_s=ecu_t, ecu_compensation_nm=nan_ecu,
+        ecu_slope_estimate=nan_ecu, ecu_true_slope=nan_ecu,
+        ecu_regime_index=np.zeros(ecu_t.shape, dtype=np.int32),
+        ecu_road_index=np.zeros(ecu_t.shape, dtype=np.int32))
+
+
+def _band_gain(freq_hz: float) -> float:
+    """|H(f)|^2 of the forward-backward 2nd-order Butterworth band-pass at ``freq_hz``."""
+    sos = butter(2, SHUFFLE_BAND_HZ, btype="bandpass", fs=1.0 / DT_S, output="sos")
+    _, h = sosfreqz(sos, worN=[freq_hz], fs=1.0 / DT_S)
+    return float(abs(h[0]) ** 2)
+
+
+def _sine_rms(amplitude: float, freq_hz: float, start_s: float, end_s: float) -> float:
+    t = np.arange(round(DURATION_S / DT_S)) * DT_S
+    window = (t >= start_s) & (t < end_s)
+    return float(np.sqrt(np.mean(np.square(amplitude * np.sin(2 * math.pi * freq_hz * t[window])))))
+
+
+def test_reference_acceleration_is_the_derivative_of_its_speed():
+    trace = _trace()
+    assert np.max(np.abs(accel_vs_rigid_m_s2(trace))) < 2e-3      # at the kink of the tip-in only
+    assert np.median(np.abs(accel_vs_rigid_m_s2(trace))) < 1e-6
+
+
+def test_the_reference_against_itself_scores_zero(settings):
+    m = compute_metrics(_trace(), settings.regimes)["dry"]
+    assert m["shuffle_vs_rigid_rms"] < 1e-5
+    assert m["residual_vs_rigid_rms"] < 1e-5
+    # ... while the band-passed acceleration alone counts the tip-in step itself
+    assert m["shuffle_rms"] > 0.05
+    assert m["residual_rms"] > 0.01
+
+
+@pytest.mark.parametrize("freq_hz", [math.sqrt(10.0), 2.0, 6.0])
+def test_a_sinusoid_added_to_the_reference_scores_its_rms_through_the_band_pass(settings, freq_hz):
+    t = np.arange(round(DURATION_S / DT_S)) * DT_S
+    amplitude = 0.4
+    m = compute_metrics(_trace(amplitude * np.sin(2 * math.pi * freq_hz * t)), settings.regimes)["dry"]
+    gain = _band_gain(freq_hz)
+    expected_window = gain * _sine_rms(amplitude, freq_hz, TIP_IN_S, TIP_IN_S + WINDOW_S)
+    expected_ringing = gain * _sine_rms(amplitude, freq_hz, TIP_IN_S + RINGING_FROM_S, TIP_IN_S + WINDOW_S)
+    assert m["shuffle_vs_rigid_rms"] == pytest.approx(expected_window, rel=5e-3)
+    assert m["residual_vs_rigid_rms"] == pytest.approx(expected_ringing, rel=5e-3)
+    if freq_hz == math.sqrt(10.0):     # the band's centre: the filter passes it whole
+        assert gain == pytest.approx(1.0, abs=1e-9)
+        assert m["shuffle_vs_rigid_rms"] == pytest.approx(amplitude / math.sqrt(2.0), rel=0.02)
+
+
+@pytest.mark.parametrize("freq_hz", [0.1, 60.0])
+def test_a_sinusoid_outside_the_band_hardly_counts(settings, freq_hz):
+    t = np.arange(round(DURATION_S / DT_S)) * DT_S
+    amplitude = 0.4
+    m = compute_metrics(_trace(amplitude * np.sin(2 * math.pi * freq_hz * t)), settings.regimes)["dry"]
+    assert m["shuffle_vs_rigid_rms"] < 0.02 * amplitude
