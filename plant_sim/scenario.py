@@ -77,6 +77,9 @@ class ScenarioConfig(StrictModel):
     initial_speed_m_s: float = Field(gt=0.0)
     initial_torque_nm: float
     vehicle_file: str = "../vehicle.toml"
+    # values that differ from the vehicle file for this scenario's car, e.g. { mass_kg = 1650.0 }
+    # (the ECU keeps its own model: a scenario may test it against another car)
+    vehicle: dict[str, float] = Field(default_factory=dict)
     roads_file: str = "../roads.toml"
     road_sequence: list[RoadSegmentEntry] = Field(min_length=1)
     demand: DemandSection
@@ -121,11 +124,12 @@ class DemandProfile:
         return level
 
     def tip_ins_s(self) -> list[float]:
-        """Times of the rising steps: where shuffle is provoked and the metrics' windows start."""
+        """Start times of the rising events (a step, ramp or raised cosine to a higher torque):
+        where shuffle is provoked and the metrics' windows start."""
         tips = []
         level = self.initial_nm
         for event in self.events:
-            if event.kind == "step" and event.to_nm > level:
+            if event.to_nm > level:
                 tips.append(event.at_s)
             level = event.to_nm
         return tips
@@ -187,7 +191,7 @@ def load_scenario(name_or_path: str | Path) -> Scenario:
         available = sorted(p.stem for p in config_file("scenarios").glob("*.toml"))
         raise ConfigError(path, "", f"no such scenario (shipped: {', '.join(available)})")
     cfg = validate_model(ScenarioConfig, read_toml(path), path)
-    params = load_vehicle(path.parent / cfg.vehicle_file)
+    params = load_vehicle(path.parent / cfg.vehicle_file, overrides=cfg.vehicle, overridden_in=path)
     roads = load_roads(path.parent / cfg.roads_file)
     for index, seg in enumerate(cfg.road_sequence):
         if seg.road not in roads:

@@ -7,7 +7,7 @@ from pathlib import Path
 
 from pydantic import Field
 
-from antishuffle.config.loader import ConfigError, load_model
+from antishuffle.config.loader import ConfigError, load_model, validate_model
 from antishuffle.config.schema import StrictModel
 from antishuffle.physics import MagicFormula, VehicleParams
 
@@ -61,8 +61,23 @@ class Road:
     tyre: MagicFormula
 
 
-def load_vehicle(path: Path | str) -> VehicleParams:
-    return load_model(VehicleConfig, path).params()
+def load_vehicle(path: Path | str, overrides: dict[str, float] | None = None,
+                 overridden_in: Path | str | None = None) -> VehicleParams:
+    """The vehicle file's parameters; ``overrides`` (keys of the vehicle file, from the file
+    ``overridden_in``, e.g. a scenario's ``[vehicle]`` table) replace single values, validated
+    as the vehicle file's own (an error names the overriding file and key)."""
+    if not overrides:
+        return load_model(VehicleConfig, path).params()
+    base = load_model(VehicleConfig, path).model_dump()
+    unknown = sorted(set(overrides) - set(base))
+    where = overridden_in or path
+    if unknown:
+        raise ConfigError(where, f"vehicle.{unknown[0]}", f"unknown key (known: {', '.join(sorted(base))})")
+    try:
+        merged = validate_model(VehicleConfig, {**base, **overrides}, where)
+    except ConfigError as exc:
+        raise ConfigError(where, f"vehicle.{exc.key}", exc.reason) from None
+    return merged.params()
 
 
 def load_roads(path: Path | str) -> dict[str, Road]:

@@ -1,0 +1,281 @@
+"""Scenario suites: scenarios drawn from stated distributions, written as ordinary scenario files.
+
+A suite is described by one TOML file (``config/suites/<name>.toml``): its seed, how many
+scenarios, and the distribution of every quantity the generator draws.  ``generate`` turns
+it into ``config/suites/<name>/<name>-NN.toml``, each a plain scenario file that
+``antishuffle simulate --scenario`` runs like ``paper``.  The same description and seed
+always give the same files (``check`` compares them), so a suite is reproducible from its
+description alone and a changed generator shows up as a diff.
+
+One scenario is a chain of tip-in cycles: at the base torque for a gap, a tip-in (step, ramp
+or raised cosine) to a peak torque, held, then a tip-out (step, ramp or raised cosine) back
+to the base.  Every cycle is on a new road (no road twice in a row); the road changes at the
+start of the cycle's gap, at low torque as in ``paper``, or, with a stated probability,
+during the previous cycle's tip-in.  The peak torque is drawn as the friction coefficient it asks
+of a driven wheel (mu = i Te / (2 r Fz)), at most a stated share of the road's peak, so that
+a heavy car gets more torque and no tip-in spins a wheel.  The car's mass is drawn too: the ECU keeps its own model
+(config/vehicle.toml), so a suite also tests the controller against a car it was not
+designed for.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import tomli_w
+from pydantic import Field, model_validator
+
+from antishuffle.config.loader import ConfigError, load_model
+from antishuffle.config.physics import load_roads, load_vehicle
+from antishuffle.config.schema import StrictModel
+from antishuffle.resources import config_file
+from plant_sim.scenario import load_scenario
+
+SHAPES = ("step", "ramp", "raised_cosine")
+
+
+class Uniform(StrictModel):
+    """A value drawn uniformly from [min, max] (min == max: a constant)."""
+
+    min: float
+    max: float
+
+    @model_validator(mode="after")
+    def _ordered(self) -> "Uniform":
+        if not self.min <= self.max:
+            raise ValueError(f"min must not exceed max, got [{self.min}, {self.max}]")
+        return self
+
+    def draw(self, rng: np.random.Generator) -> float:
+        return float(rng.uniform(self.min, self.max)) if self.max > self.min else self.min
+
+
+class Shapes(StrictModel):
+    """Relative weights of the event shapes, and the duration of a ramp / raised cosine."""
+
+    step: float = Field(ge=0.0)
+    ramp: float = Field(ge=0.0)
+    raised_cosine: float = Field(ge=0.0)
+    duration_s: Uniform
+
+    @model_validator(mode="after")
+    def _some(self) -> "Shapes":
+        if self.step + self.ramp + self.raised_cosine <= 0.0:
+            raise ValueError("at least one shape needs a positive weight")
+        if self.duration_s.min <= 0.0:
+            raise ValueError("duration_s.min must be positive")
+        return self
+
+    def draw(self, rng: np.random.Generator) -> tuple[str, float]:
+        weights = np.array([self.step, self.ramp, self.raised_cosine])
+        kind = SHAPES[int(rng.choice(len(SHAPES), p=weights / weights.sum()))]
+        duration = 0.0 if kind == "step" else round(self.duration_s.draw(rng), 3)
+        return kind, duration
+
+
+class SuiteConfig(StrictModel):
+    name: str = Field(min_length=1, pattern=r"^[A-Za-z0-9_-]+$")
+    description: str = ""
+    seed: int = Field(ge=0)
+    count: int = Field(ge=1, le=1000)
+    vehicle_file: str = "../vehicle.toml"     # relative to this file
+    roads_file: str = "../roads.toml"
+    roads: list[str] = Field(min_length=2)     # road ids the generator picks from
+    cycles: tuple[int, int] = Field(strict=False)   # [min, max] tip-in cycles per scenario
+    mass_kg: Uniform
+    initial_speed_m_s: Uniform
+    base_torque_nm: Uniform
+    peak_friction: Uniform                     # mu the peak torque asks of a driven wheel
+    max_friction_share: float = Field(0.8, gt=0.0, le=1.0)   # ... at most this share of the road's peak mu
+    lead_s: float = Field(0.5, ge=0.0)         # extra time at base torque before the first tip-in
+    gap_s: Uniform                             # at base torque before each tip-in
+    hold_s: Uniform                            # at peak torque after the tip-in event
+    tip_in: Shapes
+    tip_out: Shapes
+    change_during_tip_in: float = Field(ge=0.0, le=1.0)   # probability per road change
+    change_after_tip_in_s: Uniform             # where in the tip-in such a change falls
+    tail_s: float = Field(0.5, ge=0.0)         # at base torque after the last tip-out
+    noise_seed_base: int = Field(1, ge=0)      # scenario k carries noise seed base + k
+
+    @model_validator(mode="after")
+    def _ranges(self) -> "SuiteConfig":
+        lo, hi = self.cycles
+        if not 1 <= lo <= hi:
+            raise ValueError(f"cycles must be [min, max] with 1 <= min <= max, got {list(self.cycles)}")
+        if not (0.0 < self.peak_friction.min and self.peak_friction.max < 1.0):
+            raise ValueError("peak_friction must lie in (0, 1)")
+        if self.initial_speed_m_s.min <= 1.0:
+            raise ValueError("initial_speed_m_s.min must exceed 1 m/s (the slip ratio is held below 0.5 m/s)")
+        if self.mass_kg.min <= 0.0 or self.base_torque_nm.min < 0.0 or self.gap_s.min <= 0.0:
+            raise ValueError("mass_kg, gap_s must be positive and base_torque_nm non-negative")
+        if len(set(self.roads)) != len(self.roads):
+            raise ValueError(f"roads must be distinct, got {self.roads}")
+        return self
+
+
+@dataclass(frozen=True)
+class Suite:
+    config: SuiteConfig
+    source: Path
+
+    @property
+    def directory(self) -> Path:
+        """Where the suite's scenario files live: next to its description, under its name."""
+        return self.source.parent / self.config.name
+
+    def scenario_paths(self) -> list[Path]:
+        """The generated scenario files, in order (raises if the suite was not generated)."""
+        paths = [self.directory / f"{self.config.name}-{k:02d}.toml" for k in range(self.config.count)]
+        missing = [p for p in paths if not p.exists()]
+        if missing:
+            raise ConfigError(self.source, "", f"{len(missing)} of its scenario files are missing (first: {missing[0]}); "
+                                               f"run: antishuffle suite generate {self.source}")
+        return paths
+
+
+def load_suite(name_or_path: str | Path) -> Suite:
+    """A suite by name (``train`` -> config/suites/train.toml) or by path."""
+    path = Path(name_or_path)
+    if path.suffix != ".toml" and not path.exists():
+        path = config_file("suites", f"{name_or_path}.toml")
+    if not path.exists():
+        available = sorted(p.stem for p in config_file("suites").glob("*.toml"))
+        raise ConfigError(path, "", f"no such suite (shipped: {', '.join(available) or 'none'})")
+    cfg = load_model(SuiteConfig, path)
+    roads = load_roads(path.parent / cfg.roads_file)
+    unknown = [r for r in cfg.roads if r not in roads]
+    if unknown:
+        raise ConfigError(path, "roads", f"unknown road '{unknown[0]}' (known: {', '.join(sorted(roads))})")
+    return Suite(cfg, path)
+
+
+def _torque_for_friction(mu: float, mass_kg: float, params) -> float:
+    """The engine torque that asks a driven wheel for ``mu`` at rest: i Te / 2 = r mu Fz."""
+    fz = mass_kg * params.gravity_m_s2 / 4.0
+    return 2.0 * params.wheel_radius_m * mu * fz / params.gear_ratio
+
+
+def draw_scenario(suite: Suite, index: int) -> dict:
+    """Scenario ``index`` of the suite as the dict of a scenario file (deterministic in the
+    suite's seed and ``index``, independent of the other scenarios)."""
+    cfg = suite.config
+    rng = np.random.default_rng([cfg.seed, index])
+    params = load_vehicle(suite.source.parent / cfg.vehicle_file)
+    roads = load_roads(suite.source.parent / cfg.roads_file)
+    mass = round(cfg.mass_kg.draw(rng), 1)
+    base = round(cfg.base_torque_nm.draw(rng), 1)
+    n_cycles = int(rng.integers(cfg.cycles[0], cfg.cycles[1] + 1))
+    # road of each cycle: never the same twice in a row
+    order = [str(rng.choice(cfg.roads))]
+    for _ in range(n_cycles - 1):
+        order.append(str(rng.choice([r for r in cfg.roads if r != order[-1]])))
+
+    events: list[dict] = []
+    changes: list[dict] = [{"road": order[0], "from_s": 0.0}]
+    t = 0.0
+    during: list[bool] = []
+    for k, road in enumerate(order):
+        t += cfg.gap_s.draw(rng) + (cfg.lead_s if k == 0 else 0.0)
+        # the weakest road this tip-in may meet: its own and, if the road changes during it, the next
+        peak_mu = min(roads[r].tyre.friction(roads[r].tyre.peak_slip()) for r in order[k:k + 2])
+        mu = min(cfg.peak_friction.draw(rng), cfg.max_friction_share * peak_mu)
+        peak = round(max(_torque_for_friction(mu, mass, params), base + 10.0), 1)
+        kind, duration = cfg.tip_in.draw(rng)
+        tip_at = round(t, 3)
+        events.append({"kind": kind, "at_s": tip_at, "to_nm": peak, **({"duration_s": duration} if duration else {})})
+        t = tip_at + duration + cfg.hold_s.draw(rng)
+        if k + 1 < len(order):
+            mid = bool(rng.random() < cfg.change_during_tip_in)
+            during.append(mid)
+            if mid:
+                changes.append({"road": order[k + 1],
+                                "from_s": round(tip_at + cfg.change_after_tip_in_s.draw(rng), 3)})
+        kind, duration = cfg.tip_out.draw(rng)
+        out_at = round(t, 3)
+        events.append({"kind": kind, "at_s": out_at, "to_nm": base, **({"duration_s": duration} if duration else {})})
+        t = out_at + duration
+        if k + 1 < len(order) and not during[-1]:
+            changes.append({"road": order[k + 1], "from_s": round(t + 0.05, 3)})
+    duration_s = round(t + cfg.tail_s, 2)
+    initial_speed = round(cfg.initial_speed_m_s.draw(rng), 2)
+    relative = Path("..")   # the scenario lives one level below the suite description
+    name = f"{cfg.name}-{index:02d}"
+    text_order = " -> ".join(order)
+    mid_note = f", {sum(during)} road change(s) during a tip-in" if any(during) else ""
+    return {
+        "name": name,
+        "description": f"suite {cfg.name} #{index}: {text_order}; {mass:.0f} kg, {initial_speed} m/s, "
+                       f"{base}-{max(e['to_nm'] for e in events)} Nm{mid_note}",
+        "duration_s": duration_s,
+        "plant_step_s": 0.0005,
+        "initial_speed_m_s": initial_speed,
+        "initial_torque_nm": base,
+        "vehicle_file": str(relative / cfg.vehicle_file),
+        "vehicle": {"mass_kg": mass},
+        "roads_file": str(relative / cfg.roads_file),
+        "road_sequence": changes,
+        "demand": {"initial_nm": base, "events": events},
+        "noise": {"enabled": True, "seed": cfg.noise_seed_base + index},
+    }
+
+
+def render(suite: Suite, index: int) -> str:
+    header = (f"# Generated by `antishuffle suite generate` from {suite.source.name} (seed {suite.config.seed});\n"
+              f"# edit the suite description, not this file.\n")
+    return header + tomli_w.dumps(draw_scenario(suite, index))
+
+
+def generate(suite: Suite) -> list[Path]:
+    """Write every scenario file of the suite (and remove stale ones); returns the paths."""
+    out = suite.directory
+    out.mkdir(parents=True, exist_ok=True)
+    paths = []
+    for index in range(suite.config.count):
+        path = out / f"{suite.config.name}-{index:02d}.toml"
+        path.write_text(render(suite, index))
+        load_scenario(path)   # a generated file must load like any other scenario
+        paths.append(path)
+    for stale in sorted(set(out.glob("*.toml")) - set(paths)):
+        stale.unlink()
+    return paths
+
+
+def check(suite: Suite) -> list[str]:
+    """Differences between the suite's files and what its description generates (empty: none)."""
+    problems = []
+    expected = {suite.directory / f"{suite.config.name}-{k:02d}.toml": k for k in range(suite.config.count)}
+    for path, index in expected.items():
+        if not path.exists():
+            problems.append(f"{path}: missing")
+        elif path.read_text() != render(suite, index):
+            problems.append(f"{path}: differs from what {suite.source.name} generates")
+    for extra in sorted(set(suite.directory.glob("*.toml")) - set(expected)):
+        problems.append(f"{extra}: not part of the suite")
+    return problems
+
+
+def summary(suite: Suite) -> dict:
+    """What the suite covers: scenarios, simulated seconds, segments per road, road changes
+    (and how many fall during a tip-in), shapes, masses."""
+    segments: dict[str, int] = {}
+    shapes: dict[str, int] = {}
+    total_s, changes, mid = 0.0, 0, 0
+    masses = []
+    for path in suite.scenario_paths():
+        sc = load_scenario(path)
+        total_s += sc.duration_s
+        masses.append(sc.params.mass_kg)
+        for road in sc.schedule.road_ids:
+            segments[road] = segments.get(road, 0) + 1
+        tips = sc.demand.tip_ins_s()
+        for start in sc.schedule.starts[1:]:
+            changes += 1
+            mid += any(tip < start < tip + 1.0 for tip in tips)
+        for event in sc.demand.events:
+            shapes[event.kind] = shapes.get(event.kind, 0) + 1
+    return {"suite": suite.config.name, "scenarios": suite.config.count, "simulated_s": round(total_s, 2),
+            "segments_per_road": segments, "road_changes": changes, "changes_during_tip_in": mid,
+            "event_shapes": shapes, "mass_kg": [min(masses), max(masses)] if masses else None}
+
