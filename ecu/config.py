@@ -117,6 +117,25 @@ class RlsSection(StrictModel):
         return self
 
 
+class MassEstimatorSection(StrictModel):
+    """Online mass estimate (ecu/mass.py); off unless enabled (the paper's ECU has none)."""
+
+    enabled: bool = False
+    forgetting: float = Field(0.99, gt=0.0, le=1.0)   # memory ~2 s at 50 Hz
+    initial_sigma_rel: float = Field(0.5, gt=0.0, le=1.0, description="prior uncertainty of 1 / M, relative")
+    max_sigma_rel: float = Field(0.5, gt=0.0, le=2.0)
+    min_speed_m_s: float = Field(1.0, ge=0.0)
+    bounds_rel: tuple[float, float] = Field((0.6, 1.8), strict=False, description="of the model's mass")
+    step_rel: float = Field(0.01, gt=0.0, lt=0.5, description="the model follows once the estimate moved this much")
+
+    @model_validator(mode="after")
+    def _ordered(self) -> "MassEstimatorSection":
+        low, high = self.bounds_rel
+        if not 0.0 < low <= 1.0 <= high:
+            raise ValueError(f"bounds_rel must be [low, high] with 0 < low <= 1 <= high, got {list(self.bounds_rel)}")
+        return self
+
+
 class SwitchSection(StrictModel):
     hysteresis: float = Field(ge=0.0, lt=0.5, description="relative to each threshold")
     dwell_s: float = Field(ge=0.0)
@@ -135,6 +154,7 @@ class EcuConfig(StrictModel):
     kalman: KalmanSection
     friction_estimator: FrictionSection
     rls: RlsSection
+    mass_estimator: MassEstimatorSection = MassEstimatorSection()
     switch: SwitchSection
     envelope: EnvelopeSection
     regimes: list[RegimeEntry] = Field(min_length=1)
@@ -169,6 +189,7 @@ class EcuSettings:
     rls: RlsSection
     switch: SwitchSection
     envelope: EnvelopeSection
+    mass_estimator: MassEstimatorSection = MassEstimatorSection()
 
     def regime(self, name: str) -> Regime:
         for regime in self.regimes:
@@ -238,6 +259,7 @@ def load_ecu_settings(path: Path | str) -> EcuSettings:
         rls=cfg.rls,
         switch=cfg.switch,
         envelope=cfg.envelope,
+        mass_estimator=cfg.mass_estimator,
     )
 
 
@@ -259,4 +281,5 @@ def settings_from_config(cfg: EcuConfig, base: EcuSettings, source: Path | None 
         rls=cfg.rls,
         switch=cfg.switch,
         envelope=cfg.envelope,
+        mass_estimator=cfg.mass_estimator,
     )

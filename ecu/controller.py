@@ -18,6 +18,7 @@ road estimate, the switch and the envelope's state are the same Python code for 
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass
 
@@ -32,6 +33,8 @@ from ecu.envelope import TorqueEnvelope
 from ecu.friction import FrictionEstimator, FrictionState
 from ecu.kalman import measurement_update, time_update
 from ecu.linearize import input_matrix, jacobian, output_matrix, zero_order_hold
+from ecu.mass import MassTracking, mass_estimate_kg, mass_update, max_covariance
+from ecu.mass import initial_state as initial_mass_state
 from ecu.operating_point import RigidReference
 from ecu.regimes import NO_COMPENSATION, Regime, SwitchState, classify, next_regime
 from ecu.rhlqt import first_move
@@ -86,6 +89,7 @@ class ControllerState:
     reference: RigidState | None
     x_prior: np.ndarray | None      # copies: the fast backend updates the live arrays in place
     s_prior: np.ndarray | None
+    mass: MassTracking | None = None   # the mass estimate (ecu/mass.py) and the mass the model uses
 
 
 @dataclass(frozen=True, slots=True)
@@ -108,6 +112,7 @@ class AntiShuffleController:
         self.mode = mode
         self.backend = resolve_backend(backend)
         p = settings.params
+        self._params = p            # the ECU's model of the car; its mass follows ecu.mass if enabled
         self._dt_s = settings.period_s
         self._b = input_matrix(p)
         self._c_cost = output_matrix(p)
@@ -134,8 +139,7 @@ class AntiShuffleController:
         if any(r.input_weight.shape != (1, 1) for r in s.regimes) or self._b.shape != (4, 1):
             raise ValueError("the fast backend handles one input (the engine torque)")
         self._ws = kernels.Workspace()
-        self._consts = kernels.pack_consts(phys_kernels.pack_params(s.params), self._b[:, 0], _MEASURED,
-                                           s.measurement_cov, s.process_cov)
+        self._pack_model()
         self._cfg = np.array([s.envelope.max_abs_nm, s.envelope.max_rate_nm_s, self._dt_s,
                               float(s.reference_substeps), s.speed_anchor_time_constant_s])
         self._tyre_vecs = {road_id: phys_kernels.pack_tyre(tyre) for road_id, tyre in self._tyres.items()}
@@ -144,6 +148,17 @@ class AntiShuffleController:
                              for r in s.regimes}
         self._no_weights = (np.zeros(32), 1.0)
         self._state = np.zeros(kernels.STATE_SIZE)   # reference (w, v) and measurement, filled per step
+
+    def _pack_model(self) -> None:
+        s = self.settings
+        self._consts = kernels.pack_consts(phys_kernels.pack_params(self._params), self._b[:, 0], _MEASURED,
+                                           s.measurement_cov, s.process_cov)
+
+    @property
+    def model_mass_kg(self) -> float:
+        """The mass of the ECU's model of the car right now (the configured one unless the
+        mass estimate is enabled)."""
+        return self._params.mass_kg
 
     # -- state -----------------------------------------------------------------------------
     def reset(self) -> None:
@@ -160,6 +175,9 @@ class AntiShuffleController:
         self._x_prior: np.ndarray | None = None   # set by the first valid step (_initialize)
         self._s_prior: np.ndarray | None = None
         self._friction.reset()
+        m = s.mass_estimator
+        self._mass = MassTracking(initial_mass_state(s.params.mass_kg, m.initial_sigma_rel), s.params.mass_kg)
+        self._mass_settling = 0
 
     def export_state(self) -> ControllerState:
         """A snapshot of what this controller has learnt (its arrays copied)."""
@@ -168,7 +186,7 @@ class AntiShuffleController:
             compensation_nm=self._compensation_nm, previous_demand_nm=self._previous_demand_nm,
             initialized=self._initialized, friction=self._friction.state, reference=self._reference.state,
             x_prior=None if self._x_prior is None else self._x_prior.copy(),
-            s_prior=None if self._s_prior is None else self._s_prior.copy())
+            s_prior=None if self._s_prior is None else self._s_prior.copy(), mass=self._mass)
 
     def with_state(self, state: ControllerState) -> AntiShuffleController:
         """Carry on from ``state`` (of this controller or another one of the same vehicle and
@@ -186,6 +204,8 @@ class AntiShuffleController:
         # float64, C-contiguous, our own: the fast backend's kernel updates them in place
         self._x_prior = None if state.x_prior is None else np.array(state.x_prior, dtype=np.float64, order="C")
         self._s_prior = None if state.s_prior is None else np.array(state.s_prior, dtype=np.float64, order="C")
+        if state.mass is not None:
+            self._mass = state.mass      # the model follows at the next step
         return self
 
     def recalibrated(self, settings: EcuSettings) -> AntiShuffleController:
@@ -213,6 +233,9 @@ class AntiShuffleController:
         self._s_prior = np.array(self.settings.initial_cov, dtype=np.float64, order="C")
         self._previous_demand_nm = inputs.demand_torque_nm
         self._friction.reset()
+        # the friction filter starts from one noisy sample: let it settle (3 time constants)
+        # before its acceleration counts for the mass
+        self._mass_settling = 1 + math.ceil(3.0 * self.settings.friction_filter_time_constant_s / self._dt_s)
         self._initialized = True
 
     # -- the 20 ms step ---------------------------------------------------------------------
@@ -252,8 +275,11 @@ class AntiShuffleController:
         """Road estimate and switch, the same for both backends: returns the road model in
         force, the regime, the tangent slope estimate and the slope the model A uses."""
         s = self.settings
-        p = s.params
+        p = self._params
         road = self._tyres[self._road_model_id]
+        if self._mass.applied_kg != p.mass_kg:   # a mass estimate carried over (with_state)
+            self._use_mass(self._mass.applied_kg)
+            p = self._params
         if not self._initialized:
             self._initialize(inputs, road)
 
@@ -275,6 +301,11 @@ class AntiShuffleController:
                 self._rls = RlsState(slope=s.rls.initial_slope, covariance=s.rls.initial_covariance)
                 raise ValueError(f"slope estimate {updated.slope:.3g} outside {s.rls.slope_bounds}")
             self._rls = updated
+        if sample is not None and s.mass_estimator.enabled:
+            if self._mass_settling > 0:
+                self._mass_settling -= 1
+            elif inputs.vehicle_speed_m_s > s.mass_estimator.min_speed_m_s:
+                self._estimate_mass(sample)
 
         operating_slip = slip_ratio(*self._reference.state, p.wheel_radius_m)
         slope_estimate = _tangent_from_secant(self._rls.slope, road, operating_slip)
@@ -295,11 +326,35 @@ class AntiShuffleController:
                        else slope_estimate)
         return road, regime_name, slope_estimate, model_slope
 
+    def _estimate_mass(self, sample) -> None:
+        """Mass RLS (ecu/mass.py); the model follows once the estimate has moved by step_rel."""
+        m = self.settings.mass_estimator
+        nominal = self.settings.params.mass_kg
+        state = mass_update(self._mass.state, sample, self._params, m.forgetting,
+                            max_covariance(nominal, m.max_sigma_rel))
+        low, high = m.bounds_rel
+        estimate = min(max(mass_estimate_kg(state), low * nominal), high * nominal)
+        applied = self._mass.applied_kg
+        if abs(estimate - applied) > m.step_rel * applied:
+            applied = estimate
+        self._mass = MassTracking(state, applied)
+        if applied != self._params.mass_kg:
+            self._use_mass(applied)
+
+    def _use_mass(self, mass_kg: float) -> None:
+        """Rebuild the model of the car around a new mass: Fz of the friction estimate, the
+        rigid reference, the Jacobian and the Kalman model (packed anew for the fast backend)."""
+        self._params = dataclasses.replace(self.settings.params, mass_kg=mass_kg)
+        self._friction.use_params(self._params)
+        self._reference.use_params(self._params)
+        if self.backend == "fast":
+            self._pack_model()
+
     def _numerics_reference(self, inputs: EcuInputs, road: MagicFormula, regime_name: str,
                             model_slope: float, controlling: bool) -> tuple[tuple[float, ...], tuple[float, ...]]:
         """Operating point to next prior with the readable numpy/scipy functions."""
         s = self.settings
-        p = s.params
+        p = self._params
         # Linearize at the moving operating point (eq. 3) and discretize (eq. 5).
         u0 = inputs.demand_torque_nm
         x0_state = self._reference.operating_point(u0, road)

@@ -12,13 +12,16 @@ over the period (demand + the compensation sent),
 
     r Fx = (i/2)(Te - b1 x1) - b2 x2 - ((i/2) J1 dx1 + J2 dx2) / Ts,     mu = Fx / Fz.
 
-The slip of the same interval comes from the driven and non-driven wheel speeds.  Both are
-low-pass filtered with the same first-order filter, which keeps them paired (LTI filters
-commute with the balance) while averaging the speed-sensor noise.
+The slip of the same interval comes from the driven and non-driven wheel speeds, and the
+vehicle's mean acceleration over it from the change of the vehicle speed (what the mass
+estimate of ``ecu.mass`` pairs with the force).  All of them are low-pass filtered with the
+same first-order filter, which keeps them paired (LTI filters commute with the balance)
+while averaging the speed-sensor noise.
 """
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 from antishuffle.physics import VehicleParams
@@ -29,6 +32,9 @@ from antishuffle.physics.driveline import slip_ratio
 class FrictionSample:
     slip: float      # filtered slip ratio over the last period
     friction: float  # filtered friction coefficient mu = Fx / Fz
+    tyre_force_n: float = math.nan          # filtered Fx of one driven wheel
+    vehicle_speed_m_s: float = math.nan     # filtered mean vehicle speed of the period
+    vehicle_accel_m_s2: float = math.nan    # filtered mean vehicle acceleration of the period
 
 
 @dataclass(frozen=True, slots=True)
@@ -36,7 +42,7 @@ class FrictionState:
     """What the estimator carries from one period to the next."""
 
     previous: tuple[float, float, float] | None   # last period's engine, wheel, vehicle speed
-    filtered: FrictionSample | None
+    filtered: tuple[float, float, float, float] | None   # filtered slip, Fx, vehicle speed, acceleration
 
 
 class FrictionEstimator:
@@ -50,7 +56,11 @@ class FrictionEstimator:
 
     def reset(self) -> None:
         self._previous: tuple[float, float, float] | None = None
-        self._filtered: FrictionSample | None = None
+        self._filtered: tuple[float, float, float, float] | None = None   # slip, Fx, v, dv/dt
+
+    def use_params(self, params: VehicleParams) -> None:
+        """Continue with another model of the car (a new mass estimate: Fz = M g / 4)."""
+        self._p = params
 
     @property
     def state(self) -> FrictionState:
@@ -78,15 +88,15 @@ class FrictionEstimator:
                          + p.wheel_inertia_kg_m2 * (wheel_speed_rad_s - x2_prev)) / self._dt_s
         wheel_force_torque = (half_i * (applied_torque_nm - p.engine_friction_nm_s_rad * x1)
                               - p.wheel_friction_nm_s_rad * x2 - momentum_rate)
-        raw = FrictionSample(
-            slip=slip_ratio(x2, v, p.wheel_radius_m),
-            friction=wheel_force_torque / (p.wheel_radius_m * p.normal_load_n),
-        )
-        if self._filtered is None:
-            self._filtered = raw
+        raw = (slip_ratio(x2, v, p.wheel_radius_m), wheel_force_torque / p.wheel_radius_m, v,
+               (vehicle_speed_m_s - v_prev) / self._dt_s)
+        f = self._filtered
+        if f is None:
+            f = raw
         else:
             a = self._alpha
-            f = self._filtered
-            self._filtered = FrictionSample(slip=f.slip + a * (raw.slip - f.slip),
-                                            friction=f.friction + a * (raw.friction - f.friction))
-        return self._filtered
+            f = tuple(old + a * (new - old) for old, new in zip(f, raw))
+        self._filtered = f
+        slip, force, speed, accel = f
+        return FrictionSample(slip=slip, friction=force / p.normal_load_n, tyre_force_n=force,
+                              vehicle_speed_m_s=speed, vehicle_accel_m_s2=accel)

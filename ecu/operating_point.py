@@ -34,6 +34,10 @@ class RigidReference:
         self._substeps = substeps
         self.state: RigidState | None = None
 
+    def use_params(self, params: VehicleParams) -> None:
+        """Continue with another model of the car (a new mass estimate); the state is kept."""
+        self._p = params
+
     def reset(self, wheel_speed_rad_s: float, vehicle_speed_m_s: float) -> None:
         self.state = RigidState(wheel_speed_rad_s, vehicle_speed_m_s)
 

@@ -45,6 +45,12 @@ def slip_ratio(wheel_speed_rad_s: float, vehicle_speed_m_s: float, wheel_radius_
     return (rolling - vehicle_speed_m_s) / max(rolling, MIN_ROLLING_SPEED_M_S)
 
 
+def aero_drag_n(vehicle_speed_m_s: float, p: VehicleParams) -> float:
+    """Aerodynamic drag 0.5 cd Ac rho x4 |x4| (eq. 1): the part of the resistance that does not scale with M."""
+    v = vehicle_speed_m_s
+    return 0.5 * p.drag_coefficient * p.frontal_area_m2 * p.air_density_kg_m3 * v * abs(v)
+
+
 def resistance_force_n(vehicle_speed_m_s: float, p: VehicleParams) -> float:
     """Drag plus rolling resistance, 0.5 cd Ac rho x4^2 + M cr1 + M cr2 x4 (eq. 1 as printed).
 
@@ -52,8 +58,7 @@ def resistance_force_n(vehicle_speed_m_s: float, p: VehicleParams) -> float:
     kept as printed, with cr1 in m/s^2 and cr2 in 1/s.
     """
     v = vehicle_speed_m_s
-    drag = 0.5 * p.drag_coefficient * p.frontal_area_m2 * p.air_density_kg_m3 * v * abs(v)
-    return drag + p.mass_kg * (p.rolling_coeff + p.rolling_coeff_per_speed * v)
+    return aero_drag_n(v, p) + p.mass_kg * (p.rolling_coeff + p.rolling_coeff_per_speed * v)
 
 
 def traction_force_n(
