@@ -14,6 +14,7 @@ band-passes the difference from the rigid-driveline reference instead: the shuff
 
 from __future__ import annotations
 
+import functools
 import math
 
 import numpy as np
@@ -35,10 +36,16 @@ RING_NAMES = ("ring_frequency_hz", "damping_ratio")
 EXTRA_NAMES = RING_NAMES + ("switch_delay_s",)  # in the JSON, not in the paper's table
 
 
+@functools.lru_cache(maxsize=8)
+def _band_sos(dt_s: float) -> np.ndarray:
+    # designing the filter costs more than running it over a 10 s trace: once per step size
+    return butter(2, SHUFFLE_BAND_HZ, btype="bandpass", fs=1.0 / dt_s, output="sos")
+
+
 def shuffle_band(accel_m_s2: np.ndarray, dt_s: float) -> np.ndarray:
-    """Zero-phase 1-10 Hz band-pass (2nd-order Butterworth, forward-backward)."""
-    sos = butter(2, SHUFFLE_BAND_HZ, btype="bandpass", fs=1.0 / dt_s, output="sos")
-    return sosfiltfilt(sos, accel_m_s2)
+    """Zero-phase 1-10 Hz band-pass (2nd-order Butterworth, forward-backward); along the last
+    axis, so that several signals go through in one call."""
+    return sosfiltfilt(_band_sos(float(dt_s)), accel_m_s2, axis=-1)
 
 
 def ringing(t_s: np.ndarray, band_m_s2: np.ndarray) -> tuple[float, float]:
@@ -111,8 +118,7 @@ def _correct_regime(road: str, true_slope: np.ndarray, trace: Trace,
 def compute_metrics(trace: Trace, regimes: tuple[Regime, ...]) -> dict[str, dict[str, float | None]]:
     """Metrics per segment key; ``regimes`` are the ECU's Table I rows (for ``switch_ok``)."""
     dt = float(trace.t_s[1] - trace.t_s[0])
-    band = shuffle_band(trace.accel_m_s2, dt)
-    band_vs_rigid = shuffle_band(accel_vs_rigid_m_s2(trace), dt)
+    band, band_vs_rigid = shuffle_band(np.stack([trace.accel_m_s2, accel_vs_rigid_m_s2(trace)]), dt)
     t = trace.t_s
     results: dict[str, dict[str, float | None]] = {}
     for key, start, end in segment_bounds(trace):
