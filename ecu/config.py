@@ -239,7 +239,15 @@ def _check_threshold_order(cfg: EcuConfig, regimes: list[Regime], roads: dict[st
 def load_ecu_settings(path: Path | str) -> EcuSettings:
     """Load config/ecu.toml (and the vehicle and roads files it names, relative to it)."""
     path = Path(path)
-    cfg = validate_model(EcuConfig, read_toml(path), path)
+    return ecu_settings_from_data(read_toml(path), path)
+
+
+def ecu_settings_from_data(data: dict, path: Path | str) -> EcuSettings:
+    """The settings of the ECU configuration ``data`` (the contents of an ecu.toml, e.g. one a
+    tuner built), as if read from ``path``: the vehicle and roads files it names are relative
+    to it, and errors name it."""
+    path = Path(path)
+    cfg = validate_model(EcuConfig, data, path)
     base = path.parent
     params = load_vehicle(base / cfg.controller.vehicle_file)
     roads = load_roads(base / cfg.controller.roads_file)

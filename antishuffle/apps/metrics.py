@@ -100,19 +100,61 @@ def segment_bounds(trace: Trace) -> list[tuple[str, float, float]]:
     return out
 
 
+def _name_index(name: str, trace: Trace) -> int:
+    return trace.regime_names.index(name) if name in trace.regime_names else -1
+
+
+def road_regime_index(road: str, trace: Trace, regimes: tuple[Regime, ...]) -> int | None:
+    """Index (in ``trace.regime_names``; -1 if the trace cannot name it) of the weight set
+    designed for ``road``: the one named after it, else the one that assumes its road model;
+    None if no set is."""
+    for match in (lambda r: r.name == road, lambda r: r.road_model == road):
+        for regime in regimes:
+            if match(regime):
+                return _name_index(regime.name, trace)
+    return None
+
+
 def _correct_regime(road: str, true_slope: np.ndarray, trace: Trace,
                     regimes: tuple[Regime, ...]) -> np.ndarray:
     """Index of the weight set designed for ``road``; for a road no set is designed for, the
     Table I row its true slope falls in, sample by sample.  A weight set the trace cannot
     name (a bus trace knows the names ``ASC_Status.RoadClass`` carries) is index -1: never
     matched."""
-    def index(name: str) -> int:
-        return trace.regime_names.index(name) if name in trace.regime_names else -1
+    designed = road_regime_index(road, trace, regimes)
+    if designed is not None:
+        return np.full(true_slope.shape, designed)
+    return np.array([_name_index(classify(s, regimes), trace) for s in true_slope], dtype=int)
 
-    for regime in regimes:
-        if regime.road_model == road:
-            return np.full(true_slope.shape, index(regime.name))
-    return np.array([index(classify(s, regimes)) for s in true_slope], dtype=int)
+
+def correct_regime_fraction(trace: Trace, regimes: tuple[Regime, ...]) -> float | None:
+    """``switch_ok`` over the whole run: the fraction of ECU periods with the true road's set."""
+    if trace.ecu_t_s.size == 0:
+        return None
+    ok = 0
+    for index, road in enumerate(trace.road_ids):
+        here = trace.ecu_road_index == index
+        if here.any():
+            ok += int(np.sum(trace.ecu_regime_index[here] == _correct_regime(road, trace.ecu_true_slope[here],
+                                                                            trace, regimes)))
+    return ok / trace.ecu_t_s.size
+
+
+def window_roads(trace: Trace) -> dict[str, tuple[str, ...]]:
+    """Per segment key: the roads under the car during its metrics window, in order (more
+    than one: a road change during the tip-in)."""
+    out = {}
+    t = trace.t_s
+    for key, start, end in segment_bounds(trace):
+        tips = [tip for tip in trace.tip_ins_s if start <= tip < end]
+        if not tips:
+            out[key] = ()
+            continue
+        win = (t >= tips[0]) & (t < tips[0] + WINDOW_S)
+        seen = trace.road_index[win]
+        order = [int(seen[0])] + [int(b) for a, b in zip(seen, seen[1:]) if b != a] if seen.size else []
+        out[key] = tuple(trace.road_ids[i] for i in order)
+    return out
 
 
 def compute_metrics(trace: Trace, regimes: tuple[Regime, ...]) -> dict[str, dict[str, float | None]]:
