@@ -88,15 +88,17 @@ class FrictionEstimator:
                          + p.wheel_inertia_kg_m2 * (wheel_speed_rad_s - x2_prev)) / self._dt_s
         wheel_force_torque = (half_i * (applied_torque_nm - p.engine_friction_nm_s_rad * x1)
                               - p.wheel_friction_nm_s_rad * x2 - momentum_rate)
-        raw = (slip_ratio(x2, v, p.wheel_radius_m), wheel_force_torque / p.wheel_radius_m, v,
-               (vehicle_speed_m_s - v_prev) / self._dt_s)
+        slip = slip_ratio(x2, v, p.wheel_radius_m)
+        force = wheel_force_torque / p.wheel_radius_m
+        speed = v
+        accel = (vehicle_speed_m_s - v_prev) / self._dt_s
         f = self._filtered
-        if f is None:
-            f = raw
-        else:
+        if f is not None:
             a = self._alpha
-            f = tuple(old + a * (new - old) for old, new in zip(f, raw))
-        self._filtered = f
-        slip, force, speed, accel = f
+            slip = f[0] + a * (slip - f[0])
+            force = f[1] + a * (force - f[1])
+            speed = f[2] + a * (speed - f[2])
+            accel = f[3] + a * (accel - f[3])
+        self._filtered = (slip, force, speed, accel)
         return FrictionSample(slip=slip, friction=force / p.normal_load_n, tyre_force_n=force,
                               vehicle_speed_m_s=speed, vehicle_accel_m_s2=accel)

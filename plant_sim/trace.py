@@ -8,13 +8,11 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from antishuffle.physics.driveline import slip_ratio
 from plant_sim.plant import Plant
 
 _PLANT_COLUMNS = ("t_s", "engine_speed_rad_s", "wheel_speed_rad_s", "shaft_twist_rad", "vehicle_speed_m_s",
                   "accel_m_s2", "engine_torque_nm", "demand_torque_nm", "true_slope",
                   "ref_wheel_speed_rad_s", "ref_vehicle_speed_m_s")
-_ECU_COLUMNS = ("ecu_t_s", "ecu_compensation_nm", "ecu_slope_estimate", "ecu_true_slope")
 
 
 @dataclass
@@ -59,26 +57,22 @@ class TraceRecorder:
         n = n_periods * per_period
         self._plant_block = np.full((len(_PLANT_COLUMNS), n), np.nan)
         self._road_index = np.zeros(n, dtype=np.int32)
-        self._ecu_cols = {name: np.full(n_periods, np.nan) for name in _ECU_COLUMNS}
+        self._per_period = per_period
+        self._ecu_compensation = np.full(n_periods, np.nan)
+        self._ecu_slope = np.full(n_periods, np.nan)
         self._ecu_regime = np.zeros(n_periods, dtype=np.int32)
-        self._ecu_road = np.zeros(n_periods, dtype=np.int32)
+        self._regime_index = {name: i for i, name in enumerate(regime_names)}
         self._row = 0
         self._period = 0
 
     def ecu_sample(self, compensation_nm: float, slope_estimate: float, regime: str) -> None:
-        """What the ECU said for the period that starts now."""
-        plant = self._plant
-        p = plant.scenario.params
-        state = plant.state
+        """What the ECU said for the period that starts now (before the period's plant rows:
+        its time, true slope and road are those of the period's first row, filled in by
+        ``finish``)."""
         k = self._period
-        cols = self._ecu_cols
-        cols["ecu_t_s"][k] = plant.time_s
-        cols["ecu_compensation_nm"][k] = compensation_nm
-        cols["ecu_slope_estimate"][k] = slope_estimate
-        cols["ecu_true_slope"][k] = plant.scenario.roads[plant.road_id].tyre.slope(
-            slip_ratio(state.wheel_speed_rad_s, state.vehicle_speed_m_s, p.wheel_radius_m))
-        self._ecu_regime[k] = self._regime_names.index(regime) if regime in self._regime_names else 0
-        self._ecu_road[k] = plant.road_index
+        self._ecu_compensation[k] = compensation_nm
+        self._ecu_slope[k] = slope_estimate
+        self._ecu_regime[k] = self._regime_index.get(regime, 0)
         self._period += 1
 
     def plant_row(self, compensation_nm: float) -> None:
@@ -95,11 +89,18 @@ class TraceRecorder:
 
     def finish(self, controller: str) -> Trace:
         sc = self._plant.scenario
-        rows, periods = self._row, self._period
+        rows = self._row
+        # a period whose first plant row was not recorded (a run stopped early) is dropped
+        periods = min(self._period, -(-rows // self._per_period))
+        first_rows = np.arange(periods) * self._per_period
+        block = self._plant_block
+        ecu = {"ecu_t_s": block[_PLANT_COLUMNS.index("t_s"), first_rows],
+               "ecu_compensation_nm": self._ecu_compensation[:periods],
+               "ecu_slope_estimate": self._ecu_slope[:periods],
+               "ecu_true_slope": block[_PLANT_COLUMNS.index("true_slope"), first_rows]}
         return Trace(
             scenario=sc.name, controller=controller, road_ids=sc.schedule.road_ids,
             regime_names=self._regime_names, tip_ins_s=sc.demand.tip_ins_s(),
             road_index=self._road_index[:rows], ecu_regime_index=self._ecu_regime[:periods],
-            ecu_road_index=self._ecu_road[:periods],
-            **{k: self._plant_block[i, :rows] for i, k in enumerate(_PLANT_COLUMNS)},
-            **{k: v[:periods] for k, v in self._ecu_cols.items()})
+            ecu_road_index=self._road_index[first_rows],
+            **{k: block[i, :rows] for i, k in enumerate(_PLANT_COLUMNS)}, **ecu)
