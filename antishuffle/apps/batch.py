@@ -1,39 +1,33 @@
-"""Many closed-loop runs at once: scenarios x controllers x noise seeds over worker processes.
+"""``antishuffle batch``: many closed-loop runs -- ECU configurations x controllers x scenarios
+and suites x noise seeds -- on the Dask engine (antishuffle/engine.py), compared per road.
 
-    python -m antishuffle.apps.batch [--scenario paper] [--seeds 100] [--controllers all] [--workers N]
+    antishuffle batch [--scenario paper] [--suite test] [--ecu-config FILE ...] [--controllers all]
+                      [--seeds 5] [--scheduler tcp://HOST:8786] [--workers N] [--json FILE]
 
-Each job is one ``run_closed_loop`` (the path of ``antishuffle simulate``) followed by its
-metrics; jobs go to a pool of ``spawn``-ed worker processes (one per core by default; spawn,
-not fork: nothing of the parent -- threads, BLAS state, a Zenoh session -- is inherited).
-Every worker pins BLAS to one thread and loads the compiled kernels once, before its first
-job.  The result carries the metrics of every job and how fast the batch ran: simulated
-seconds per wall second, measured from the moment the workers are ready (``start_up_s``
-is reported apart), and the peak resident memory of the parent and of the largest worker.
+Each ``--ecu-config`` is one configuration (labelled by its file name; default config/ecu.toml,
+Table I); ``--scenario`` and ``--suite`` may be repeated and mixed.  Prints, per suite and
+configuration, the metrics per road class with their ratios against no control, the issue's
+targets, the switch's delay after road changes and how fast the batch ran; ``--json`` writes
+all of it, including every run's switch figures and the distribution of the commands
+(|compensation| and its change per cycle), e.g. for choosing the output envelope::
+
+    antishuffle batch --scenario paper --suite train --suite test --controllers alqt \\
+        --ecu-config config/ecu.toml --json commands.json     # -> suites.*.configs.*.modes.alqt.commands_*
+
+``run_batch`` is the programmatic form the benchmarks use (seeds x controllers on one
+scenario): the rate is measured from the first submit, the cluster's start-up apart.
 """
 
 from __future__ import annotations
 
 import argparse
-import concurrent.futures
-import multiprocessing
-import os
+import json
 import resource
 import sys
-import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
-
-from antishuffle.apps.closed_loop import run_closed_loop
-from antishuffle.apps.metrics import compute_metrics
-from antishuffle.physics import _kernels as phys_kernels
-from antishuffle.resources import config_file
-from antishuffle.runtime import limit_blas_threads
-from ecu import _kernels as ecu_kernels
-from ecu.config import load_ecu_settings
-from ecu.controller import available_modes
-from plant_sim.scenario import load_scenario
 
 
 @dataclass(frozen=True)
@@ -48,8 +42,8 @@ class BatchResult:
     jobs: list[BatchJob]
     metrics: list[dict]                  # per job: road -> metric name -> value (compute_metrics)
     simulated_s: float                   # sum of the jobs' scenario durations
-    wall_s: float                        # from workers ready to the last result
-    start_up_s: float                    # starting the workers (imports, kernels loaded)
+    wall_s: float                        # from the first submit to the last result
+    start_up_s: float                    # starting the cluster (workers spawned, kernels loaded)
     workers: int
     job_compute_s: list[float] = field(default_factory=list)   # per job, inside its worker
     parent_peak_rss_kb: int = 0          # the calling process, over its whole life so far
@@ -65,77 +59,38 @@ class BatchResult:
         return self.simulated_s / total if total > 0 else float("nan")
 
 
-# -- worker side ----------------------------------------------------------------------------
-_WORKER: dict = {}
-
-
-def _init_worker(ecu_config: str | None, backend: str) -> None:
-    # A spawned worker imported this module to find this function: the imports are paid in
-    # the start-up, not by the first job.
-    limit_blas_threads()
-    _WORKER["settings"] = load_ecu_settings(Path(ecu_config) if ecu_config else config_file("ecu.toml"))
-    _WORKER["backend"] = backend
-    _WORKER["scenarios"] = {}
-    if backend != "reference":
-        ecu_kernels.ensure_compiled()
-        phys_kernels.ensure_compiled()
-
-
-def _ready(hold_s: float) -> int:
-    time.sleep(hold_s)   # held, so that the next ping goes to another worker
-    return os.getpid()
-
-
-def _run_job(job: BatchJob) -> tuple[dict, float, float, int]:
-    """(metrics, simulated seconds, compute seconds, this worker's peak RSS in KiB)."""
-    t0 = time.perf_counter()
-    scenarios = _WORKER["scenarios"]
-    if job.scenario not in scenarios:
-        scenarios[job.scenario] = load_scenario(job.scenario)
-    scenario = scenarios[job.scenario]
-    settings = _WORKER["settings"]
-    trace = run_closed_loop(scenario, settings, job.controller, seed=job.seed, backend=_WORKER["backend"])
-    metrics = compute_metrics(trace, settings.regimes)
-    return (metrics, scenario.duration_s, time.perf_counter() - t0,
-            resource.getrusage(resource.RUSAGE_SELF).ru_maxrss)
-
-
-# -- parent side ----------------------------------------------------------------------------
 def make_jobs(scenario: str, controllers: list[str], seeds: list[int]) -> list[BatchJob]:
     return [BatchJob(scenario, controller, seed) for seed in seeds for controller in controllers]
 
 
+def _peak_rss_kb() -> int:
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+
+
 def run_batch(jobs: list[BatchJob], *, workers: int | None = None, ecu_config: Path | None = None,
-              backend: str = "auto") -> BatchResult:
-    """Run ``jobs`` on ``workers`` processes (default: the CPUs this process may use)."""
-    if workers is None:
+              scheduler: str | None = None, chunk: int = 4) -> BatchResult:
+    """Run ``jobs`` on the engine (a local cluster of ``workers`` processes by default)."""
+    from antishuffle.apps.engine import Engine, Job
+    from antishuffle.resources import config_file
+    from ecu.config import load_ecu_settings
+    from plant_sim.scenario import load_scenario
+
+    settings = load_ecu_settings(ecu_config or config_file("ecu.toml"))
+    scenarios = {name: load_scenario(name) for name in {j.scenario for j in jobs}}
+    if workers is None and scheduler is None:
+        import os
+
         workers = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
-    workers = max(1, min(workers, len(jobs))) if jobs else 1
-    if backend != "reference":
-        # compile once here (or find the cache): workers then load the kernels, none compiles
-        ecu_kernels.ensure_compiled()
-        phys_kernels.ensure_compiled()
-    context = multiprocessing.get_context("spawn")
-    t_start = time.perf_counter()
-    with concurrent.futures.ProcessPoolExecutor(
-            max_workers=workers, mp_context=context, initializer=_init_worker,
-            initargs=(str(ecu_config) if ecu_config else None, backend)) as pool:
-        # a round trip to every worker: all started and initialized before the clock runs
-        seen: set[int] = set()
-        for _ in range(10):
-            seen.update(pool.map(_ready, [0.2] * workers))
-            if len(seen) >= workers:
-                break
-        start_up_s = time.perf_counter() - t_start
-        t0 = time.perf_counter()
-        chunk = max(1, len(jobs) // (8 * workers))
-        outcomes = list(pool.map(_run_job, jobs, chunksize=chunk))
-        wall_s = time.perf_counter() - t0
-    return BatchResult(
-        jobs=list(jobs), metrics=[o[0] for o in outcomes], simulated_s=float(sum(o[1] for o in outcomes)),
-        wall_s=wall_s, start_up_s=start_up_s, workers=workers, job_compute_s=[o[2] for o in outcomes],
-        parent_peak_rss_kb=resource.getrusage(resource.RUSAGE_SELF).ru_maxrss,
-        worker_peak_rss_kb=max((o[3] for o in outcomes), default=0))
+        workers = max(1, min(workers, len(jobs))) if jobs else 1
+    with Engine(scheduler, workers, chunk=chunk) as engine:
+        engine.put_settings("batch", settings)
+        results, stats = engine.run([Job(scenarios[j.scenario], "batch", j.controller, j.seed) for j in jobs])
+        worker_rss = engine.client.run(_peak_rss_kb)
+        return BatchResult(
+            jobs=list(jobs), metrics=[r.segments for r in results], simulated_s=stats.simulated_s,
+            wall_s=stats.wall_s, start_up_s=engine.start_up_s, workers=engine.worker_count(),
+            job_compute_s=stats.compute_s, parent_peak_rss_kb=_peak_rss_kb(),
+            worker_peak_rss_kb=max(worker_rss.values(), default=0))
 
 
 def summarize(result: BatchResult, metric: str = "residual_rms") -> dict[str, dict[str, tuple[float, float]]]:
@@ -149,31 +104,101 @@ def summarize(result: BatchResult, metric: str = "residual_rms") -> dict[str, di
             for c, roads in values.items()}
 
 
-def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--scenario", default="paper")
-    parser.add_argument("--controllers", default="all", help="comma-separated, or all (default)")
-    parser.add_argument("--seeds", type=int, default=10, help="noise seeds 1..N (default 10)")
-    parser.add_argument("--workers", type=int, default=None)
-    parser.add_argument("--backend", choices=("auto", "fast", "reference"), default="auto")
-    parser.add_argument("--metric", default="residual_rms")
-    args = parser.parse_args(argv)
-    modes = available_modes(load_ecu_settings(config_file("ecu.toml")))
-    controllers = modes if args.controllers == "all" else args.controllers.split(",")
-    unknown = [c for c in controllers if c not in modes]
-    if unknown:
-        print(f"error: unknown controller(s) {', '.join(unknown)} (known: {', '.join(modes)})", file=sys.stderr)
+# -- the subcommand ---------------------------------------------------------------------------
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--scenario", action="append", default=[], metavar="NAME",
+                        help="scenario name in config/scenarios or a path (repeatable)")
+    parser.add_argument("--suite", action="append", default=[], metavar="NAME",
+                        help="scenario suite in config/suites or a path (repeatable)")
+    parser.add_argument("--ecu-config", action="append", type=Path, default=[], metavar="FILE",
+                        help="ECU configuration to compare (repeatable; default config/ecu.toml)")
+    parser.add_argument("--controllers", default="all",
+                        help="comma-separated modes, or all: none, alqt and every flqt-<regime> (default)")
+    parser.add_argument("--seeds", type=int, default=5, help="noise seeds per scenario (default 5)")
+    parser.add_argument("--scheduler", default=None, metavar="ADDRESS",
+                        help="an existing Dask scheduler, e.g. tcp://127.0.0.1:8786 (default: a local cluster)")
+    parser.add_argument("--workers", type=int, default=None, help="worker processes of the local cluster (default: CPUs)")
+    parser.add_argument("--chunk", type=int, default=4, help="runs per Dask task (default 4)")
+    parser.add_argument("--json", type=Path, default=None, metavar="FILE", help="write the whole comparison as JSON")
+    parser.add_argument("--no-progress", action="store_true")
+
+
+def config_label(path: Path, taken: set[str]) -> str:
+    """A short unique label for a configuration file: config/tuned/ecu.toml -> tuned/ecu."""
+    parts = path.with_suffix("").parts
+    label = "/".join(parts[-2:]) if len(parts) > 1 and parts[-1] == "ecu" else parts[-1]
+    base, n = label, 2
+    while label in taken:
+        label, n = f"{base}-{n}", n + 1
+    taken.add(label)
+    return label
+
+
+def run(args: argparse.Namespace) -> int:
+    from tqdm import tqdm
+
+    from antishuffle.apps.comparison import compare, format_comparison
+    from antishuffle.apps.engine import Engine, EngineError
+    from antishuffle.resources import config_file
+    from antishuffle.apps.suites import load_suite
+    from ecu.config import load_ecu_settings
+    from ecu.controller import available_modes
+    from plant_sim.scenario import load_scenario
+
+    if args.seeds < 1:
+        print("error: --seeds must be at least 1", file=sys.stderr)
         return 2
-    result = run_batch(make_jobs(args.scenario, controllers, list(range(1, args.seeds + 1))),
-                       workers=args.workers, backend=args.backend)
-    print(f"{len(result.jobs)} runs on {result.workers} workers: {result.simulated_s:.0f} simulated s in "
-          f"{result.wall_s:.2f} s = {result.sim_s_per_s:.0f} simulated s per wall s "
-          f"(start-up {result.start_up_s:.2f} s; peak RSS parent {result.parent_peak_rss_kb / 1024:.0f} MiB, "
-          f"worker {result.worker_peak_rss_kb / 1024:.0f} MiB)")
-    for controller, roads in summarize(result, args.metric).items():
-        cells = "  ".join(f"{road} {mean:.4f} +- {std:.4f}" for road, (mean, std) in roads.items())
-        print(f"  {args.metric} {controller:12s} {cells}")
+    paths = args.ecu_config or [config_file("ecu.toml")]
+    taken: set[str] = set()
+    configs = {config_label(p, taken): load_ecu_settings(p) for p in paths}
+    suites: dict[str, list] = {}
+    for name in args.scenario or ([] if args.suite else ["paper"]):
+        sc = load_scenario(name)
+        suites[sc.name] = [sc]
+    for name in args.suite:
+        suite = load_suite(name)
+        suites[suite.config.name] = [load_scenario(p) for p in suite.scenario_paths()]
+    modes = None
+    if args.controllers != "all":
+        modes = args.controllers.split(",")
+        for label, settings in configs.items():
+            unknown = [m for m in modes if m not in available_modes(settings)]
+            if unknown:
+                print(f"error: unknown controller(s) {', '.join(unknown)} for {label} "
+                      f"(known: {', '.join(available_modes(settings))})", file=sys.stderr)
+                return 2
+        if "none" not in modes:
+            modes = ["none", *modes]   # the ratios need the runs without control
+    try:
+        with Engine(args.scheduler, args.workers, chunk=args.chunk) as engine:
+            total = sum(len(s) for s in suites.values()) * args.seeds * sum(
+                len(modes or available_modes(st)) for st in configs.values())
+            with tqdm(total=total, unit="run", desc="batch", file=sys.stderr,
+                      disable=args.no_progress or None) as bar:
+                result = compare(engine, configs, suites, args.seeds, modes, progress=bar.update)
+            result["start_up_s"] = engine.start_up_s
+    except EngineError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 1
+    result["configs"] = {label: str(path) for label, path in zip(configs, paths)}
+    print(format_comparison(result))
+    if args.json:
+        args.json.parent.mkdir(parents=True, exist_ok=True)
+        args.json.write_text(json.dumps(result, indent=1, allow_nan=False, default=_jsonable) + "\n")
+        print(f"comparison written to {args.json}")
     return 0
+
+
+def _jsonable(value):
+    if isinstance(value, (np.floating, np.integer)):
+        return value.item()
+    raise TypeError(f"not JSON serializable: {type(value).__name__}")
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="antishuffle batch", description=__doc__.splitlines()[0])
+    add_arguments(parser)
+    return run(parser.parse_args(argv))
 
 
 if __name__ == "__main__":

@@ -46,6 +46,10 @@ SUBCOMMANDS = (
     Subcommand("a2l", "antishuffle.apps.a2l", "write the ECU's A2L file for a calibration tool (XCP on UDP and CAN)"),
     Subcommand("warmup", "antishuffle.apps.warmup",
                "compile the numba kernels into their cache (install time; make does it)"),
+    Subcommand("batch", "antishuffle.apps.batch",
+               "ECU configurations x controllers x scenarios/suites x seeds on the Dask engine"),
+    Subcommand("tune", "antishuffle.apps.tune", "search the ECU's tuning on a scenario suite (Optuna on Dask)"),
+    Subcommand("suite", "antishuffle.apps.suites", "generate, check or summarize a scenario suite"),
 )
 _BY_NAME = {command.name: command for command in SUBCOMMANDS}
 

@@ -34,7 +34,7 @@ from distributed.diagnostics.plugin import WorkerPlugin
 
 from antishuffle.apps.closed_loop import run_closed_loop
 from antishuffle.apps.metrics import (WINDOW_S, compute_metrics, correct_regime_fraction, road_regime_index,
-                                      window_roads)
+                                      segment_bounds, segment_road, window_roads)
 from antishuffle.physics import _kernels as phys_kernels
 from antishuffle.runtime import limit_blas_threads
 from ecu import _kernels as ecu_kernels
@@ -75,6 +75,7 @@ class JobResult:
     settings_key: str
     simulated_s: float
     segments: dict[str, dict]                 # segment key -> metric name -> value (compute_metrics)
+    segment_roads: dict[str, str]             # segment key -> road id
     window_roads: dict[str, tuple[str, ...]]  # segment key -> roads under the car in its window
     changes: list[RoadChange]
     switch_ok: float | None                   # over the whole run
@@ -127,7 +128,9 @@ def evaluate(job: Job, settings) -> JobResult:
     return JobResult(
         scenario=job.scenario.name, controller=job.controller, seed=job.seed, settings_key=job.settings_key,
         simulated_s=float(job.scenario.duration_s),
-        segments=compute_metrics(trace, settings.regimes), window_roads=window_roads(trace),
+        segments=compute_metrics(trace, settings.regimes),
+        segment_roads={key: segment_road(key, trace.road_ids) for key, _, _ in segment_bounds(trace)},
+        window_roads=window_roads(trace),
         changes=road_changes(trace, settings.regimes),
         switch_ok=correct_regime_fraction(trace, settings.regimes),
         compensation_rms_nm=float(np.sqrt(np.mean(np.square(u)))) if u.size else 0.0,

@@ -104,6 +104,11 @@ def _name_index(name: str, trace: Trace) -> int:
     return trace.regime_names.index(name) if name in trace.regime_names else -1
 
 
+def segment_road(key: str, road_ids: tuple[str, ...]) -> str:
+    """The road of a segment key of ``segment_bounds`` ('wet', 'wet-2', ...)."""
+    return key if key in road_ids else key.rsplit("-", 1)[0]
+
+
 def road_regime_index(road: str, trace: Trace, regimes: tuple[Regime, ...]) -> int | None:
     """Index (in ``trace.regime_names``; -1 if the trace cannot name it) of the weight set
     designed for ``road``: the one named after it, else the one that assumes its road model;
@@ -164,7 +169,7 @@ def compute_metrics(trace: Trace, regimes: tuple[Regime, ...]) -> dict[str, dict
     t = trace.t_s
     results: dict[str, dict[str, float | None]] = {}
     for key, start, end in segment_bounds(trace):
-        road = key if key in trace.road_ids else key.rsplit("-", 1)[0]
+        road = segment_road(key, trace.road_ids)
         m: dict[str, float | None] = {name: math.nan for name in METRIC_NAMES + EXTRA_NAMES}
         tips = [tip for tip in trace.tip_ins_s if start <= tip < end]
         if tips:

@@ -20,6 +20,9 @@ designed for.
 
 from __future__ import annotations
 
+import argparse
+import json
+import sys
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -279,3 +282,30 @@ def summary(suite: Suite) -> dict:
             "segments_per_road": segments, "road_changes": changes, "changes_during_tip_in": mid,
             "event_shapes": shapes, "mass_kg": [min(masses), max(masses)] if masses else None}
 
+
+
+# -- the subcommand ---------------------------------------------------------------------------
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("action", choices=("generate", "check", "summary"),
+                        help="generate: write the scenario files; check: compare them with what the "
+                             "description generates (exit 1 on a difference); summary: what the suite covers")
+    parser.add_argument("suite", nargs="+", help="suite name in config/suites (train, test) or a path to its description")
+
+
+def run(args: argparse.Namespace) -> int:
+    status = 0
+    for name in args.suite:
+        suite = load_suite(name)
+        if args.action == "generate":
+            paths = generate(suite)
+            print(f"{suite.config.name}: {len(paths)} scenarios in {suite.directory}")
+        elif args.action == "check":
+            problems = check(suite)
+            for problem in problems:
+                print(problem, file=sys.stderr)
+            print(f"{suite.config.name}: " + ("up to date" if not problems else f"{len(problems)} difference(s); "
+                                              f"run: antishuffle suite generate {name}"))
+            status |= bool(problems)
+        else:
+            print(json.dumps(summary(suite), indent=1))
+    return status

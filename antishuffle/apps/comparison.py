@@ -1,0 +1,151 @@
+"""ECU configurations compared on scenario suites, on the Dask engine: what ``antishuffle
+batch`` prints and writes, and what the tune report shows.
+
+For every configuration (a label and its settings), every controller mode and every suite
+(a name and its scenarios), each scenario runs with ``seeds`` noise seeds (the scenario's
+own seed, then + 1000, + 2000, ...).  Per suite and configuration the result holds the
+figures per road class (scoring.py) for each mode, the issue's targets for ALQT (damping,
+no road worse, tracking, switch, and the combined score against the same configuration's
+fixed controllers), the switch's delay after every road change, and the distribution of
+the commands (|compensation| and its change per 20 ms cycle: the data the output envelope
+is chosen from).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Sequence
+
+import numpy as np
+
+from antishuffle.apps import scoring
+from antishuffle.apps.engine import COMMAND_BIN_NM, Job
+
+NONE = "none"
+ADAPTIVE = "alqt"
+
+
+def noise_seeds(scenario, count: int) -> list[int]:
+    return [scenario.noise.seed + 1000 * j for j in range(count)]
+
+
+def command_percentiles(counts: np.ndarray) -> dict:
+    """p50 / p99 / p99.9 / max of a command histogram (upper bin edges, 0.25 Nm resolution)."""
+    total = int(counts.sum())
+    if total == 0:
+        return {"n": 0}
+    cum = np.cumsum(counts)
+
+    def at(q: float) -> float:
+        return float((int(np.searchsorted(cum, q * total, side="left")) + 1) * COMMAND_BIN_NM)
+
+    top = int(np.flatnonzero(counts)[-1])
+    return {"n": total, "p50": at(0.5), "p99": at(0.99), "p99.9": at(0.999), "max": float((top + 1) * COMMAND_BIN_NM)}
+
+
+def switch_table(results: Sequence) -> list[dict]:
+    """Per run: switch_ok over the run and every road change with the switch's delay."""
+    return [{"scenario": r.scenario, "seed": r.seed, "switch_ok": r.switch_ok,
+             "changes": [{"at_s": round(c.at_s, 3), "from": c.from_road, "to": c.to_road,
+                          "during_tip_in": c.during_tip_in,
+                          "delay_s": None if c.delay_s is None else round(c.delay_s, 3)} for c in r.changes]}
+            for r in results]
+
+
+def delay_summary(results: Sequence) -> dict:
+    delays = [c.delay_s for r in results for c in r.changes]
+    found = [d for d in delays if d is not None]
+    return {"changes": len(delays), "never": len(delays) - len(found),
+            "mean_s": float(np.mean(found)) if found else None,
+            "p90_s": float(np.percentile(found, 90)) if found else None,
+            "max_s": float(np.max(found)) if found else None}
+
+
+def compare(engine, configs: dict[str, object], suites: dict[str, list], seeds: int,
+            modes: Sequence[str] | None = None, progress: Callable[[int], None] | None = None) -> dict:
+    """Run every (configuration, mode, suite, scenario, seed); ``modes`` None means none,
+    alqt and every flqt-<regime> of each configuration."""
+    from ecu.controller import available_modes
+
+    jobs: list[Job] = []
+    for label, settings in configs.items():
+        engine.put_settings(label, settings)
+        for mode in (modes or available_modes(settings)):
+            if mode == NONE and label != next(iter(configs)):
+                continue           # no control does not depend on the configuration: run it once
+            for scenarios in suites.values():
+                jobs += [Job(sc, label, mode, seed) for sc in scenarios for seed in noise_seeds(sc, seeds)]
+    results, stats = engine.run(jobs, progress)
+    by: dict[tuple, list] = {}
+    suite_of = {sc.name: name for name, scenarios in suites.items() for sc in scenarios}
+    for job, result in zip(jobs, results):
+        by.setdefault((job.settings_key, job.controller, suite_of[job.scenario.name]), []).append(result)
+    first = next(iter(configs))
+    out: dict = {"seeds": seeds, "runs": len(jobs), "simulated_s": stats.simulated_s, "wall_s": stats.wall_s,
+                 "sim_s_per_s": stats.sim_s_per_s, "workers": engine.worker_count(), "suites": {}}
+    for suite in suites:
+        baseline = by.get((first, NONE, suite))
+        entry: dict = {"scenarios": len(suites[suite]), "configs": {}}
+        for label, settings in configs.items():
+            cfg: dict = {"modes": {}}
+            figs_by_mode = {}
+            for mode in (modes or available_modes(settings)):
+                runs = by.get((label, mode, suite)) or (by.get((first, NONE, suite)) if mode == NONE else None)
+                if not runs:
+                    continue
+                figs = scoring.figures(runs, baseline) if baseline else scoring.figures(runs, runs)
+                figs_by_mode[mode] = figs
+                cfg["modes"][mode] = {"figures": scoring.figures_json(figs),
+                                      "compensation_rms_nm": scoring.compensation_rms_nm(runs),
+                                      "commands_abs_nm": command_percentiles(sum(r.command_abs_counts for r in runs)),
+                                      "commands_step_nm": command_percentiles(sum(r.command_step_counts for r in runs))}
+            if ADAPTIVE in figs_by_mode and baseline:
+                fixed = {m: f for m, f in figs_by_mode.items() if m.startswith("flqt-")}
+                cfg["targets"] = scoring.target_rows(figs_by_mode[ADAPTIVE], fixed)
+                runs = by[(label, ADAPTIVE, suite)]
+                cfg["switch"] = {"delays": delay_summary(runs), "runs": switch_table(runs)}
+            entry["configs"][label] = cfg
+        out["suites"][suite] = entry
+    for label in configs:
+        engine.forget_settings(label)
+    return out
+
+
+def format_comparison(result: dict) -> str:
+    """The comparison as text: per suite, configuration and road, the ALQT figures and ratios."""
+    lines = [f"{result['runs']} runs on {result['workers']} workers: {result['simulated_s']:.0f} simulated s in "
+             f"{result['wall_s']:.1f} s = {result['sim_s_per_s']:.0f} simulated s per wall s"]
+    head = (f"  {'config':14s} {'mode':12s} {'road':7s} {'shuffle_vs_rigid':>17s} {'residual_vs_rigid':>18s} "
+            f"{'overshoot':>10s} {'speed_err':>9s} {'switch_ok':>9s}  ratios vs none (shuffle/residual/overshoot)")
+    for suite, entry in result["suites"].items():
+        lines.append(f"suite {suite} ({entry['scenarios']} scenarios x {result['seeds']} seeds)")
+        lines.append(head)
+        for label, cfg in entry["configs"].items():
+            for mode, m in cfg["modes"].items():
+                for road, f in m["figures"].items():
+                    mm, rr = f["means"], f["ratios_vs_none"]
+
+                    def fmt(v, spec):
+                        return "-" if v is None else format(v, spec)
+                    lines.append(f"  {label:14s} {mode:12s} {road:7s} {fmt(mm['shuffle_vs_rigid_rms'], '17.3f')} "
+                                 f"{fmt(mm['residual_vs_rigid_rms'], '18.4f')} {fmt(mm['overshoot'], '10.3f')} "
+                                 f"{fmt(mm['speed_err_rms'], '9.4f')} {fmt(mm['switch_ok'], '9.3f')}  "
+                                 + "/".join(fmt(rr[k], '.2f') for k in scoring.DAMPING))
+            if "switch" in cfg:
+                d = cfg["switch"]["delays"]
+                lines.append(f"  {label}: switch delay after {d['changes']} road changes: mean "
+                             f"{_s(d['mean_s'])}, p90 {_s(d['p90_s'])}, max {_s(d['max_s'])}, never {d['never']}")
+            if "targets" in cfg:
+                met = [r for r in cfg["targets"] if r["met"] is True]
+                missed = [r for r in cfg["targets"] if r["met"] is False]
+                lines.append(f"  {label}: targets met {len(met)}, not met {len(missed)}"
+                             + "".join(f"\n      NOT met: {r['target']} on {r['road']}: {_v(r['measured'])} "
+                                       f"(bound {_v(r['bound'])})" for r in missed))
+    return "\n".join(lines)
+
+
+def _s(v) -> str:
+    return "-" if v is None else f"{v:.2f} s"
+
+
+def _v(v) -> str:
+    return "-" if v is None else f"{v:.3f}"

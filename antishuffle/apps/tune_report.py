@@ -1,0 +1,204 @@
+"""The tune's report: ``DIR/report.json`` and its figures.
+
+After the search the tuned set (the trial ``Tuner.best_trial`` picks), the base set (Table I)
+and no control run on the tuning suite, on the held-out test suite (never run during the
+search) and on ``paper``, with ``--report-seeds`` noise seeds (comparison.py).  The report
+holds the study (trials, wall time, simulated seconds per wall second), the Pareto front of
+the two objectives with every trial's constraints, the chosen trial, the figures per road
+and the issue's targets for both sets on every suite, and the switch's delay after every
+road change, per scenario.  Figures:
+
+    pareto.png             damping vs torque use of every trial; the feasible front; Table I; the choice
+    roads-<suite>.png      per road: the three damping ratios and the speed error, tuned vs Table I vs none
+    switch-delays.png      the delay after each road change, tuned vs Table I, per suite
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+
+import numpy as np
+
+BASE_LABEL = "table-I"
+TUNED_LABEL = "tuned"
+
+
+def pareto_front(points: list[tuple[float, float]]) -> list[int]:
+    """Indices of the points no other point beats in both coordinates (minimization)."""
+    order = sorted(range(len(points)), key=lambda i: (points[i][0], points[i][1]))
+    front, best_second = [], math.inf
+    for i in order:
+        if points[i][1] < best_second:
+            front.append(i)
+            best_second = points[i][1]
+    return front
+
+
+def study_summary(tuner, best) -> dict:
+    from optuna.trial import TrialState
+
+    from antishuffle.apps.scoring import CONSTRAINTS
+
+    trials = tuner.study.get_trials(deepcopy=False)
+    done = [t for t in trials if t.state == TrialState.COMPLETE]
+    rows = []
+    for t in done:
+        cons = dict(zip(CONSTRAINTS, t.user_attrs.get("constraints", [])))
+        rows.append({"trial": t.number, "damping": t.values[0], "torque_rms_nm": t.values[1],
+                     "constraints": cons, "feasible": bool(cons) and max(cons.values()) <= 0.0})
+    feasible = [r for r in rows if r["feasible"]]
+    front = [feasible[i]["trial"] for i in pareto_front([(r["damping"], r["torque_rms_nm"]) for r in feasible])]
+    figs = best.user_attrs.get("figures", {})
+    return {
+        "name": tuner.args.study, "storage": tuner.storage_text, "suite": tuner.suite.config.name,
+        "seeds": tuner.args.seeds, "trials": {"complete": len(done), "total": len(trials),
+                                              "failed": sum(t.state == TrialState.FAIL for t in trials)},
+        "wall_s_this_run": tuner.wall_s, "simulated_s_this_run": tuner.simulated_s,
+        "sim_s_per_s_this_run": tuner.simulated_s / tuner.wall_s if tuner.wall_s > 0 else None,
+        "chosen": {"trial": best.number, "damping": best.values[0], "torque_rms_nm": best.values[1],
+                   "constraints": dict(zip(CONSTRAINTS, best.user_attrs.get("constraints", []))),
+                   "params": dict(best.params), "train_figures": figs},
+        "base_trial": next((r for r in rows if r["trial"] == min(t.number for t in done)), None),
+        "pareto_front": [r for r in rows if r["trial"] in front],
+        "trials_table": rows,
+    }
+
+
+def write_report(tuner, engine, best) -> list[Path]:
+    from antishuffle.apps.comparison import compare
+    from antishuffle.apps.suites import load_suite
+    from plant_sim.scenario import load_scenario
+
+    out = tuner.args.out
+    configs = {BASE_LABEL: tuner.space.base, TUNED_LABEL: tuner.space.settings(dict(best.params))}
+    suites = {tuner.suite.config.name: tuner.scenarios}
+    if tuner.args.test_suite:
+        test = load_suite(tuner.args.test_suite)
+        suites[test.config.name] = [load_scenario(p) for p in test.scenario_paths()]
+    suites["paper"] = [load_scenario("paper")]
+    print(f"report: tuned vs {BASE_LABEL} vs none on {', '.join(suites)} with {tuner.args.report_seeds} seeds", flush=True)
+    evaluation = compare(engine, configs, suites, tuner.args.report_seeds)
+    report = {"study": study_summary(tuner, best), "evaluation": evaluation,
+              "tuned_config": str(out / "ecu-tuned.toml")}
+    path = out / "report.json"
+    path.write_text(json.dumps(report, indent=1, allow_nan=False, default=_jsonable) + "\n")
+    written = [path, plot_pareto(report, out / "pareto.png")]
+    for suite in suites:
+        written.append(plot_roads(evaluation, suite, out / f"roads-{suite}.png"))
+    written.append(plot_delays(evaluation, out / "switch-delays.png"))
+    return written
+
+
+def _jsonable(value):
+    if isinstance(value, (np.floating, np.integer)):
+        return value.item()
+    raise TypeError(f"not JSON serializable: {type(value).__name__}")
+
+
+# -- figures ------------------------------------------------------------------------------------
+def _figure(*size):
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    return plt, plt.figure(figsize=size)
+
+
+def plot_pareto(report: dict, path: Path) -> Path:
+    plt, fig = _figure(8, 5.5)
+    ax = fig.add_subplot(111)
+    study = report["study"]
+    rows = study["trials_table"]
+    infeasible = [r for r in rows if not r["feasible"]]
+    feasible = [r for r in rows if r["feasible"]]
+    ax.scatter([r["torque_rms_nm"] for r in infeasible], [r["damping"] for r in infeasible], s=12, c="0.75",
+               label=f"misses a constraint ({len(infeasible)})")
+    ax.scatter([r["torque_rms_nm"] for r in feasible], [r["damping"] for r in feasible], s=16, c="tab:blue",
+               label=f"meets every constraint ({len(feasible)})")
+    front = sorted(study["pareto_front"], key=lambda r: r["torque_rms_nm"])
+    if front:
+        ax.step([r["torque_rms_nm"] for r in front], [r["damping"] for r in front], where="post", c="tab:blue")
+    base = study.get("base_trial")
+    if base:
+        ax.scatter([base["torque_rms_nm"]], [base["damping"]], marker="*", s=180, c="tab:orange",
+                   label=f"Table I (trial {base['trial']})", zorder=5)
+    chosen = study["chosen"]
+    ax.scatter([chosen["torque_rms_nm"]], [chosen["damping"]], marker="o", s=120, facecolors="none",
+               edgecolors="tab:red", linewidths=2, label=f"chosen (trial {chosen['trial']})", zorder=6)
+    ax.axhline(0.5, ls=":", c="k", lw=0.8)
+    ax.set_xlabel("torque use: RMS compensation [Nm]")
+    ax.set_ylabel("damping objective: mean ratio against no control")
+    ax.set_title(f"{study['trials']['complete']} trials on suite {study['suite']} ({study['seeds']} seeds)")
+    ax.grid(True, alpha=0.3)
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
+def plot_roads(evaluation: dict, suite: str, path: Path) -> Path:
+    from antishuffle.apps.scoring import DAMPING
+
+    entry = evaluation["suites"][suite]
+    sets = [(BASE_LABEL, "none", "none"), (BASE_LABEL, "alqt", "Table I"), (TUNED_LABEL, "alqt", "tuned")]
+    roads = list(entry["configs"][BASE_LABEL]["modes"]["none"]["figures"])
+    names = list(DAMPING) + ["speed_err_rms"]
+    plt, fig = _figure(3.2 * len(names), 3.8)
+    colors = {"none": "0.6", "Table I": "tab:orange", "tuned": "tab:blue"}
+    for k, name in enumerate(names):
+        ax = fig.add_subplot(1, len(names), k + 1)
+        width = 0.8 / len(sets)
+        for j, (label, mode, text) in enumerate(sets):
+            figs = entry["configs"][label]["modes"].get(mode, {}).get("figures", {})
+            if name == "speed_err_rms":
+                values = [figs.get(r, {}).get("means", {}).get(name) for r in roads]
+            else:
+                values = [figs.get(r, {}).get("ratios_vs_none", {}).get(name) for r in roads]
+            ax.bar(np.arange(len(roads)) + (j - 1) * width, [np.nan if v is None else v for v in values],
+                   width, label=text, color=colors[text])
+        bound = 0.05 if name == "speed_err_rms" else 0.5
+        ax.axhline(bound, ls=":", c="k", lw=0.8)
+        if name != "speed_err_rms":
+            ax.axhline(1.05, ls="--", c="tab:red", lw=0.8)
+        ax.set_xticks(np.arange(len(roads)), roads)
+        ax.set_title(name + (" [m/s]" if name == "speed_err_rms" else " / none"), fontsize=9)
+        ax.grid(True, axis="y", alpha=0.3)
+        if k == 0:
+            ax.legend(fontsize=8)
+    fig.suptitle(f"suite {suite}: {entry['scenarios']} scenarios x {evaluation['seeds']} seeds "
+                 f"(dotted: targets 0.5 x none / 0.05 m/s; dashed: 1.05 x none)", fontsize=10)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
+def plot_delays(evaluation: dict, path: Path) -> Path:
+    suites = list(evaluation["suites"])
+    plt, fig = _figure(4.2 * len(suites), 3.6)
+    for k, suite in enumerate(suites):
+        ax = fig.add_subplot(1, len(suites), k + 1)
+        delays = {}
+        for label in (BASE_LABEL, TUNED_LABEL):
+            runs = evaluation["suites"][suite]["configs"][label].get("switch", {}).get("runs", [])
+            delays[label] = [c["delay_s"] for r in runs for c in r["changes"]]
+        top = max((d for ds in delays.values() for d in ds if d is not None), default=0.0)
+        bins = np.arange(0.0, top + 0.06, 0.04)
+        for label, color in ((BASE_LABEL, "tab:orange"), (TUNED_LABEL, "tab:blue")):
+            never = sum(d is None for d in delays[label])
+            found = [d for d in delays[label] if d is not None]
+            if found:
+                ax.hist(found, bins=bins, alpha=0.55, color=color,
+                        label=f"{label}: {len(delays[label])} changes, mean {np.mean(found):.2f} s, never {never}")
+        ax.set_xlabel("delay after a road change [s]")
+        ax.set_title(f"{suite}", fontsize=10)
+        ax.legend(fontsize=7)
+        ax.grid(True, alpha=0.3)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
