@@ -263,7 +263,10 @@ class Tuner:
                     time.sleep(1.0)    # other tuners hold the remaining trials
                     continue
                 futures = [f for _, fs, _ in pending.values() for f in fs]
-                wait(futures, timeout=HEARTBEAT_S / 2, return_when="FIRST_COMPLETED")
+                try:
+                    wait(futures, timeout=HEARTBEAT_S / 2, return_when="FIRST_COMPLETED")
+                except TimeoutError:
+                    pass           # nothing finished yet: beat the heartbeats, look again
                 for number in [n for n, (_, fs, _) in pending.items() if all(f.done() for f in fs)]:
                     trial, fs, key = pending.pop(number)
                     results = engine.gather(fs)
