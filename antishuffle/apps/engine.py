@@ -198,8 +198,11 @@ class Engine:
                 if workers is None:
                     workers = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
                 _setup_process()   # compile here once (or find the cache): the workers then only load
+                # every server on loopback and on a free port: the scheduler's HTTP server (health
+                # and metrics only: no dashboard) would otherwise try 8787
                 self.cluster = LocalCluster(n_workers=max(1, workers), threads_per_worker=1, processes=True,
-                                            host="127.0.0.1", dashboard_address=None,
+                                            host="127.0.0.1", dashboard_address="127.0.0.1:0",
+                                            scheduler_kwargs={"dashboard": False},
                                             silence_logs=logging.ERROR)
                 self.client = Client(self.cluster)
         except OSError as exc:

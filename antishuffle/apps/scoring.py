@@ -11,6 +11,7 @@ shuffle cannot dominate it.
 Objectives (both minimized):
     damping   mean over the classes of the damping ratios (shuffle_vs_rigid_rms,
               residual_vs_rigid_rms, overshoot), each clipped to [0, 3]
+              (the search minimizes it plus penalties for violated constraints: ``penalized``)
     torque    RMS compensation [Nm], mean over the runs
 Constraints (feasible when <= 0):
     speed     worst road's speed_err_rms - 0.05 m/s
@@ -115,6 +116,17 @@ def constraints(figs: dict[str, ClassFigures]) -> dict[str, float]:
     return {"speed": (max(speed) - SPEED_BOUND_M_S) if speed else 0.0,
             "switch": (SWITCH_BOUND - min(switch)) if switch else 0.0,
             "no_worse": (max(worse) - NO_WORSE_BOUND) if worse else 0.0}
+
+
+# Penalty per unit of violation, added to the damping objective while the tuner searches:
+# Optuna's constrained multi-objective TPE alone found no feasible trial in 190 of 200 on the
+# train suite (32 parameters); with these it does (see the tune report).
+PENALTY = {"speed": 20.0, "switch": 5.0, "no_worse": 2.0}
+
+
+def penalized(damping: float, cons: dict[str, float]) -> float:
+    """The damping objective plus the penalties of the violated constraints."""
+    return damping + sum(PENALTY[name] * max(0.0, value) for name, value in cons.items())
 
 
 def combined_score(f: ClassFigures) -> float | None:

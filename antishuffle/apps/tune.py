@@ -75,9 +75,9 @@ def run(args: argparse.Namespace) -> int:
         print("error: --trials and --seeds must be at least 1", file=sys.stderr)
         return 2
     args.out.mkdir(parents=True, exist_ok=True)
-    tuner = Tuner(args)
     stop = _StopOnSignal()
     try:
+        tuner = Tuner(args)
         with Engine(args.scheduler, args.workers, chunk=args.chunk) as engine:
             print(f"engine: {engine.worker_count()} workers at {engine.address} "
                   f"(start-up {engine.start_up_s:.1f} s)", flush=True)
@@ -137,7 +137,7 @@ def mask_url(url: str) -> str:
 def open_storage(url: str | None, out_dir: Path):
     """(Optuna storage, its description) for ``--storage``."""
     import optuna
-    from optuna.storages import JournalStorage, RDBStorage, RetryFailedTrialCallback
+    from optuna.storages import JournalStorage, RDBStorage, RetryHeartbeatStaleTrialCallback
     from optuna.storages.journal import JournalFileBackend
 
     optuna.logging.set_verbosity(optuna.logging.WARNING)
@@ -148,7 +148,7 @@ def open_storage(url: str | None, out_dir: Path):
         raise TuneError(f"--storage {url!r}: expected a .journal file, sqlite:///FILE or postgresql+psycopg://...")
     try:
         storage = RDBStorage(url, heartbeat_interval=HEARTBEAT_S, grace_period=GRACE_S,
-                             failed_trial_callback=RetryFailedTrialCallback(max_retry=3),
+                             heartbeat_stale_trial_callback=RetryHeartbeatStaleTrialCallback(max_retry=3),
                              engine_kwargs={"pool_pre_ping": True})
     except Exception as exc:   # sqlalchemy's errors: a missing driver, a refused connection
         raise TuneError(f"--storage {mask_url(url)}: {type(exc).__name__}: {str(exc).splitlines()[0]}") from None
@@ -273,8 +273,10 @@ class Tuner:
                     engine.forget_settings(key)
                     self.simulated_s += sum(r.simulated_s for r in results)
                     figs = scoring.figures(results, self.baseline)
-                    values = scoring.objectives(figs, scoring.compensation_rms_nm(results))
+                    damping, torque = scoring.objectives(figs, scoring.compensation_rms_nm(results))
                     cons = scoring.constraints(figs)
+                    values = (scoring.penalized(damping, cons), torque)
+                    trial.set_user_attr("damping", damping)
                     trial.set_user_attr("constraints", [cons[c] for c in scoring.CONSTRAINTS])
                     for name in scoring.CONSTRAINTS:
                         trial.set_constraint(name, cons[name])   # what the sampler reads
@@ -286,7 +288,8 @@ class Tuner:
                         self.study.tell(trial, state=TrialState.FAIL)
                     best = self.best_trial()
                     if best is not None:
-                        bar.set_postfix_str(f"best damping {best.values[0]:.3f} (trial {best.number})")
+                        bar.set_postfix_str(f"best damping {_damping(best):.3f} (trial {best.number}"
+                                            + ("" if _feasible(best) else ", misses a constraint") + ")")
                 if time.monotonic() - last_beat > HEARTBEAT_S / 2 and hasattr(storage, "record_heartbeat"):
                     for trial, _, _ in pending.values():
                         storage.record_heartbeat(trial._trial_id)
@@ -299,11 +302,17 @@ class Tuner:
         self.wall_s += time.perf_counter() - t0
 
     def _start_trial(self, engine, pending: dict) -> None:
+        import warnings
+
         from optuna.storages import fail_stale_trials
 
-        if hasattr(self.study._storage, "record_heartbeat"):
-            fail_stale_trials(self.study)
-        trial = self.study.ask()
+        with warnings.catch_warnings():
+            # ask/tell with heartbeats: this loop beats them itself (optimize() would, in a thread)
+            warnings.filterwarnings("ignore", message="Heartbeat of storage")
+            warnings.filterwarnings("ignore", category=optuna_experimental_warning())
+            if hasattr(self.study._storage, "record_heartbeat"):
+                fail_stale_trials(self.study)
+            trial = self.study.ask()
         trial.set_user_attr(OWNER_ATTR, self.owner)
         if hasattr(self.study._storage, "record_heartbeat"):
             self.study._storage.record_heartbeat(trial._trial_id)
@@ -322,36 +331,49 @@ class Tuner:
         trials = self.study.get_trials(deepcopy=False, states=(TrialState.COMPLETE,))
         if not trials:
             return None
-        feasible = [t for t in trials if max(t.user_attrs.get("constraints", [math.inf])) <= 0.0]
+        feasible = [t for t in trials if _feasible(t)]
         if feasible:
-            lowest = min(t.values[0] for t in feasible)
-            near = [t for t in feasible if t.values[0] <= lowest * 1.01]
+            lowest = min(_damping(t) for t in feasible)
+            near = [t for t in feasible if _damping(t) <= lowest * 1.01]
             return min(near, key=lambda t: (t.values[1], t.number))
-        return min(trials, key=lambda t: (sum(max(0.0, c) for c in t.user_attrs.get("constraints", [math.inf])),
-                                          t.values[0]))
+        return min(trials, key=lambda t: (t.values[0], t.number))     # the least penalized
 
     def write_best(self):
         best = self.best_trial()
         if best is None:
             raise TuneError("the study has no finished trial")
         cons = dict(zip(_constraint_names(), best.user_attrs["constraints"]))
-        feasible = max(cons.values()) <= 0.0
+        feasible = _feasible(best)
         header = (f"ECU configuration tuned by `antishuffle tune` (trial {best.number} of study "
                   f"'{self.args.study}', suite {self.suite.config.name}, {self.args.seeds} noise seed(s)).\n"
-                  f"Objectives: damping {best.values[0]:.4f} (mean ratio against no control), "
+                  f"Objectives: damping {_damping(best):.4f} (mean ratio against no control), "
                   f"torque use {best.values[1]:.2f} Nm RMS.\n"
                   f"Constraints (<= 0 met): " + ", ".join(f"{k} {v:+.4f}" for k, v in cons.items())
                   + ("" if feasible else "\nNOT every constraint is met: see report.json"))
         path = self.space.write(dict(best.params), self.args.out / "ecu-tuned.toml", header)
-        print(f"best trial {best.number}: damping {best.values[0]:.4f}, torque {best.values[1]:.2f} Nm, "
+        print(f"best trial {best.number}: damping {_damping(best):.4f}, torque {best.values[1]:.2f} Nm, "
               + ", ".join(f"{k} {v:+.4f}" for k, v in cons.items()) + f"; wrote {path}", flush=True)
         return best
+
+
+def _damping(trial) -> float:
+    return trial.user_attrs.get("damping", trial.values[0])
+
+
+def _feasible(trial) -> bool:
+    return max(trial.user_attrs.get("constraints", [math.inf])) <= 0.0
 
 
 def _constraint_names():
     from antishuffle.apps.scoring import CONSTRAINTS
 
     return CONSTRAINTS
+
+
+def optuna_experimental_warning():
+    from optuna.exceptions import ExperimentalWarning
+
+    return ExperimentalWarning
 
 
 def _alive(pid: int) -> bool:
