@@ -32,6 +32,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--config", type=Path, default=None,
                         help="service config (default: config/services/ecu-virtual.toml)")
     parser.add_argument("--controller", help="none, flqt-<regime>, alqt (overrides the config)")
+    parser.add_argument("--ecu-config", type=Path, default=None,
+                        help="controller tuning, e.g. config/tuned/ecu.toml (overrides the config's ecu_config)")
     parser.add_argument("--time-base", choices=("monotonic", "frames"), help="override [task] time_base")
     parser.add_argument("--time-scale", type=time_scale_argument, metavar="K",
                         help="override [task] time_scale: run K times slower than real time (an emulated target)")
@@ -48,7 +50,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 def run(args: argparse.Namespace) -> int:
     path = args.config or config_file("services", "ecu-virtual.toml")
     cfg = load_ecu_service_config(path)
-    settings = load_ecu_settings(path.parent / cfg.ecu_config)
+    settings = load_ecu_settings(args.ecu_config or path.parent / cfg.ecu_config)
     mode = args.controller or cfg.controller
     if mode not in available_modes(settings):
         print(f"error: unknown controller '{mode}' (known: {', '.join(available_modes(settings))})", file=sys.stderr)

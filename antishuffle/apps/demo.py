@@ -35,6 +35,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                              "network namespace), socketcan")
     parser.add_argument("--channel", default=None, help="bus channel (default per interface)")
     parser.add_argument("--pacing", choices=("lockstep", "realtime"), default="lockstep")
+    parser.add_argument("--ecu-config", type=Path, default=None,
+                        help="ECU config, e.g. config/tuned/ecu.toml (default: config/ecu.toml, Table I)")
     parser.add_argument("--seed", type=int, default=None)
     parser.add_argument("--no-noise", action="store_true")
     parser.add_argument("--no-plots", action="store_true")
@@ -46,7 +48,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    settings = load_ecu_settings(config_file("ecu.toml"))
+    settings = load_ecu_settings(args.ecu_config or config_file("ecu.toml"))
     scenario = load_scenario(args.scenario)
     modes = available_modes(settings)
     controllers = modes if args.controller == "all" else [args.controller]

@@ -51,7 +51,7 @@ TARGETS = (
       for config, label in (_IDLE_FIFO, _LOAD_FIFO)),
     ("plant alone", ("sim", "plant_x_realtime"), ">=", 2000.0, "x real time"),
     ("closed loop, one paper run", ("sim", "closed_loop_x_realtime"), ">=", 600.0, "x real time"),
-    ("batch (2 cores)", ("sim", "batch_sim_s_per_s"), ">=", 300.0, "sim s / s"),
+    ("batch (2 cores)", ("sim", "batch_sim_s_per_s"), ">=", 1000.0, "sim s / s"),   # issue 13
     ("antishuffle --help start / python -c pass", ("cli", "help_ratio"), "<=", 5.0, "x"),
     ("ECU start to ready, first start after the warm-up", ("startup", "cold_s"), "<=", 2.0, "s"),
 )
