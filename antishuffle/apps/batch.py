@@ -1,5 +1,5 @@
 """``antishuffle batch``: many closed-loop runs -- ECU configurations x controllers x scenarios
-and suites x noise seeds -- on the Dask engine (antishuffle/engine.py), compared per road.
+and suites x noise seeds -- on the Dask engine (engine.py), compared per road.
 
     antishuffle batch [--scenario paper] [--suite test] [--ecu-config FILE ...] [--controllers all]
                       [--seeds 5] [--scheduler tcp://HOST:8786] [--workers N] [--json FILE]
@@ -22,12 +22,22 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import resource
 import sys
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
+from tqdm import tqdm
+
+from antishuffle.apps.comparison import compare, format_comparison
+from antishuffle.apps.engine import Engine, EngineError, Job
+from antishuffle.apps.suites import load_suite
+from antishuffle.resources import config_file
+from ecu.config import load_ecu_settings
+from ecu.controller import available_modes
+from plant_sim.scenario import load_scenario
 
 
 @dataclass(frozen=True)
@@ -70,16 +80,9 @@ def _peak_rss_kb() -> int:
 def run_batch(jobs: list[BatchJob], *, workers: int | None = None, ecu_config: Path | None = None,
               scheduler: str | None = None, chunk: int = 4) -> BatchResult:
     """Run ``jobs`` on the engine (a local cluster of ``workers`` processes by default)."""
-    from antishuffle.apps.engine import Engine, Job
-    from antishuffle.resources import config_file
-    from ecu.config import load_ecu_settings
-    from plant_sim.scenario import load_scenario
-
     settings = load_ecu_settings(ecu_config or config_file("ecu.toml"))
     scenarios = {name: load_scenario(name) for name in {j.scenario for j in jobs}}
     if workers is None and scheduler is None:
-        import os
-
         workers = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
         workers = max(1, min(workers, len(jobs))) if jobs else 1
     with Engine(scheduler, workers, chunk=chunk) as engine:
@@ -135,16 +138,6 @@ def config_label(path: Path, taken: set[str]) -> str:
 
 
 def run(args: argparse.Namespace) -> int:
-    from tqdm import tqdm
-
-    from antishuffle.apps.comparison import compare, format_comparison
-    from antishuffle.apps.engine import Engine, EngineError
-    from antishuffle.resources import config_file
-    from antishuffle.apps.suites import load_suite
-    from ecu.config import load_ecu_settings
-    from ecu.controller import available_modes
-    from plant_sim.scenario import load_scenario
-
     if args.seeds < 1:
         print("error: --seeds must be at least 1", file=sys.stderr)
         return 2

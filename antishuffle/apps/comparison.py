@@ -19,6 +19,7 @@ import numpy as np
 
 from antishuffle.apps import scoring
 from antishuffle.apps.engine import COMMAND_BIN_NM, Job
+from ecu.controller import available_modes
 
 NONE = "none"
 ADAPTIVE = "alqt"
@@ -64,8 +65,6 @@ def compare(engine, configs: dict[str, object], suites: dict[str, list], seeds: 
             modes: Sequence[str] | None = None, progress: Callable[[int], None] | None = None) -> dict:
     """Run every (configuration, mode, suite, scenario, seed); ``modes`` None means none,
     alqt and every flqt-<regime> of each configuration."""
-    from ecu.controller import available_modes
-
     jobs: list[Job] = []
     for label, settings in configs.items():
         engine.put_settings(label, settings)

@@ -35,9 +35,25 @@ import signal
 import socket
 import sys
 import time
+import warnings
 from pathlib import Path
+from urllib.parse import urlsplit, urlunsplit
 
+import optuna
+from distributed import wait
+from optuna.exceptions import ExperimentalWarning
+from optuna.storages import (JournalStorage, RDBStorage, RetryHeartbeatStaleTrialCallback,
+                             fail_stale_trials)
+from optuna.storages.journal import JournalFileBackend
+from optuna.trial import TrialState
+from tqdm import tqdm
+
+from antishuffle.apps import scoring
+from antishuffle.apps.engine import Engine, EngineError, Job
+from antishuffle.apps.suites import load_suite
+from antishuffle.apps.tune_space import SearchSpace
 from antishuffle.resources import config_file
+from plant_sim.scenario import load_scenario
 
 STUDY_ATTR = "antishuffle"
 OWNER_ATTR = "owner"
@@ -69,7 +85,6 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from antishuffle.apps.engine import Engine, EngineError
 
     if args.trials < 1 or args.seeds < 1:
         print("error: --trials and --seeds must be at least 1", file=sys.stderr)
@@ -88,6 +103,7 @@ def run(args: argparse.Namespace) -> int:
                 return 130
             best = tuner.write_best()
             if not args.no_report:
+                # the report (and matplotlib) only at the end of a tune
                 from antishuffle.apps.tune_report import write_report
 
                 for path in write_report(tuner, engine, best):
@@ -125,8 +141,6 @@ class _StopOnSignal:
 
 def mask_url(url: str) -> str:
     """A storage URL without its password (what reports and messages show)."""
-    from urllib.parse import urlsplit, urlunsplit
-
     parts = urlsplit(url)
     if parts.password is None:
         return url
@@ -136,10 +150,6 @@ def mask_url(url: str) -> str:
 
 def open_storage(url: str | None, out_dir: Path):
     """(Optuna storage, its description) for ``--storage``."""
-    import optuna
-    from optuna.storages import JournalStorage, RDBStorage, RetryHeartbeatStaleTrialCallback
-    from optuna.storages.journal import JournalFileBackend
-
     optuna.logging.set_verbosity(optuna.logging.WARNING)
     if url is None or url.endswith(".journal") or url.startswith("journal:"):
         path = out_dir / "study.journal" if url is None else Path(url.removeprefix("journal:"))
@@ -159,12 +169,6 @@ class Tuner:
     """One tuning run: the study, the suite's jobs, the loop that keeps the workers busy."""
 
     def __init__(self, args: argparse.Namespace) -> None:
-        import optuna
-
-        from antishuffle.apps.suites import load_suite
-        from antishuffle.apps.tune_space import SearchSpace
-        from plant_sim.scenario import load_scenario
-
         self.args = args
         self.base_path = args.ecu_config or config_file("ecu.toml")
         self.space = SearchSpace(self.base_path)
@@ -203,15 +207,11 @@ class Tuner:
 
     # -- study bookkeeping ----------------------------------------------------------------------
     def finished(self) -> int:
-        from optuna.trial import TrialState
-
         return len(self.study.get_trials(deepcopy=False, states=(TrialState.COMPLETE,)))
 
     def requeue_dead_trials(self) -> int:
         """Trials left RUNNING by a tuner of this machine that no longer runs: failed, and their
         parameters queued again (RDB storages also do this by heartbeat, on any machine)."""
-        from optuna.trial import TrialState
-
         host = socket.gethostname()
         n = 0
         for trial in self.study.get_trials(deepcopy=False, states=(TrialState.RUNNING,)):
@@ -226,19 +226,11 @@ class Tuner:
         return n
 
     def jobs(self, key: str, controller: str = "alqt", scenarios=None, seeds=None):
-        from antishuffle.apps.engine import Job
-
         return [Job(sc, key, controller, sc.noise.seed + 1000 * j)
                 for sc in (scenarios or self.scenarios) for j in (seeds if seeds is not None else self.seeds)]
 
     # -- the loop -------------------------------------------------------------------------------
     def optimize(self, engine, stop) -> None:
-        from distributed import wait
-        from optuna.trial import TrialState
-        from tqdm import tqdm
-
-        from antishuffle.apps import scoring
-
         t0 = time.perf_counter()
         engine.put_settings("base", self.space.base)
         self.baseline, stats = engine.run(self.jobs("base", "none"))
@@ -302,14 +294,10 @@ class Tuner:
         self.wall_s += time.perf_counter() - t0
 
     def _start_trial(self, engine, pending: dict) -> None:
-        import warnings
-
-        from optuna.storages import fail_stale_trials
-
         with warnings.catch_warnings():
             # ask/tell with heartbeats: this loop beats them itself (optimize() would, in a thread)
             warnings.filterwarnings("ignore", message="Heartbeat of storage")
-            warnings.filterwarnings("ignore", category=optuna_experimental_warning())
+            warnings.filterwarnings("ignore", category=ExperimentalWarning)
             if hasattr(self.study._storage, "record_heartbeat"):
                 fail_stale_trials(self.study)
             trial = self.study.ask()
@@ -326,8 +314,6 @@ class Tuner:
         """The finished trial the tune ships: the lowest damping objective among the trials
         that meet every constraint (torque use breaks ties within 1 %); if none does, the one
         that misses them by the least."""
-        from optuna.trial import TrialState
-
         trials = self.study.get_trials(deepcopy=False, states=(TrialState.COMPLETE,))
         if not trials:
             return None
@@ -365,15 +351,7 @@ def _feasible(trial) -> bool:
 
 
 def _constraint_names():
-    from antishuffle.apps.scoring import CONSTRAINTS
-
-    return CONSTRAINTS
-
-
-def optuna_experimental_warning():
-    from optuna.exceptions import ExperimentalWarning
-
-    return ExperimentalWarning
+    return scoring.CONSTRAINTS
 
 
 def _alive(pid: int) -> bool:

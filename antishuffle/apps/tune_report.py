@@ -19,7 +19,17 @@ import json
 import math
 from pathlib import Path
 
+import matplotlib
 import numpy as np
+from optuna.trial import TrialState
+
+from antishuffle.apps.comparison import compare
+from antishuffle.apps.scoring import CONSTRAINTS, DAMPING
+from antishuffle.apps.suites import load_suite
+from plant_sim.scenario import load_scenario
+
+matplotlib.use("Agg")  # files only; no display needed
+import matplotlib.pyplot as plt  # noqa: E402
 
 BASE_LABEL = "table-I"
 TUNED_LABEL = "tuned"
@@ -37,10 +47,6 @@ def pareto_front(points: list[tuple[float, float]]) -> list[int]:
 
 
 def study_summary(tuner, best) -> dict:
-    from optuna.trial import TrialState
-
-    from antishuffle.apps.scoring import CONSTRAINTS
-
     trials = tuner.study.get_trials(deepcopy=False)
     done = [t for t in trials if t.state == TrialState.COMPLETE]
     rows = []
@@ -69,10 +75,6 @@ def study_summary(tuner, best) -> dict:
 
 
 def write_report(tuner, engine, best) -> list[Path]:
-    from antishuffle.apps.comparison import compare
-    from antishuffle.apps.suites import load_suite
-    from plant_sim.scenario import load_scenario
-
     out = tuner.args.out
     configs = {BASE_LABEL: tuner.space.base, TUNED_LABEL: tuner.space.settings(dict(best.params))}
     suites = {tuner.suite.config.name: tuner.scenarios}
@@ -101,11 +103,6 @@ def _jsonable(value):
 
 # -- figures ------------------------------------------------------------------------------------
 def _figure(*size):
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
     return plt, plt.figure(figsize=size)
 
 
@@ -143,8 +140,6 @@ def plot_pareto(report: dict, path: Path) -> Path:
 
 
 def plot_roads(evaluation: dict, suite: str, path: Path) -> Path:
-    from antishuffle.apps.scoring import DAMPING
-
     entry = evaluation["suites"][suite]
     sets = [(BASE_LABEL, "none", "none"), (BASE_LABEL, "alqt", "Table I"), (TUNED_LABEL, "alqt", "tuned")]
     roads = list(entry["configs"][BASE_LABEL]["modes"]["none"]["figures"])

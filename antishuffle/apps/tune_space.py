@@ -26,7 +26,7 @@ import tomli_w
 
 from antishuffle.config.loader import ConfigError, read_toml
 from antishuffle.config.physics import load_roads
-from ecu.config import ecu_settings_from_data
+from ecu.config import ecu_settings_from_data, load_ecu_settings
 
 WEIGHT_RANGE = (1e-3, 1e5)
 R_RANGE = (1e-5, 1.0)
@@ -167,8 +167,6 @@ class SearchSpace:
 
     def write(self, point: dict, path: Path, header: str) -> Path:
         """Write ``point`` as a complete ECU configuration file (validated after writing)."""
-        from ecu.config import load_ecu_settings
-
         path.parent.mkdir(parents=True, exist_ok=True)
         text = "".join(f"# {line}\n" if line else "#\n" for line in header.splitlines())
         path.write_text(text + "\n" + tomli_w.dumps(self.config_data(point, path.parent)))

@@ -13,7 +13,7 @@ from pathlib import Path
 import pytest
 
 from antishuffle.resources import config_file
-from antishuffle.suites import generate, load_suite
+from antishuffle.apps.suites import generate, load_suite
 
 BIN = Path(sys.executable).parent
 

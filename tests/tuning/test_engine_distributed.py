@@ -10,9 +10,9 @@ import time
 
 import pytest
 
-from antishuffle.cli import main as cli_main
-from antishuffle.engine import Engine, Job, run_local
-from antishuffle.suites import load_suite
+from antishuffle.apps.cli import main as cli_main
+from antishuffle.apps.engine import Engine, Job, run_local
+from antishuffle.apps.suites import load_suite
 from plant_sim.scenario import load_scenario
 
 from conftest import DaskProcesses  # noqa: E402  (tests/tuning/conftest.py)

@@ -21,7 +21,7 @@ import optuna
 import pytest
 from optuna.trial import TrialState
 
-from antishuffle.cli import main as cli_main
+from antishuffle.apps.cli import main as cli_main
 
 BIN = Path(sys.executable).parent
 PG_BINS = sorted(glob.glob("/usr/lib/postgresql/*/bin"), key=lambda p: int(Path(p).parent.name))

@@ -16,8 +16,8 @@ import optuna
 import pytest
 from optuna.trial import TrialState
 
-from antishuffle.cli import main as cli_main
-from antishuffle.tune import open_storage
+from antishuffle.apps.cli import main as cli_main
+from antishuffle.apps.tune import open_storage
 from ecu.config import load_ecu_settings
 
 BIN = Path(sys.executable).parent
