@@ -9,8 +9,12 @@ RLS forgetting, the friction filter, the mass estimate), run closed loop (ALQT) 
 scenario of the suite with ``--seeds`` noise seeds on the Dask engine; scoring.py turns the
 runs into two objectives (damping against no control, torque use) and three constraints
 (speed tracking, switch accuracy, no road worse than no control).  The sampler is Optuna's
-multivariate TPE with those constraints; several trials are in flight at once (``--parallel``)
-so that every worker has work.  The first trial is the base configuration itself (Table I for
+multivariate TPE with those constraints; by default (``--objectives scalar``) it minimizes one
+number, the damping plus penalties for violated constraints plus 0.01 per Nm of torque use
+(measured on the train suite: the two-objective search, ``--objectives pareto``, ended 200
+trials at a damping of 0.81 against 0.6 for the scalar one); the report shows the Pareto
+front of damping and torque use over all trials either way.  Several trials are in flight
+at once (``--parallel``) so that every worker has work.  The first trial is the base configuration itself (Table I for
 config/ecu.toml).
 
 The study lives in its storage: by default a journal file ``DIR/study.journal``; ``--storage``
@@ -56,6 +60,8 @@ from antishuffle.resources import config_file
 from plant_sim.scenario import load_scenario
 
 STUDY_ATTR = "antishuffle"
+# scalar objective: a 10 Nm RMS compensation weighs as much as 0.1 of the damping ratio
+TORQUE_WEIGHT_PER_NM = 0.01
 OWNER_ATTR = "owner"
 HEARTBEAT_S = 20
 GRACE_S = 60
@@ -76,6 +82,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--seeds", type=int, default=2, help="noise seeds per scenario and trial (default 2)")
     parser.add_argument("--parallel", type=int, default=None, help="trials in flight (default: 2 x workers)")
     parser.add_argument("--chunk", type=int, default=2, help="runs per Dask task (default 2)")
+    parser.add_argument("--objectives", choices=("scalar", "pareto"), default="scalar",
+                        help="scalar (default): minimize the penalized damping plus 0.01 per Nm of torque use; "
+                             "pareto: damping and torque use as two objectives (multi-objective TPE)")
     parser.add_argument("--sampler-seed", type=int, default=13)
     parser.add_argument("--ecu-config", type=Path, default=None, help="base ECU config (default: config/ecu.toml)")
     parser.add_argument("--test-suite", default="test", help="held-out suite for the report (default test)")
@@ -97,6 +106,7 @@ def run(args: argparse.Namespace) -> int:
             print(f"engine: {engine.worker_count()} workers at {engine.address} "
                   f"(start-up {engine.start_up_s:.1f} s)", flush=True)
             tuner.optimize(engine, stop)
+            stop.restore()           # from here on (the report) a signal ends the run as usual
             if stop.fired:
                 print(f"interrupted: {tuner.finished()} of {args.trials} trials finished; "
                       f"continue with --resume", file=sys.stderr)
@@ -179,7 +189,8 @@ class Tuner:
         self.owner = f"{socket.gethostname()}:{os.getpid()}"
         identity = {"suite": self.suite.config.name, "suite_seed": self.suite.config.seed,
                     "scenarios": len(self.scenarios), "seeds": args.seeds,
-                    "base": str(Path(self.base_path).name), "params": [p.name for p in self.space.params]}
+                    "base": str(Path(self.base_path).name), "params": [p.name for p in self.space.params],
+                    "objectives": args.objectives}
         sampler = optuna.samplers.TPESampler(seed=args.sampler_seed, multivariate=True, constant_liar=True,
                                              n_startup_trials=min(20, max(5, args.trials // 5)))
         names = optuna.get_all_study_names(self.storage)
@@ -190,7 +201,8 @@ class Tuner:
         if args.resume and args.study not in names:
             raise TuneError(f"--resume: no study '{args.study}' in {self.storage_text} (start one without --resume)")
         self.study = optuna.create_study(study_name=args.study, storage=self.storage, sampler=sampler,
-                                         directions=["minimize", "minimize"], load_if_exists=args.resume)
+                                         directions=["minimize"] * (2 if args.objectives == "pareto" else 1),
+                                         load_if_exists=args.resume)
         if args.resume:
             stored = self.study.user_attrs.get(STUDY_ATTR)
             if stored != identity:
@@ -267,8 +279,11 @@ class Tuner:
                     figs = scoring.figures(results, self.baseline)
                     damping, torque = scoring.objectives(figs, scoring.compensation_rms_nm(results))
                     cons = scoring.constraints(figs)
-                    values = (scoring.penalized(damping, cons), torque)
+                    penalized = scoring.penalized(damping, cons)
+                    values = ((penalized, torque) if self.args.objectives == "pareto"
+                              else (penalized + TORQUE_WEIGHT_PER_NM * torque,))
                     trial.set_user_attr("damping", damping)
+                    trial.set_user_attr("torque_rms_nm", torque)
                     trial.set_user_attr("constraints", [cons[c] for c in scoring.CONSTRAINTS])
                     for name in scoring.CONSTRAINTS:
                         trial.set_constraint(name, cons[name])   # what the sampler reads
@@ -321,7 +336,7 @@ class Tuner:
         if feasible:
             lowest = min(_damping(t) for t in feasible)
             near = [t for t in feasible if _damping(t) <= lowest * 1.01]
-            return min(near, key=lambda t: (t.values[1], t.number))
+            return min(near, key=lambda t: (_torque(t), t.number))
         return min(trials, key=lambda t: (t.values[0], t.number))     # the least penalized
 
     def write_best(self):
@@ -333,17 +348,21 @@ class Tuner:
         header = (f"ECU configuration tuned by `antishuffle tune` (trial {best.number} of study "
                   f"'{self.args.study}', suite {self.suite.config.name}, {self.args.seeds} noise seed(s)).\n"
                   f"Objectives: damping {_damping(best):.4f} (mean ratio against no control), "
-                  f"torque use {best.values[1]:.2f} Nm RMS.\n"
+                  f"torque use {_torque(best):.2f} Nm RMS.\n"
                   f"Constraints (<= 0 met): " + ", ".join(f"{k} {v:+.4f}" for k, v in cons.items())
                   + ("" if feasible else "\nNOT every constraint is met: see report.json"))
         path = self.space.write(dict(best.params), self.args.out / "ecu-tuned.toml", header)
-        print(f"best trial {best.number}: damping {_damping(best):.4f}, torque {best.values[1]:.2f} Nm, "
+        print(f"best trial {best.number}: damping {_damping(best):.4f}, torque {_torque(best):.2f} Nm, "
               + ", ".join(f"{k} {v:+.4f}" for k, v in cons.items()) + f"; wrote {path}", flush=True)
         return best
 
 
 def _damping(trial) -> float:
     return trial.user_attrs.get("damping", trial.values[0])
+
+
+def _torque(trial) -> float:
+    return trial.user_attrs.get("torque_rms_nm", trial.values[-1])
 
 
 def _feasible(trial) -> bool:

@@ -53,7 +53,7 @@ def study_summary(tuner, best) -> dict:
     for t in done:
         cons = dict(zip(CONSTRAINTS, t.user_attrs.get("constraints", [])))
         rows.append({"trial": t.number, "damping": t.user_attrs.get("damping", t.values[0]),
-                     "penalized": t.values[0], "torque_rms_nm": t.values[1],
+                     "objective": t.values[0], "torque_rms_nm": t.user_attrs.get("torque_rms_nm", t.values[-1]),
                      "constraints": cons, "feasible": bool(cons) and max(cons.values()) <= 0.0})
     feasible = [r for r in rows if r["feasible"]]
     front = [feasible[i]["trial"] for i in pareto_front([(r["damping"], r["torque_rms_nm"]) for r in feasible])]
@@ -65,7 +65,7 @@ def study_summary(tuner, best) -> dict:
         "wall_s_this_run": tuner.wall_s, "simulated_s_this_run": tuner.simulated_s,
         "sim_s_per_s_this_run": tuner.simulated_s / tuner.wall_s if tuner.wall_s > 0 else None,
         "chosen": {"trial": best.number, "damping": best.user_attrs.get("damping", best.values[0]),
-                   "torque_rms_nm": best.values[1],
+                   "torque_rms_nm": best.user_attrs.get("torque_rms_nm", best.values[-1]),
                    "constraints": dict(zip(CONSTRAINTS, best.user_attrs.get("constraints", []))),
                    "params": dict(best.params), "train_figures": figs},
         "base_trial": next((r for r in rows if r["trial"] == min(t.number for t in done)), None),
