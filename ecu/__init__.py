@@ -6,6 +6,7 @@ Pure numerics (no I/O, no globals), one job per module:
     kalman.py           state estimator (eq. 12-15)
     friction.py         tyre-force / friction estimate from bus signals (feeds the RLS)
     rls.py              recursive least squares of the road slope (eq. 17-19)
+    slope.py            the RLS secant turned into the tangent slope (active road model or all roads)
     mass.py             online estimate of the vehicle mass (eq. 1's vehicle row; not in the paper)
     regimes.py          Table I weight sets and the adaptive switch with hysteresis and dwell
     weights.py          the LQ weights as matrices and their one check

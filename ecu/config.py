@@ -8,6 +8,7 @@ from __future__ import annotations
 import dataclasses
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Literal
 
 import numpy as np
 from pydantic import Field, field_validator, model_validator
@@ -139,6 +140,9 @@ class MassEstimatorSection(StrictModel):
 class SwitchSection(StrictModel):
     hysteresis: float = Field(ge=0.0, lt=0.5, description="relative to each threshold")
     dwell_s: float = Field(ge=0.0)
+    # the tyre curve that turns the RLS secant into the tangent (ecu/slope.py): the active
+    # regime's road model (the paper's structure) or all roads, independent of the regime
+    tangent_model: Literal["active", "all_roads"] = "active"
 
 
 class EnvelopeSection(StrictModel):

@@ -39,6 +39,7 @@ from ecu.operating_point import RigidReference
 from ecu.regimes import NO_COMPENSATION, Regime, SwitchState, classify, next_regime
 from ecu.rhlqt import first_move
 from ecu.rls import RlsState, rls_update
+from ecu.slope import tangent_from_secant, tangent_from_secant_all_roads
 
 MODE_NONE = "none"
 MODE_ADAPTIVE = "alqt"
@@ -124,6 +125,7 @@ class AntiShuffleController:
         self._fixed_regime: Regime | None = settings.regime(fixed) if fixed else None
         self._regimes = {r.name: r for r in settings.regimes}
         self._tyres = {road_id: road.tyre for road_id, road in settings.roads.items()}
+        self._road_curves = tuple(self._tyres.values())
         if self.backend == "fast":
             self._init_fast()
         self.reset()
@@ -178,6 +180,7 @@ class AntiShuffleController:
         m = s.mass_estimator
         self._mass = MassTracking(initial_mass_state(s.params.mass_kg, m.initial_sigma_rel), s.params.mass_kg)
         self._mass_settling = 0
+        self._measured_slip: float | None = None   # the last friction sample's (tangent_model all_roads)
 
     def export_state(self) -> ControllerState:
         """A snapshot of what this controller has learnt (its arrays copied)."""
@@ -308,7 +311,13 @@ class AntiShuffleController:
                 self._estimate_mass(sample)
 
         operating_slip = slip_ratio(*self._reference.state, p.wheel_radius_m)
-        slope_estimate = _tangent_from_secant(self._rls.slope, road, operating_slip)
+        if s.switch.tangent_model == "all_roads":
+            if sample is not None:
+                self._measured_slip = sample.slip
+            slip = self._measured_slip if self._measured_slip is not None else operating_slip
+            slope_estimate = tangent_from_secant_all_roads(self._rls.slope, self._road_curves, slip)
+        else:
+            slope_estimate = tangent_from_secant(self._rls.slope, road, operating_slip)
 
         # Adaptive switch (Table I); a fixed controller keeps its regime and road model.
         # In mode "none" the switch still runs: telemetry shows what the ECU would choose.
@@ -430,13 +439,3 @@ def _finite(inputs: EcuInputs) -> bool:
     isfinite = math.isfinite
     return (isfinite(inputs.engine_speed_rad_s) and isfinite(inputs.wheel_speed_rad_s)
             and isfinite(inputs.vehicle_speed_m_s) and isfinite(inputs.demand_torque_nm))
-
-
-def _tangent_from_secant(secant: float, road: MagicFormula, slip: float) -> float:
-    """Tangent estimate: the RLS secant times the road model's tangent/secant ratio at the
-    operating slip.  Exact when the road is the modelled one; in the linear region (small
-    slip) the ratio is 1 and the model does not matter."""
-    if slip < 1e-4:
-        return secant
-    model_secant = road.friction(slip) / slip
-    return secant * road.slope(slip) / model_secant

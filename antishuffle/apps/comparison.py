@@ -148,3 +148,50 @@ def _s(v) -> str:
 
 def _v(v) -> str:
     return "-" if v is None else f"{v:.3f}"
+
+
+# -- the README's tables -----------------------------------------------------------------------
+README_LABELS = {"config/ecu": "Table I", "tuned/ecu": "tuned"}
+
+
+def _cell(value, spec: str) -> str:
+    return "–" if value is None else format(value, spec)
+
+
+def markdown_suite(result: dict, suite: str) -> str:
+    """Per road: no control, then every configuration's ALQT, with the ratios against no
+    control (the README's tuned-vs-Table-I tables)."""
+    entry = result["suites"][suite]
+    labels = list(entry["configs"])
+    none = entry["configs"][labels[0]]["modes"][NONE]["figures"]
+    lines = [f"| road | controller | shuffle_vs_rigid_rms | residual_vs_rigid_rms | overshoot | speed_err_rms | "
+             f"switch_ok | combined score |",
+             "|---|---|---|---|---|---|---|---|"]
+    for road, base in none.items():
+        rows = [("none", base)]
+        for label in labels:
+            f = entry["configs"][label]["modes"].get(ADAPTIVE, {}).get("figures", {}).get(road)
+            if f is not None:
+                rows.append((f"ALQT, {README_LABELS.get(label, label)}", f))
+        for name, f in rows:
+            m, r = f["means"], f["ratios_vs_none"]
+
+            def with_ratio(key, spec):
+                value = _cell(m[key], spec)
+                return value if name == "none" or r.get(key) is None else f"{value} ({r[key]:.2f}×)"
+            lines.append(f"| {road} | {name} | {with_ratio('shuffle_vs_rigid_rms', '.3f')} | "
+                         f"{with_ratio('residual_vs_rigid_rms', '.4f')} | {with_ratio('overshoot', '.3f')} | "
+                         f"{_cell(m['speed_err_rms'], '.4f')} | {_cell(m['switch_ok'], '.3f')} | "
+                         f"{_cell(f.get('combined_score'), '.2f')} |")
+    return "\n".join(lines)
+
+
+def markdown_targets(result: dict, label: str) -> str:
+    """The targets of one configuration on every suite: measured, bound, met."""
+    lines = ["| suite | road | target | measured | bound | met |", "|---|---|---|---|---|---|"]
+    for suite, entry in result["suites"].items():
+        for row in entry["configs"][label].get("targets", []):
+            met = {True: "yes", False: "**no**", None: "–"}[row["met"]]
+            lines.append(f"| {suite} | {row['road']} | {row['target']} | {_cell(row['measured'], '.3f')} | "
+                         f"{_cell(row['bound'], '.3f')} | {met} |")
+    return "\n".join(lines)

@@ -199,3 +199,25 @@ def plot_delays(evaluation: dict, path: Path) -> Path:
     fig.savefig(path, dpi=110)
     plt.close(fig)
     return path
+
+
+# -- the README's table ------------------------------------------------------------------------
+def markdown_front(summary: dict, rows: int = 8) -> str:
+    """The feasible Pareto front (damping vs torque use) of a tune, with what each point's
+    train figures are, the chosen trial and the base set (Table I) for comparison."""
+    chosen = summary["chosen"]["trial"]
+    base = summary.get("base_trial") or {}
+    front = sorted(summary["pareto_front"], key=lambda r: r["torque_rms_nm"])
+    if len(front) > rows:      # keep the ends and the chosen one, thin the middle evenly
+        keep = {0, len(front) - 1} | {i for i, r in enumerate(front) if r["trial"] == chosen}
+        step = (len(front) - 1) / (rows - 1)
+        keep |= {round(k * step) for k in range(rows)}
+        front = [r for i, r in enumerate(front) if i in keep]
+    lines = ["| trial | damping objective | torque use [Nm RMS] | speed constraint | switch constraint | "
+             "no-worse constraint | |", "|---|---|---|---|---|---|---|"]
+    for r in front + ([base] if base and base["trial"] not in {f["trial"] for f in front} else []):
+        c = r["constraints"]
+        note = "chosen" if r["trial"] == chosen else ("Table I" if r["trial"] == base.get("trial") else "")
+        lines.append(f"| {r['trial']} | {r['damping']:.3f} | {r['torque_rms_nm']:.2f} | {c['speed']:+.3f} | "
+                     f"{c['switch']:+.3f} | {c['no_worse']:+.3f} | {note} |")
+    return "\n".join(lines)

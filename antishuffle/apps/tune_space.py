@@ -4,8 +4,8 @@ a point of the space stands for.
 Per regime (weight set) of the base configuration: the diagonals of F and Q (eq. 6) and R,
 on a log scale over eight and five decades; the road model the regime linearizes around
 (any road of roads.toml); its threshold (Table I's min_slope).  For the whole ECU: the RLS
-forgetting factor (eq. 18), the switch's hysteresis and dwell, the time constant of the
-friction estimate's filter, and the mass estimate's forgetting factor.  The mass estimate is
+forgetting factor (eq. 18), the switch's hysteresis, dwell and secant-to-tangent model
+(ecu/slope.py), the friction filter's time constant and the mass estimate's forgetting.  The mass estimate is
 always on in a tuned set (without it, 70 kg off the model cost 0.1-0.35 m/s of speed tracking
 on `paper`, and the suites draw the car's mass).
 
@@ -100,6 +100,7 @@ class SearchSpace:
         params += [Param("rls.forgetting", "float", 0.5, 0.95),
                    Param("switch.hysteresis", "float", 0.0, 0.2),
                    Param("switch.dwell_s", "float", 0.0, 0.1, step=0.02),
+                   Param("switch.tangent_model", "choice", choices=("active", "all_roads")),
                    Param("friction.filter_time_constant_s", "log", 0.01, 0.1),
                    Param("mass.forgetting", "float", 0.95, 0.998)]
         self.params = tuple(params)
@@ -122,6 +123,7 @@ class SearchSpace:
         point["rls.forgetting"] = float(d["rls"]["forgetting"])
         point["switch.hysteresis"] = float(d["switch"]["hysteresis"])
         point["switch.dwell_s"] = float(d["switch"]["dwell_s"])
+        point["switch.tangent_model"] = d["switch"].get("tangent_model", "active")
         point["friction.filter_time_constant_s"] = float(d["friction_estimator"]["filter_time_constant_s"])
         point["mass.forgetting"] = float(d.get("mass_estimator", {}).get("forgetting", 0.99))
         return {name: value for name, value in point.items() if self.param(name).contains(value)}
@@ -146,7 +148,8 @@ class SearchSpace:
         data["regimes"] = sorted(regimes, key=lambda e: -e["min_slope"])
         data["rls"] = {**data["rls"], "forgetting": float(point["rls.forgetting"])}
         data["switch"] = {**data["switch"], "hysteresis": float(point["switch.hysteresis"]),
-                          "dwell_s": float(point["switch.dwell_s"])}
+                          "dwell_s": float(point["switch.dwell_s"]),
+                          "tangent_model": point.get("switch.tangent_model", "active")}
         data["friction_estimator"] = {**data["friction_estimator"],
                                       "filter_time_constant_s": float(point["friction.filter_time_constant_s"])}
         data["mass_estimator"] = {**data.get("mass_estimator", {}), "enabled": True,
