@@ -174,6 +174,10 @@ def run(args: argparse.Namespace) -> int:
         print(f"error: {exc}", file=sys.stderr)
         return 1
     result["configs"] = {label: str(path) for label, path in zip(configs, paths)}
+    # what to pass to `antishuffle batch` to run the same again (tests/tuning/test_readme_figures.py does)
+    result["reproduce"] = {"scenario": list(args.scenario), "suite": list(args.suite),
+                           "ecu_config": [str(p) for p in args.ecu_config], "controllers": args.controllers,
+                           "seeds": args.seeds}
     print(format_comparison(result))
     if args.json:
         args.json.parent.mkdir(parents=True, exist_ok=True)

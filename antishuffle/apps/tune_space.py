@@ -11,8 +11,11 @@ on `paper`, and the suites draw the car's mass).
 
 A threshold's range comes from the tyre curves, not from the base values: between the
 regime above and the one below it lies the gap between the slopes their road models show
-for mu <= 0.7 (wet asphalt reaches 17.0, dry asphalt starts at 25.9); the lowest threshold
-may go down to half the lowest road's slope.  Where two road models' slopes overlap there
+for mu <= 0.7 (wet asphalt reaches 17.0, dry asphalt starts at 25.9), widened by 10 % into
+the band below and 30 % into the band above (road changes come at low torque, where each
+road shows the top of its band: room there makes the switch faster, and a tuner may trade
+a wrong set at the highest torques for it); the lowest threshold may go down to half the
+lowest road's slope.  Where two road models' slopes overlap there
 is no gap, and the range is the base threshold +- 25 %.
 """
 
@@ -31,6 +34,7 @@ from ecu.config import ecu_settings_from_data, load_ecu_settings
 WEIGHT_RANGE = (1e-3, 1e5)
 R_RANGE = (1e-5, 1.0)
 MU_BAND_TOP = 0.7     # Table I's slope bands hold for mu up to this (plant-spec)
+THRESHOLD_REACH = (0.9, 1.3)   # a threshold's range: the gap between two bands, widened by these
 
 
 @dataclass(frozen=True)
@@ -92,7 +96,9 @@ class SearchSpace:
             low_own = bands[k][0]
             high_below = bands[k + 1][1] if k + 1 < len(regimes) else 0.5 * low_own
             if high_below < low_own:
-                lo, hi = high_below, low_own
+                # the gap, widened into both bands: road changes come at low torque, where each
+                # road sits at the top of its band, so a threshold may leave room there
+                lo, hi = THRESHOLD_REACH[0] * high_below, THRESHOLD_REACH[1] * low_own
             else:
                 lo, hi = 0.75 * regime.min_slope, 1.25 * regime.min_slope
             lo, hi = min(lo, regime.min_slope), max(hi, regime.min_slope)
