@@ -5,7 +5,9 @@ and suites x noise seeds -- on the Dask engine (engine.py), compared per road.
                       [--seeds 5] [--scheduler tcp://HOST:8786] [--workers N] [--json FILE]
 
 Each ``--ecu-config`` is one configuration (labelled by its file name; default config/ecu.toml,
-Table I); ``--scenario`` and ``--suite`` may be repeated and mixed.  Prints, per suite and
+Table I), optionally with values changed after an ``@``: ``FILE@section.key=value,...`` (e.g.
+``config/ecu.toml@envelope.max_abs_nm=1000,envelope.max_rate_nm_s=1e6`` lifts the envelope,
+``config/tuned/ecu.toml@switch.tangent_model=all_roads``), validated like the file itself; ``--scenario`` and ``--suite`` may be repeated and mixed.  Prints, per suite and
 configuration, the metrics per road class with their ratios against no control, the issue's
 targets, the switch's delay after road changes and how fast the batch ran; ``--json`` writes
 all of it, including every run's switch figures and the distribution of the commands
@@ -25,6 +27,7 @@ import json
 import os
 import resource
 import sys
+import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -34,8 +37,9 @@ from tqdm import tqdm
 from antishuffle.apps.comparison import compare, format_comparison
 from antishuffle.apps.engine import Engine, EngineError, Job
 from antishuffle.apps.suites import load_suite
+from antishuffle.config.loader import ConfigError, read_toml
 from antishuffle.resources import config_file
-from ecu.config import load_ecu_settings
+from ecu.config import ecu_settings_from_data, load_ecu_settings
 from ecu.controller import available_modes
 from plant_sim.scenario import load_scenario
 
@@ -113,8 +117,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="scenario name in config/scenarios or a path (repeatable)")
     parser.add_argument("--suite", action="append", default=[], metavar="NAME",
                         help="scenario suite in config/suites or a path (repeatable)")
-    parser.add_argument("--ecu-config", action="append", type=Path, default=[], metavar="FILE",
-                        help="ECU configuration to compare (repeatable; default config/ecu.toml)")
+    parser.add_argument("--ecu-config", action="append", default=[], metavar="FILE[@KEY=VALUE,...]",
+                        help="ECU configuration to compare (repeatable; default config/ecu.toml); after @ "
+                             "dotted keys to change, e.g. config/ecu.toml@switch.dwell_s=0.02")
     parser.add_argument("--controllers", default="all",
                         help="comma-separated modes, or all: none, alqt and every flqt-<regime> (default)")
     parser.add_argument("--seeds", type=int, default=5, help="noise seeds per scenario (default 5)")
@@ -126,10 +131,38 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--no-progress", action="store_true")
 
 
-def config_label(path: Path, taken: set[str]) -> str:
+def load_config_variant(text: str):
+    """``FILE[@section.key=value,...]`` -> (path, changes, settings); a value is read as TOML
+    (a number, true/false, a quoted or a bare string)."""
+    path_text, _, changes_text = text.partition("@")
+    path = Path(path_text)
+    data = read_toml(path)
+    changes = {}
+    for item in filter(None, (part.strip() for part in changes_text.split(","))):
+        key, sep, raw = item.partition("=")
+        if not sep or not key.strip():
+            raise ConfigError(path, item, "expected section.key=value after @")
+        try:
+            value = tomllib.loads(f"v = {raw.strip()}")["v"]
+        except tomllib.TOMLDecodeError:
+            value = raw.strip()
+        *sections, last = key.strip().split(".")
+        node = data
+        for name in sections:
+            if not isinstance(node.get(name), dict):
+                raise ConfigError(path, key.strip(), "no such section")
+            node = node[name]
+        node[last] = value
+        changes[key.strip()] = value
+    return path, changes, ecu_settings_from_data(data, path)
+
+
+def config_label(path: Path, taken: set[str], changes: dict | None = None) -> str:
     """A short unique label for a configuration file: config/tuned/ecu.toml -> tuned/ecu."""
     parts = path.with_suffix("").parts
     label = "/".join(parts[-2:]) if len(parts) > 1 and parts[-1] == "ecu" else parts[-1]
+    if changes:
+        label += "@" + ",".join(f"{k}={v}" for k, v in changes.items())
     base, n = label, 2
     while label in taken:
         label, n = f"{base}-{n}", n + 1
@@ -141,9 +174,13 @@ def run(args: argparse.Namespace) -> int:
     if args.seeds < 1:
         print("error: --seeds must be at least 1", file=sys.stderr)
         return 2
-    paths = args.ecu_config or [config_file("ecu.toml")]
+    texts = args.ecu_config or [str(config_file("ecu.toml"))]
     taken: set[str] = set()
-    configs = {config_label(p, taken): load_ecu_settings(p) for p in paths}
+    configs, paths = {}, []
+    for text in texts:
+        path, changes, settings = load_config_variant(text)
+        configs[config_label(path, taken, changes)] = settings
+        paths.append(text)
     suites: dict[str, list] = {}
     for name in args.scenario or ([] if args.suite else ["paper"]):
         sc = load_scenario(name)
@@ -176,7 +213,7 @@ def run(args: argparse.Namespace) -> int:
     result["configs"] = {label: str(path) for label, path in zip(configs, paths)}
     # what to pass to `antishuffle batch` to run the same again (tests/tuning/test_readme_figures.py does)
     result["reproduce"] = {"scenario": list(args.scenario), "suite": list(args.suite),
-                           "ecu_config": [str(p) for p in args.ecu_config], "controllers": args.controllers,
+                           "ecu_config": list(args.ecu_config), "controllers": args.controllers,
                            "seeds": args.seeds}
     print(format_comparison(result))
     if args.json:

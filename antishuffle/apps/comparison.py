@@ -113,7 +113,8 @@ def format_comparison(result: dict) -> str:
     """The comparison as text: per suite, configuration and road, the ALQT figures and ratios."""
     lines = [f"{result['runs']} runs on {result['workers']} workers: {result['simulated_s']:.0f} simulated s in "
              f"{result['wall_s']:.1f} s = {result['sim_s_per_s']:.0f} simulated s per wall s"]
-    head = (f"  {'config':14s} {'mode':12s} {'road':7s} {'shuffle_vs_rigid':>17s} {'residual_vs_rigid':>18s} "
+    width = max([14] + [len(label) for entry in result["suites"].values() for label in entry["configs"]])
+    head = (f"  {'config':{width}s} {'mode':12s} {'road':7s} {'shuffle_vs_rigid':>17s} {'residual_vs_rigid':>18s} "
             f"{'overshoot':>10s} {'speed_err':>9s} {'switch_ok':>9s}  ratios vs none (shuffle/residual/overshoot)")
     for suite, entry in result["suites"].items():
         lines.append(f"suite {suite} ({entry['scenarios']} scenarios x {result['seeds']} seeds)")
@@ -125,7 +126,7 @@ def format_comparison(result: dict) -> str:
 
                     def fmt(v, spec):
                         return "-" if v is None else format(v, spec)
-                    lines.append(f"  {label:14s} {mode:12s} {road:7s} {fmt(mm['shuffle_vs_rigid_rms'], '17.3f')} "
+                    lines.append(f"  {label:{width}s} {mode:12s} {road:7s} {fmt(mm['shuffle_vs_rigid_rms'], '17.3f')} "
                                  f"{fmt(mm['residual_vs_rigid_rms'], '18.4f')} {fmt(mm['overshoot'], '10.3f')} "
                                  f"{fmt(mm['speed_err_rms'], '9.4f')} {fmt(mm['switch_ok'], '9.3f')}  "
                                  + "/".join(fmt(rr[k], '.2f') for k in scoring.DAMPING))
@@ -194,4 +195,23 @@ def markdown_targets(result: dict, label: str) -> str:
             met = {True: "yes", False: "**no**", None: "–"}[row["met"]]
             lines.append(f"| {suite} | {row['road']} | {row['target']} | {_cell(row['measured'], '.3f')} | "
                          f"{_cell(row['bound'], '.3f')} | {met} |")
+    return "\n".join(lines)
+
+
+def markdown_switch(result: dict) -> str:
+    """The switch of every configuration (ALQT) on every suite: the delay after a road change
+    and switch_ok per road."""
+    lines = ["| suite | configuration | road changes | delay mean / p90 / max [s] | never | switch_ok per road |",
+             "|---|---|---|---|---|---|"]
+    for suite, entry in result["suites"].items():
+        for label, cfg in entry["configs"].items():
+            if "switch" not in cfg:
+                continue
+            d = cfg["switch"]["delays"]
+            figs = cfg["modes"][ADAPTIVE]["figures"]
+            per_road = ", ".join(f"{road} {_cell(f['means']['switch_ok'], '.3f')}" for road, f in figs.items()
+                                 if road != scoring.CHANGE)
+            lines.append(f"| {suite} | {README_LABELS.get(label, label)} | {d['changes']} | "
+                         f"{_cell(d['mean_s'], '.2f')} / {_cell(d['p90_s'], '.2f')} / {_cell(d['max_s'], '.2f')} | "
+                         f"{d['never']} | {per_road} |")
     return "\n".join(lines)

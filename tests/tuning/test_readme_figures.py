@@ -46,7 +46,7 @@ def test_the_comparison_in_the_readme_is_what_batch_gives(tmp_path):
             "--json", str(tmp_path / "again.json")]
     argv += [x for name in r["scenario"] for x in ("--scenario", name)]
     argv += [x for name in r["suite"] for x in ("--suite", name)]
-    argv += [x for path in r["ecu_config"] for x in ("--ecu-config", str(REPO / path))]
+    argv += [x for text in r["ecu_config"] for x in ("--ecu-config", str(REPO / text))]
     assert cli_main(argv) == 0
     again = json.loads((tmp_path / "again.json").read_text())
     problems = _close(again["suites"], committed["suites"])
