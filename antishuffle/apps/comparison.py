@@ -155,6 +155,13 @@ def _v(v) -> str:
 README_LABELS = {"config/ecu": "Table I", "tuned/ecu": "tuned"}
 
 
+def readme_label(label: str) -> str:
+    """config/ecu -> Table I, tuned/ecu@switch.tangent_model=all_roads -> tuned, switch.tangent_model = all_roads."""
+    name, _, changes = label.partition("@")
+    name = README_LABELS.get(name, name)
+    return name if not changes else f"{name}, " + ", ".join(c.replace("=", " = ") for c in changes.split(","))
+
+
 def _cell(value, spec: str) -> str:
     return "–" if value is None else format(value, spec)
 
@@ -173,7 +180,7 @@ def markdown_suite(result: dict, suite: str) -> str:
         for label in labels:
             f = entry["configs"][label]["modes"].get(ADAPTIVE, {}).get("figures", {}).get(road)
             if f is not None:
-                rows.append((f"ALQT, {README_LABELS.get(label, label)}", f))
+                rows.append((f"ALQT, {readme_label(label)}", f))
         for name, f in rows:
             m, r = f["means"], f["ratios_vs_none"]
 
@@ -211,7 +218,7 @@ def markdown_switch(result: dict) -> str:
             figs = cfg["modes"][ADAPTIVE]["figures"]
             per_road = ", ".join(f"{road} {_cell(f['means']['switch_ok'], '.3f')}" for road, f in figs.items()
                                  if road != scoring.CHANGE)
-            lines.append(f"| {suite} | {README_LABELS.get(label, label)} | {d['changes']} | "
+            lines.append(f"| {suite} | {readme_label(label)} | {d['changes']} | "
                          f"{_cell(d['mean_s'], '.2f')} / {_cell(d['p90_s'], '.2f')} / {_cell(d['max_s'], '.2f')} | "
                          f"{d['never']} | {per_road} |")
     return "\n".join(lines)
