@@ -148,10 +148,10 @@ def load_config_variant(text: str):
             value = raw.strip()
         *sections, last = key.strip().split(".")
         node = data
-        for name in sections:
-            if not isinstance(node.get(name), dict):
-                raise ConfigError(path, key.strip(), "no such section")
-            node = node[name]
+        for name in sections:      # a missing section is made (the schema then judges it)
+            node = node.setdefault(name, {})
+            if not isinstance(node, dict):
+                raise ConfigError(path, key.strip(), f"'{name}' is a value, not a section")
         node[last] = value
         changes[key.strip()] = value
     return path, changes, ecu_settings_from_data(data, path)

@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import json
 import math
+import os
 from pathlib import Path
 
 import matplotlib
@@ -57,12 +58,15 @@ def study_summary(tuner, best) -> dict:
                      "constraints": cons, "feasible": bool(cons) and max(cons.values()) <= 0.0})
     feasible = [r for r in rows if r["feasible"]]
     front = [feasible[i]["trial"] for i in pareto_front([(r["damping"], r["torque_rms_nm"]) for r in feasible])]
+    # over every trial: what a lower damping or torque use costs in the constraints
+    front_all = [rows[i]["trial"] for i in pareto_front([(r["damping"], r["torque_rms_nm"]) for r in rows])]
     figs = best.user_attrs.get("figures", {})
     return {
         "name": tuner.args.study, "storage": tuner.storage_text, "suite": tuner.suite.config.name,
         "seeds": tuner.args.seeds, "trials": {"complete": len(done), "total": len(trials),
                                               "failed": sum(t.state == TrialState.FAIL for t in trials)},
         "wall_s_this_run": tuner.wall_s, "simulated_s_this_run": tuner.simulated_s,
+        "load_average_at_report": list(os.getloadavg()),
         "sim_s_per_s_this_run": tuner.simulated_s / tuner.wall_s if tuner.wall_s > 0 else None,
         "chosen": {"trial": best.number, "damping": best.user_attrs.get("damping", best.values[0]),
                    "torque_rms_nm": best.user_attrs.get("torque_rms_nm", best.values[-1]),
@@ -70,6 +74,7 @@ def study_summary(tuner, best) -> dict:
                    "params": dict(best.params), "train_figures": figs},
         "base_trial": next((r for r in rows if r["trial"] == min(t.number for t in done)), None),
         "pareto_front": [r for r in rows if r["trial"] in front],
+        "pareto_front_all_trials": [r for r in rows if r["trial"] in front_all],
         "trials_table": rows,
     }
 
@@ -119,7 +124,12 @@ def plot_pareto(report: dict, path: Path) -> Path:
                label=f"meets every constraint ({len(feasible)})")
     front = sorted(study["pareto_front"], key=lambda r: r["torque_rms_nm"])
     if front:
-        ax.step([r["torque_rms_nm"] for r in front], [r["damping"] for r in front], where="post", c="tab:blue")
+        ax.step([r["torque_rms_nm"] for r in front], [r["damping"] for r in front], where="post", c="tab:blue",
+                label="front of the feasible trials")
+    every = sorted(study.get("pareto_front_all_trials", []), key=lambda r: r["torque_rms_nm"])
+    if every:
+        ax.step([r["torque_rms_nm"] for r in every], [r["damping"] for r in every], where="post", c="0.4", ls="--",
+                lw=0.9, label="front of all trials (constraints missed)")
     base = study.get("base_trial")
     if base:
         ax.scatter([base["torque_rms_nm"]], [base["damping"]], marker="*", s=180, c="tab:orange",
@@ -202,22 +212,27 @@ def plot_delays(evaluation: dict, path: Path) -> Path:
 
 
 # -- the README's table ------------------------------------------------------------------------
-def markdown_front(summary: dict, rows: int = 8) -> str:
-    """The feasible Pareto front (damping vs torque use) of a tune, with what each point's
-    train figures are, the chosen trial and the base set (Table I) for comparison."""
+def markdown_front(summary: dict, rows: int = 10) -> str:
+    """The Pareto front (damping vs torque use) of a tune -- of the feasible trials, and of
+    all trials where fewer than ``rows`` are feasible -- with every point's constraints,
+    the chosen trial and the base set (Table I) for comparison."""
     chosen = summary["chosen"]["trial"]
     base = summary.get("base_trial") or {}
-    front = sorted(summary["pareto_front"], key=lambda r: r["torque_rms_nm"])
+    front = summary["pareto_front"]
+    if len(front) < rows:
+        front = front + [r for r in summary.get("pareto_front_all_trials", [])
+                         if r["trial"] not in {f["trial"] for f in front}]
+    front = sorted(front, key=lambda r: r["torque_rms_nm"])
     if len(front) > rows:      # keep the ends and the chosen one, thin the middle evenly
         keep = {0, len(front) - 1} | {i for i, r in enumerate(front) if r["trial"] == chosen}
         step = (len(front) - 1) / (rows - 1)
         keep |= {round(k * step) for k in range(rows)}
         front = [r for i, r in enumerate(front) if i in keep]
     lines = ["| trial | damping objective | torque use [Nm RMS] | speed constraint | switch constraint | "
-             "no-worse constraint | |", "|---|---|---|---|---|---|---|"]
+             "no-worse constraint | feasible | |", "|---|---|---|---|---|---|---|---|"]
     for r in front + ([base] if base and base["trial"] not in {f["trial"] for f in front} else []):
         c = r["constraints"]
         note = "chosen" if r["trial"] == chosen else ("Table I" if r["trial"] == base.get("trial") else "")
-        lines.append(f"| {r['trial']} | {r['damping']:.3f} | {r['torque_rms_nm']:.2f} | {c['speed']:+.3f} | "
-                     f"{c['switch']:+.3f} | {c['no_worse']:+.3f} | {note} |")
+        lines.append(f"| {r['trial']} | {r['damping']:.3f} | {r['torque_rms_nm']:.2f} | {c['speed']:+.4f} | "
+                     f"{c['switch']:+.4f} | {c['no_worse']:+.4f} | {'yes' if r['feasible'] else 'no'} | {note} |")
     return "\n".join(lines)

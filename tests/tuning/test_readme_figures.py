@@ -55,7 +55,7 @@ def test_the_comparison_in_the_readme_is_what_batch_gives(tmp_path):
 
 
 def test_the_tuned_config_is_the_tune_s_chosen_trial():
-    summary = json.loads((TUNING / "tune-summary.json").read_text())
+    summary = json.loads((TUNING / "tune-summary.json").read_text())["study"]
     space = SearchSpace(config_file("ecu.toml"))
     expected = space.config_data(summary["chosen"]["params"], config_file("tuned"))
     shipped = read_toml(config_file("tuned", "ecu.toml"))
