@@ -15,12 +15,14 @@ import numpy as np
 import pytest
 from scipy.signal import butter, sosfreqz
 
+from antishuffle.apps.closed_loop import run_closed_loop
 from antishuffle.apps.metrics import (
     RINGING_FROM_S,
     SHUFFLE_BAND_HZ,
     WINDOW_S,
     accel_vs_rigid_m_s2,
     compute_metrics,
+    shuffle_band,
 )
 from plant_sim.trace import Trace
 
@@ -109,3 +111,19 @@ def test_a_sinusoid_outside_the_band_hardly_counts(settings, freq_hz):
     amplitude = 0.4
     m = compute_metrics(_trace(amplitude * np.sin(2 * math.pi * freq_hz * t)), settings.regimes)["dry"]
     assert m["shuffle_vs_rigid_rms"] < 0.02 * amplitude
+
+
+@pytest.mark.slow
+def test_on_wet_asphalt_the_wind_up_is_most_of_the_shuffle(scenario, settings):
+    """The README's floor on wet: over half the band-passed energy of the uncontrolled wet
+    window of `paper` lies in its first 0.15 s (the shaft winding up while the car lags the
+    rigid reference), and that part alone is more than 0.7 of the window's RMS."""
+    trace = run_closed_loop(scenario, settings, "none", seed=1)
+    t = trace.t_s
+    band = shuffle_band(accel_vs_rigid_m_s2(trace), float(t[1] - t[0]))
+    tip = next(tip for tip in trace.tip_ins_s if 3.34 <= tip < 6.68)      # the wet segment's
+    window = (t >= tip) & (t < tip + WINDOW_S)
+    first = (t >= tip) & (t < tip + 0.15)
+    share = np.sum(band[first] ** 2) / np.sum(band[window] ** 2)
+    assert share > 0.5
+    assert math.sqrt(np.sum(band[first] ** 2) / np.count_nonzero(window)) > 0.7 * math.sqrt(np.mean(band[window] ** 2))
