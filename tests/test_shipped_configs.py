@@ -8,6 +8,7 @@ from pathlib import Path
 
 import pytest
 
+from antishuffle.apps.suites import load_suite
 from antishuffle.config.loader import ConfigError
 from antishuffle.config.physics import load_roads, load_vehicle
 from antishuffle.resources import data_dir
@@ -25,8 +26,12 @@ def _loader(path: Path):
         return load_vehicle
     if rel == "roads.toml":
         return load_roads
-    if rel == "ecu.toml":
+    if rel in ("ecu.toml", "tuned/ecu.toml"):
         return load_ecu_settings
+    if rel.startswith("suites/") and rel.count("/") == 1:
+        return load_suite                      # a suite's description
+    if rel.startswith("suites/"):
+        return load_scenario                   # a generated scenario of a suite
     if rel.startswith("scenarios/"):
         return load_scenario
     if rel.startswith(("services/ecu-", "xcp/ecu-")):

@@ -17,7 +17,14 @@
     closed_loop.py   the offline loop: plant and ECU core in one process, no bus
     bus_loop.py      the bus loop: both services in one process over a python-can bus
     crossprocess.py  ECU and plant as two OS processes on udp_multicast
-    batch.py         many closed-loop runs over worker processes
+    batch.py         ``antishuffle batch``: configurations x controllers x scenarios x seeds, compared
+    tune.py          ``antishuffle tune``: the ECU's tuning searched on a suite (Optuna)
+    tune_space.py    what the tuner searches: parameters, ranges, the configuration of a point
+    tune_report.py   the tune's report and figures
+    suites.py        ``antishuffle suite``: scenario suites drawn from stated distributions
+    engine.py        closed-loop jobs on Dask distributed (local cluster or a scheduler)
+    scoring.py       runs -> figures per road class, ratios, objectives, constraints, targets
+    comparison.py    configurations compared on suites (batch, the tune report, the README)
     metrics.py       the metrics of docs/metrics.md from a trace
     report.py        metrics as a table and as JSON
     plots.py         the figures of the paper (Figs. 3, 6, 7, 8)

@@ -17,11 +17,8 @@ import tempfile
 import time
 from pathlib import Path
 
-import optuna
 import pytest
-from optuna.trial import TrialState
 
-from antishuffle.apps.cli import main as cli_main
 
 BIN = Path(sys.executable).parent
 PG_BINS = sorted(glob.glob("/usr/lib/postgresql/*/bin"), key=lambda p: int(Path(p).parent.name))
@@ -89,33 +86,61 @@ def _args(tiny_suite, out: Path, url: str, trials: int, *extra: str) -> list[str
             "--storage", url, "--study", "pg-test", "--no-progress", "--parallel", "2", "--workers", "1", *extra]
 
 
-def test_a_tune_keeps_its_study_in_postgresql(postgres_url, tiny_suite, tmp_path, capsys):
+def _tune(argv: list[str]) -> subprocess.CompletedProcess:
+    """The tune in a process of its own: this test process may hold other tests' global
+    SQLAlchemy hooks (pya2l's model registers a SQLite-only one on every engine)."""
+    return subprocess.run([str(BIN / "antishuffle"), *argv], capture_output=True, text=True, timeout=900)
+
+
+_READ_STUDY = """
+import json, sys
+import optuna
+from optuna.trial import TrialState
+optuna.logging.set_verbosity(optuna.logging.WARNING)
+study = optuna.load_study(study_name=sys.argv[2], storage=sys.argv[1])
+print(json.dumps([{"number": t.number, "owner": t.user_attrs.get("owner", "")}
+                  for t in study.get_trials(states=(TrialState.COMPLETE,))]))
+"""
+
+
+def _complete_trials(url: str, study: str) -> list[dict]:
+    """The study's finished trials, read in a process of its own (see ``_tune``)."""
+    proc = subprocess.run([sys.executable, "-c", _READ_STUDY, url, study], capture_output=True, text=True,
+                          timeout=120)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    return json.loads(proc.stdout)
+
+
+def test_a_tune_keeps_its_study_in_postgresql(postgres_url, tiny_suite, tmp_path):
     out = tmp_path / "t"
-    assert cli_main(_args(tiny_suite, out, postgres_url, 3, "--report-seeds", "1", "--test-suite", "")) == 0
-    study = optuna.load_study(study_name="pg-test", storage=postgres_url)
-    assert len(study.get_trials(states=(TrialState.COMPLETE,))) == 3
+    proc = _tune(_args(tiny_suite, out, postgres_url, 3, "--report-seeds", "1", "--test-suite", ""))
+    assert proc.returncode == 0, proc.stdout[-2000:] + proc.stderr[-2000:]
+    assert len(_complete_trials(postgres_url, "pg-test")) == 3
     assert not (out / "study.journal").exists()
     # the password never reaches an artifact or the console
-    printed = capsys.readouterr()
-    for text in [printed.out, printed.err] + [p.read_text() for p in out.glob("*.json")] + \
+    for text in [proc.stdout, proc.stderr] + [p.read_text() for p in out.glob("*.json")] + \
             [p.read_text() for p in out.glob("*.toml")]:
         assert PASSWORD not in text
     assert json.loads((out / "report.json").read_text())["study"]["storage"].count("***") == 1
 
 
 def test_two_tuners_share_one_study(postgres_url, tiny_suite, tmp_path):
-    argv = [str(BIN / "antishuffle"), *_args(tiny_suite, tmp_path / "a", postgres_url, 9, "--resume", "--no-report")]
-    other = [str(BIN / "antishuffle"), *_args(tiny_suite, tmp_path / "b", postgres_url, 9, "--resume", "--no-report")]
+    study_args = ["--study", "pg-shared"]
+    first = _tune(_args(tiny_suite, tmp_path / "a0", postgres_url, 1, "--no-report") + study_args)
+    assert first.returncode == 0, first.stderr[-2000:]      # the study exists before the two meet it
+    argv = [str(BIN / "antishuffle"), *_args(tiny_suite, tmp_path / "a", postgres_url, 9, "--resume", "--no-report"),
+            *study_args]
+    other = [str(BIN / "antishuffle"), *_args(tiny_suite, tmp_path / "b", postgres_url, 9, "--resume", "--no-report"),
+             *study_args]
     a = subprocess.Popen(argv, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
     b = subprocess.Popen(other, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
     out_a, _ = a.communicate(timeout=600)
     out_b, _ = b.communicate(timeout=600)
     assert a.returncode == 0, out_a
     assert b.returncode == 0, out_b
-    study = optuna.load_study(study_name="pg-test", storage=postgres_url)
-    done = study.get_trials(states=(TrialState.COMPLETE,))
+    done = _complete_trials(postgres_url, "pg-shared")
     # each stops once the study holds 9 finished trials; the last ones in flight may add a few
     assert 9 <= len(done) <= 9 + 2 * 2
-    owners = {t.user_attrs["owner"] for t in done if t.number >= 3}
+    owners = {t["owner"] for t in done if t["number"] >= 1}
     assert {str(a.pid), str(b.pid)} <= {o.rpartition(":")[2] for o in owners}
-    assert len({t.number for t in done}) == len(done)
+    assert len({t["number"] for t in done}) == len(done)
