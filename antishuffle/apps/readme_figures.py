@@ -48,6 +48,7 @@ from typing import Any
 
 from antishuffle.apps.metrics import METRIC_NAMES
 from antishuffle.apps.readme_layout import code_layout
+from antishuffle.apps.readme_tuning import renderers as tuning_renderers
 from antishuffle.apps.report import _COLUMNS
 from antishuffle.bus import load_database, markdown_table
 from antishuffle.resources import config_file
@@ -617,7 +618,8 @@ def block_renderers() -> dict[str, Callable[[Resolver], str]]:
     return {"code-layout": layout, "dbc-table": dbc_table, "telemetry-schema": telemetry_schema,
             "paper-table": lambda r: _paper_table(r.document("simulate")),
             "gain-table": lambda r: _gain_table(r.document("gain")),
-            "performance-table": lambda r: _performance_table(r.document("bench"))}
+            "performance-table": lambda r: _performance_table(r.document("bench")),
+            **tuning_renderers()}
 
 
 _BLOCK = re.compile(r"(<!-- BEGIN ([\w-]+) -->\n)(.*?)([ \t]*<!-- END \2 -->)", re.S)

@@ -62,6 +62,7 @@ from plant_sim.scenario import load_scenario
 STUDY_ATTR = "antishuffle"
 # scalar objective: a 10 Nm RMS compensation weighs as much as 0.1 of the damping ratio
 TORQUE_WEIGHT_PER_NM = 0.01
+DEFAULT_SEEDS = 2     # noise seeds per scenario and trial
 OWNER_ATTR = "owner"
 HEARTBEAT_S = 20
 GRACE_S = 60
@@ -79,7 +80,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                              "(default: DIR/study.journal)")
     parser.add_argument("--study", default="antishuffle", help="study name in the storage (default antishuffle)")
     parser.add_argument("--resume", action="store_true", help="continue the study in the storage")
-    parser.add_argument("--seeds", type=int, default=2, help="noise seeds per scenario and trial (default 2)")
+    parser.add_argument("--seeds", type=int, default=DEFAULT_SEEDS,
+                        help=f"noise seeds per scenario and trial (default {DEFAULT_SEEDS})")
     parser.add_argument("--parallel", type=int, default=None, help="trials in flight (default: 2 x workers)")
     parser.add_argument("--chunk", type=int, default=2, help="runs per Dask task (default 2)")
     parser.add_argument("--objectives", choices=("scalar", "pareto"), default="scalar",
@@ -215,6 +217,7 @@ class Tuner:
             self.study.enqueue_trial(self.space.base_point())
         self.wall_s = 0.0
         self.simulated_s = 0.0
+        self.load_range: tuple[float, float] | None = None   # 1-min load average seen while it ran
         self.baseline = None
 
     # -- study bookkeeping ----------------------------------------------------------------------
@@ -255,6 +258,9 @@ class Tuner:
         with tqdm(total=target, initial=min(self.finished(), target), unit="trial", desc="tune",
                   file=sys.stderr, disable=self.args.no_progress or None, dynamic_ncols=True) as bar:
             while not stop.fired:
+                load = os.getloadavg()[0]
+                self.load_range = (min(load, self.load_range[0]), max(load, self.load_range[1])) \
+                    if self.load_range else (load, load)
                 done = self.finished()
                 bar.n = min(done, target)
                 bar.refresh()

@@ -93,11 +93,30 @@ def write_report(tuner, engine, best) -> list[Path]:
               "tuned_config": str(out / "ecu-tuned.toml")}
     path = out / "report.json"
     path.write_text(json.dumps(report, indent=1, allow_nan=False, default=_jsonable) + "\n")
-    written = [path, plot_pareto(report, out / "pareto.png")]
+    summary = out / "summary.json"
+    summary.write_text(json.dumps(summary_json(report, tuner.load_range), indent=1, allow_nan=False,
+                                  default=_jsonable) + "\n")
+    written = [path, summary, plot_pareto(report, out / "pareto.png")]
     for suite in suites:
         written.append(plot_roads(evaluation, suite, out / f"roads-{suite}.png"))
     written.append(plot_delays(evaluation, out / "switch-delays.png"))
     return written
+
+
+def summary_json(report: dict, load_range: tuple[float, float] | None) -> dict:
+    """The report without the per-run switch tables (what docs/tuning/tune-summary.json keeps):
+    the study, and per suite and set the targets, the switch delays and the ALQT figures."""
+    ev = report["evaluation"]
+    return {
+        "study": report["study"],
+        "evaluation": {k: v for k, v in ev.items() if k != "suites"},
+        "evaluation_suites": {suite: {label: {"targets": cfg.get("targets"),
+                                              "switch_delays": cfg.get("switch", {}).get("delays"),
+                                              "alqt": cfg["modes"].get("alqt", {}).get("figures")}
+                                      for label, cfg in entry["configs"].items()}
+                              for suite, entry in ev["suites"].items()},
+        "load_average": None if load_range is None else f"{load_range[0]:.0f}-{load_range[1]:.0f}",
+    }
 
 
 def _jsonable(value):
