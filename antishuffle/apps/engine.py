@@ -33,8 +33,8 @@ from distributed import Client, LocalCluster, as_completed
 from distributed.diagnostics.plugin import WorkerPlugin
 
 from antishuffle.apps.closed_loop import run_closed_loop
-from antishuffle.apps.metrics import (WINDOW_S, compute_metrics, correct_regime_fraction, road_regime_index,
-                                      segment_bounds, segment_road, window_roads)
+from antishuffle.apps.metrics import (WINDOW_S, compute_metrics, correct_regime_fraction, segment_bounds,
+                                      segment_road, window_roads)
 from antishuffle.physics import _kernels as phys_kernels
 from antishuffle.runtime import limit_blas_threads
 from ecu import _kernels as ecu_kernels
@@ -100,22 +100,15 @@ def _command_histogram(values: np.ndarray) -> np.ndarray:
     return np.bincount(index, minlength=COMMAND_BINS)
 
 
-def road_changes(trace, regimes) -> list[RoadChange]:
-    """Every road change of the run, with the delay until the switch chose the new road's set."""
+def road_changes(trace, segments: dict[str, dict]) -> list[RoadChange]:
+    """Every road change of the run and the switch's delay after it: the ``switch_delay_s``
+    of the segment the change starts (``segments`` from ``compute_metrics``)."""
     out = []
-    ecu_road = trace.ecu_road_index
-    changes = np.flatnonzero(np.diff(trace.road_index)) + 1
-    for row in changes:
-        t = float(trace.t_s[row])
-        old, new = trace.road_ids[trace.road_index[row - 1]], trace.road_ids[trace.road_index[row]]
-        during = any(tip <= t < tip + WINDOW_S for tip in trace.tip_ins_s)
-        first = int(np.searchsorted(trace.ecu_t_s, t - 1e-9))
-        rest = np.flatnonzero(ecu_road[first:] != ecu_road[first]) if first < ecu_road.size else np.array([])
-        end = first + (int(rest[0]) if rest.size else ecu_road.size - first)
-        want = road_regime_index(new, trace, regimes)
-        hits = np.flatnonzero(trace.ecu_regime_index[first:end] == want) if want is not None else np.array([])
-        delay = float(trace.ecu_t_s[first + hits[0]] - t) if hits.size else None
-        out.append(RoadChange(t, old, new, during, None if delay is None else max(delay, 0.0)))
+    bounds = segment_bounds(trace)
+    for (old_key, _, _), (key, start, _) in zip(bounds, bounds[1:]):
+        during = any(tip <= start < tip + WINDOW_S for tip in trace.tip_ins_s)
+        out.append(RoadChange(start, segment_road(old_key, trace.road_ids), segment_road(key, trace.road_ids),
+                              during, segments[key].get("switch_delay_s")))
     return out
 
 
@@ -123,15 +116,16 @@ def evaluate(job: Job, settings) -> JobResult:
     """Run one job and reduce its trace to a ``JobResult`` (what a worker does)."""
     t0 = time.perf_counter()
     trace = run_closed_loop(job.scenario, settings, job.controller, seed=job.seed)
+    segments = compute_metrics(trace, settings.regimes)
     u = trace.ecu_compensation_nm
     steps = np.diff(u, prepend=0.0)
     return JobResult(
         scenario=job.scenario.name, controller=job.controller, seed=job.seed, settings_key=job.settings_key,
         simulated_s=float(job.scenario.duration_s),
-        segments=compute_metrics(trace, settings.regimes),
+        segments=segments,
         segment_roads={key: segment_road(key, trace.road_ids) for key, _, _ in segment_bounds(trace)},
         window_roads=window_roads(trace),
-        changes=road_changes(trace, settings.regimes),
+        changes=road_changes(trace, segments),
         switch_ok=correct_regime_fraction(trace, settings.regimes),
         compensation_rms_nm=float(np.sqrt(np.mean(np.square(u)))) if u.size else 0.0,
         command_abs_counts=_command_histogram(u), command_step_counts=_command_histogram(steps),
