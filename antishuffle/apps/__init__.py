@@ -25,6 +25,7 @@
     engine.py        closed-loop jobs on Dask distributed (local cluster or a scheduler)
     scoring.py       runs -> figures per road class, ratios, objectives, constraints, targets
     comparison.py    configurations compared on suites (batch, the tune report, the README)
+    readme_tuning.py the README's tuning tables (generated blocks of readme_figures)
     metrics.py       the metrics of docs/metrics.md from a trace
     report.py        metrics as a table and as JSON
     plots.py         the figures of the paper (Figs. 3, 6, 7, 8)

@@ -56,6 +56,7 @@ from antishuffle.apps import scoring
 from antishuffle.apps.engine import Engine, EngineError, Job
 from antishuffle.apps.suites import load_suite
 from antishuffle.apps.tune_space import SearchSpace
+from antishuffle.errors import ConfigError
 from antishuffle.resources import config_file
 from plant_sim.scenario import load_scenario
 
@@ -63,6 +64,8 @@ STUDY_ATTR = "antishuffle"
 # scalar objective: a 10 Nm RMS compensation weighs as much as 0.1 of the damping ratio
 TORQUE_WEIGHT_PER_NM = 0.01
 DEFAULT_SEEDS = 2     # noise seeds per scenario and trial
+INVALID_ATTR = "invalid"      # a point that is no valid ECU configuration: the reason
+INVALID_VALUE = 100.0
 OWNER_ATTR = "owner"
 HEARTBEAT_S = 20
 GRACE_S = 60
@@ -222,7 +225,12 @@ class Tuner:
 
     # -- study bookkeeping ----------------------------------------------------------------------
     def finished(self) -> int:
-        return len(self.study.get_trials(deepcopy=False, states=(TrialState.COMPLETE,)))
+        return len(self.evaluated())
+
+    def evaluated(self) -> list:
+        """The finished trials that ran (not the points rejected as invalid configurations)."""
+        return [t for t in self.study.get_trials(deepcopy=False, states=(TrialState.COMPLETE,))
+                if INVALID_ATTR not in t.user_attrs]
 
     def requeue_dead_trials(self) -> int:
         """Trials left RUNNING by a tuner of this machine that no longer runs: failed, and their
@@ -326,8 +334,19 @@ class Tuner:
         if hasattr(self.study._storage, "record_heartbeat"):
             self.study._storage.record_heartbeat(trial._trial_id)
         point = self.space.suggest(trial)
+        try:
+            settings = self.space.settings(point)
+        except ConfigError as exc:
+            # e.g. road models out of the thresholds' order (ecu/config.py refuses those): told
+            # as a very bad, infeasible point so that the sampler learns to avoid it; it costs
+            # no run and does not count as a finished trial
+            trial.set_user_attr(INVALID_ATTR, exc.reason)
+            for name in scoring.CONSTRAINTS:
+                trial.set_constraint(name, INVALID_VALUE)
+            self.study.tell(trial, [INVALID_VALUE] * len(self.study.directions))
+            return
         key = f"trial-{trial.number}"
-        engine.put_settings(key, self.space.settings(point))
+        engine.put_settings(key, settings)
         pending[trial.number] = (trial, engine.submit(self.jobs(key)), key)
 
     # -- the result -----------------------------------------------------------------------------
@@ -335,7 +354,7 @@ class Tuner:
         """The finished trial the tune ships: the lowest damping objective among the trials
         that meet every constraint (torque use breaks ties within 1 %); if none does, the one
         that misses them by the least."""
-        trials = self.study.get_trials(deepcopy=False, states=(TrialState.COMPLETE,))
+        trials = self.evaluated()
         if not trials:
             return None
         feasible = [t for t in trials if _feasible(t)]

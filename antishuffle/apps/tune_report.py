@@ -49,7 +49,8 @@ def pareto_front(points: list[tuple[float, float]]) -> list[int]:
 
 def study_summary(tuner, best) -> dict:
     trials = tuner.study.get_trials(deepcopy=False)
-    done = [t for t in trials if t.state == TrialState.COMPLETE]
+    done = tuner.evaluated()
+    invalid = sum(t.state == TrialState.COMPLETE for t in trials) - len(done)
     rows = []
     for t in done:
         cons = dict(zip(CONSTRAINTS, t.user_attrs.get("constraints", [])))
@@ -64,7 +65,8 @@ def study_summary(tuner, best) -> dict:
     return {
         "name": tuner.args.study, "storage": tuner.storage_text, "suite": tuner.suite.config.name,
         "seeds": tuner.args.seeds, "trials": {"complete": len(done), "total": len(trials),
-                                              "failed": sum(t.state == TrialState.FAIL for t in trials)},
+                                              "failed": sum(t.state == TrialState.FAIL for t in trials),
+                                              "invalid_points": invalid},
         "wall_s_this_run": tuner.wall_s, "simulated_s_this_run": tuner.simulated_s,
         "load_average_at_report": list(os.getloadavg()),
         "sim_s_per_s_this_run": tuner.simulated_s / tuner.wall_s if tuner.wall_s > 0 else None,

@@ -99,7 +99,7 @@ from optuna.trial import TrialState
 optuna.logging.set_verbosity(optuna.logging.WARNING)
 study = optuna.load_study(study_name=sys.argv[2], storage=sys.argv[1])
 print(json.dumps([{"number": t.number, "owner": t.user_attrs.get("owner", "")}
-                  for t in study.get_trials(states=(TrialState.COMPLETE,))]))
+                  for t in study.get_trials(states=(TrialState.COMPLETE,)) if "invalid" not in t.user_attrs]))
 """
 
 

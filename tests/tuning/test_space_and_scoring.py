@@ -13,6 +13,7 @@ from antishuffle.apps import scoring
 from antishuffle.apps.engine import COMMAND_BINS, JobResult
 from antishuffle.apps.tune_space import SearchSpace, slope_band
 from antishuffle.config.loader import read_toml
+from antishuffle.errors import ConfigError
 from antishuffle.resources import config_file
 from ecu.config import load_ecu_settings
 
@@ -48,14 +49,24 @@ def test_threshold_ranges_lie_around_the_gaps_between_the_roads(space, settings)
 
 def test_any_point_is_a_complete_configuration_that_loads(space, tmp_path):
     study = optuna.create_study(sampler=optuna.samplers.RandomSampler(seed=3))
-    for _ in range(5):
+    valid = 0
+    for _ in range(12):
         trial = study.ask()
         point = space.suggest(trial)
+        try:
+            settings = space.settings(point)
+        except ConfigError as exc:
+            # the one way a point can be invalid: road models out of the thresholds' order
+            assert "keep the order of their road models" in exc.reason
+            study.tell(trial, 0.0)
+            continue
         path = space.write(point, tmp_path / f"t{trial.number}.toml", "a test point")
         loaded = load_ecu_settings(path)
-        assert loaded.mass_estimator.enabled
+        assert loaded.mass_estimator.enabled and settings.mass_estimator.enabled
         assert {r.name for r in loaded.regimes} == {"dry", "wet", "cobble"}
+        valid += 1
         study.tell(trial, 0.0)
+    assert valid >= 2
 
 
 def _result(segments, windows, roads=None, comp=1.0):

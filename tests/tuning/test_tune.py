@@ -29,7 +29,8 @@ def _study(out: Path):
 
 
 def _complete(out: Path):
-    return {t.number: t for t in _study(out).get_trials(states=(TrialState.COMPLETE,))}
+    """The trials that ran (a point that is no valid configuration is told, not run)."""
+    return {t.number: t for t in _study(out).get_trials(states=(TrialState.COMPLETE,)) if "invalid" not in t.user_attrs}
 
 
 def _args(tiny_suite, out: Path, trials: int, *extra: str) -> list[str]:
@@ -64,12 +65,12 @@ def test_killed_and_resumed_without_losing_a_trial(tiny_suite, tmp_path):
         os.killpg(proc.pid, signal.SIGKILL)     # the tune and its local cluster: the group it leads
         proc.wait(timeout=30)
     study = _study(out)
-    before = {t.number: t for t in study.get_trials(states=(TrialState.COMPLETE,))}
+    before = _complete(out)
     interrupted = [t for t in study.get_trials(states=(TrialState.RUNNING,))]
     assert 2 <= len(before) < 8
     assert cli_main(_args(tiny_suite, out, 8, "--workers", "1", "--no-report", "--resume")) == 0
     study = _study(out)
-    after = {t.number: t for t in study.get_trials(states=(TrialState.COMPLETE,))}
+    after = _complete(out)
     assert len(after) == 8
     for number, trial in before.items():            # nothing finished is lost or changed
         assert after[number].params == trial.params and after[number].values == trial.values
