@@ -169,6 +169,23 @@ class Candump:
         return code
 
 
+def stamps_in_delivery_order(channel: str) -> dict:
+    """Make every logger's receive stamps on ``channel`` follow the order frames reach it.
+
+    vcan stamps a frame on the sending CPU when it is queued (``netif_rx``, with the default
+    ``net.core.netdev_tstamp_prequeue = 1``) and delivers it from that CPU's backlog later:
+    frames sent on two vCPUs reached candump up to 10.7 ms "before" the frame logged ahead of
+    them (2 of 4 recorded runs).  A real bus serializes frames on the wire.  Here every frame
+    of ``channel`` goes through one CPU's backlog (receive packet steering to CPU 0, a FIFO)
+    and is stamped when that CPU delivers it (prequeue off): stamps in delivery order, without
+    touching where the services run."""
+    steering = Path(f"/sys/class/net/{channel}/queues/rx-0/rps_cpus")
+    prequeue = Path("/proc/sys/net/core/netdev_tstamp_prequeue")
+    steering.write_text("1\n")
+    prequeue.write_text("0\n")
+    return {"rps_cpus": steering.read_text().strip(), "netdev_tstamp_prequeue": prequeue.read_text().strip()}
+
+
 def in_dir(command: list[str], directory: Path) -> list[str]:
     """``command`` with its /app/out/... output paths moved into ``directory``."""
     return [str(directory / Path(a).name) if a.startswith(f"{OUT}/") else a for a in command]
@@ -327,6 +344,8 @@ def main(argv: list[str] | None = None) -> int:
             say(f"setup-vcan.sh exited {proc.returncode}: {(proc.stdout + proc.stderr).strip()}")
         if any(step["rc"] for step in report["setup_vcan"]):
             raise RuntimeError("docker/setup-vcan.sh failed")
+        report["stamps"] = stamps_in_delivery_order(CHANNEL)
+        say(f"{CHANNEL}: stamped in delivery order {report['stamps']}")
         say("calibration loop")
         calib = subprocess.run(["/opt/antishuffle/bin/python", __file__, "--calibrate"], capture_output=True,
                                text=True, check=True)

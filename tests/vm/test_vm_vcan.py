@@ -181,6 +181,8 @@ def test_vm_ran_the_containers_commands_on_vcan0(vm):
     assert vm.summary["qemu_exit_code"] == 0
     # docker/setup-vcan.sh created vcan0, and is idempotent
     assert [s["rc"] for s in g["setup_vcan"]] == [0, 0]
+    # vcan0's frames stamped on delivery through one backlog (docs/platform-notes.md)
+    assert g["stamps"]["netdev_tstamp_prequeue"] == "0" and int(g["stamps"]["rps_cpus"], 16) == 1
     assert "created vcan0" in g["setup_vcan"][0]["output"] and "vcan0 exists" in g["setup_vcan"][1]["output"]
     # the containers' health check saw the ECU transmit
     assert g["realtime"]["healthcheck"]["rc"] == 0 and "healthy" in g["realtime"]["healthcheck"]["output"]
