@@ -40,6 +40,7 @@ import subprocess
 import sys
 import threading
 import time
+import tomllib
 from pathlib import Path
 
 OUT = Path("/app/out")
@@ -59,7 +60,7 @@ ECU_HEALTHCHECK = ["python", "/app/healthcheck.py", "--config", f"{SERVICES}/ecu
 MARKER_ID = "7FF"            # not in the DBC: the timing analysis reports it as an unknown id
 START_MARKER, END_MARKER = "A5", "5A"
 READY_TIMEOUT_S = 900.0     # under TCG: imports ~25 s; the kernels load from the warm-up's cache
-PLANT_TIMEOUT_S = 900.0
+PLANT_TIMEOUT_S = 900.0     # the plant's start and a run at its own pace (lockstep, canplayer)
 STOP_TIMEOUT_S = 120.0
 REALTIME_MARGIN = 1.5       # the guest's time scale: its measured slowdown times this (TCG is uneven)
 
@@ -186,6 +187,12 @@ def stamps_in_delivery_order(channel: str) -> dict:
     return {"rps_cpus": steering.read_text().strip(), "netdev_tstamp_prequeue": prequeue.read_text().strip()}
 
 
+def scenario_duration_s() -> float:
+    """Simulated seconds of the plant's scenario (PLANT_COMMAND's --scenario)."""
+    path = PLANT_COMMAND[PLANT_COMMAND.index("--scenario") + 1]
+    return float(tomllib.loads(Path(path).read_text())["duration_s"])
+
+
 def in_dir(command: list[str], directory: Path) -> list[str]:
     """``command`` with its /app/out/... output paths moved into ``directory``."""
     return [str(directory / Path(a).name) if a.startswith(f"{OUT}/") else a for a in command]
@@ -252,7 +259,8 @@ def realtime_phase(out: Path, time_scale: float) -> dict:
         sleeper.start()
         plant = Service("plant", PLANT_COMMAND + scaled, out)
         try:
-            result["plant_rc"] = plant.wait(PLANT_TIMEOUT_S)
+            # the scenario's seconds take K times longer here, and K follows the guest's speed
+            result["plant_rc"] = plant.wait(PLANT_TIMEOUT_S + REALTIME_MARGIN * scenario_duration_s() * time_scale)
         finally:
             sleeper.done.set()
             result["sleeper"] = sleeper.summary()
