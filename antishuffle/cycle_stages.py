@@ -12,7 +12,7 @@ mark: ``waiting`` stages before it, e.g. the wait for the frame, are not the cyc
 and the CPU time its thread got meanwhile (``time.thread_time_ns``: the kernel's accounting, which leaves out time the
 thread was preempted, interrupted or its virtual CPU stalled) are kept, with the slowest
 ``keep_worst`` cycles and their breakdown: a slow cycle whose CPU time is small waited for
-the machine, not for its own work.
+the machine, not for its own work (``t_s``: when it started, on the clock of the marks).
 """
 
 from __future__ import annotations
@@ -66,7 +66,7 @@ class CycleStages:
             durations.append(d)
         if len(self._worst) < self._keep or wall_us > self._worst[0][0]:
             self._seq += 1
-            detail = {"cycle_us": wall_us, "cpu_us": cpu_us,
+            detail = {"t_s": marks[self._first_work] / 1e9, "cycle_us": wall_us, "cpu_us": cpu_us,
                       "stages_us": {n: d / 1e3 for n, d in zip(self.names, durations) if d > 0}}
             item = (wall_us, self._seq, detail)
             if len(self._worst) < self._keep:

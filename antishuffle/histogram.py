@@ -46,6 +46,13 @@ class LogHistogram:
         index = int(np.searchsorted(np.cumsum(np.frombuffer(self._counts, dtype=np.int64)), max(rank, 1), side="left"))
         return float(min(self._edges[index], self.maximum))
 
+    def count_above(self, value: float) -> int:
+        """How many values were above ``value`` (to within a bin's width)."""
+        if value <= 0.0:
+            return self.count
+        index = int((math.log(value) - self._log_low) / self._log_ratio) + 1
+        return int(np.frombuffer(self._counts, dtype=np.int64)[max(index, 0):].sum())
+
     def summary(self) -> dict:
         return {"p50": self.percentile(50), "p99": self.percentile(99),
                 "max": None if self.count == 0 else float(self.maximum), "n": self.count}

@@ -20,3 +20,16 @@ def real_time_scheduling() -> bool:
         return os.sched_getscheduler(0) in (os.SCHED_FIFO, os.SCHED_RR)
     except (AttributeError, OSError):   # not Linux
         return False
+
+
+def apply_cpu_affinity(cpus: tuple[int, ...]) -> str:
+    """Pin this thread (the service's loop; threads it starts later inherit it) to ``cpus``;
+    empty leaves it free.  Returns a line for the log; never raises: a CPU this machine does
+    not have leaves the thread free and says so."""
+    if not cpus:
+        return "cpu affinity: any CPU"
+    try:
+        os.sched_setaffinity(0, set(cpus))
+    except (AttributeError, OSError, ValueError) as exc:
+        return f"cpu affinity: {sorted(cpus)} not applied ({exc}); running on any CPU"
+    return f"cpu affinity: CPU {', '.join(map(str, sorted(cpus)))}"

@@ -13,6 +13,7 @@ from antishuffle.faults import parse_fault
 from antishuffle.kernel_cache import compiled_signatures, use_cached_kernels
 from antishuffle.physics import _kernels as physics_kernels
 from antishuffle.resources import config_file
+from antishuffle.runtime import apply_cpu_affinity
 from antishuffle.service_support import (add_bus_arguments, bus_mapping, enter_frame_log, enter_node_bus,
                                          enter_telemetry, time_scale_argument)
 from antishuffle.shutdown import stop_on_signals
@@ -85,6 +86,7 @@ def run(args: argparse.Namespace) -> int:
         # Real-time priority only now: building the service (loading the compiled kernels,
         # opening Zenoh) is start-up work, not the 20 ms task's.
         print(apply_realtime_priority(task.realtime_priority), flush=True)
+        print(apply_cpu_affinity(task.cpu_affinity), flush=True)
         # Start-up made many long-lived objects: move them out of the collector's way, so
         # that a full collection in the loop costs ~0 instead of ~60 ms (a deadline miss).
         gc.collect()

@@ -53,6 +53,7 @@ STAGES = ("receive", "decode", "monitor", "plausibility", "step", "envelope", "e
 GC_YOUNG_OBJECTS = 700   # the collector's own default threshold for its youngest generation
 NO_FAULT = FaultFlag(0)
 PREWARM_MAX_PERIOD_FRACTION = 10   # the twin may take at most a tenth of the period
+OUTLIER_US = 2000.0                # a cycle or a control step beyond this is counted as an outlier
 
 
 @dataclass
@@ -96,7 +97,10 @@ class EcuRunStats:
                 "frames_received": self.frames_received, "frames_sent": self.frames_sent,
                 "compute_us": self.compute_us.summary(), "rx_tx_latency_us": self.rx_tx_latency_us.summary(),
                 "period_ms": self.period_ms.summary(), "period_jitter_ms": self.period_jitter_ms.summary(),
-                "service_cycle": self.stages.summary()}
+                "service_cycle": self.stages.summary(),
+                # cycles and control steps beyond OUTLIER_US (the soak's criterion)
+                "outliers": {"limit_us": OUTLIER_US, "cycles": self.stages.cycle_us.count_above(OUTLIER_US),
+                             "steps": self.stages.stage_us["step"].count_above(OUTLIER_US)}}
 
 
 class EcuService:
@@ -135,11 +139,15 @@ class EcuService:
         self._plausibility_limits = plausibility
         # prewarm: the frames fed since the last cycle, and that cycle's arguments, for the twin
         self._twin: EcuService | None = None
-        self._fed: list[tuple] | None = [] if task.prewarm else None
+        # (no twin in the frames time base: there is no wall-clock wait before a trigger to run it in)
+        prewarm = task.prewarm and task.time_base != "frames"
+        self._fed: list[tuple] | None = [] if prewarm else None
         self._twin_pending: tuple[list[tuple], tuple[int, int | None]] | None = None
-        self._twin_since = 0     # the (1-based) cycle the current twin repeated first
+        self._twin_since = 1     # the (1-based) cycle the current twin repeated first
         self._prewarm_ns = 0     # how long the twin took: the slowest recent run (the wake's reserve)
         self._prewarm_mean_ns = 0   # its running mean (whether the twin is worth running at all)
+        if prewarm:     # built now: constructing it inside the loop would cost a cycle ~5 ms
+            self._twin = self._make_twin()
 
     # -- the loop --------------------------------------------------------------------------
     def run(self, stop: threading.Event, max_cycles: int | None = None) -> EcuRunStats:
@@ -273,19 +281,22 @@ class EcuService:
             self._prewarm_mean_ns += (took_ns - self._prewarm_mean_ns) // 10
 
     def _catch_up_twin(self, monitor_now_ns: int, trigger_rx_ns: int | None) -> None:
-        """End of a cycle: the twin runs the previous cycle if it has not yet, and this
-        cycle's frames wait for it; a new twin after a recalibration or a skip."""
-        if self._twin is not None and self._twin.settings is not self.settings:
-            self._twin = self._twin_pending = None                   # recalibrated
-        if self._twin is None:
+        """End of a cycle: the twin runs the previous cycle if it has not yet (on the settings
+        of then), takes a recalibration this cycle applied, and this cycle's frames wait for
+        it.  A twin dropped as too slow is built anew once its mean cost is forgotten."""
+        twin = self._twin
+        if twin is None:
             self._prewarm_mean_ns = self._prewarm_mean_ns * 49 // 50   # forgotten, cycle by cycle
             if not self._twin_too_slow():
-                self._twin = self._make_twin()                        # starts with this cycle's frames
+                twin = self._twin = self._make_twin()                 # starts with this cycle's frames
                 self._twin_since = self.stats.cycles
                 self._prewarm_ns = self._prewarm_mean_ns
-        elif self._twin_pending is not None:
-            self._run_twin()
-        if self._twin is not None:
+        else:
+            if self._twin_pending is not None:
+                self._run_twin()
+            if twin.settings is not self.settings:   # recalibrated at this cycle's start: so is the twin
+                twin._recalibrate(self.settings)
+        if twin is not None:
             self._twin_pending = (list(self._fed), (monitor_now_ns, trigger_rx_ns))
         self._fed.clear()
 
@@ -404,10 +415,15 @@ class EcuService:
         update = self._calibration.take_update()
         if update is None:
             return
-        self.settings = update.settings
-        self.controller = self.controller.recalibrated(update.settings)
-        self._output.envelope = TorqueEnvelope.of(update.settings.envelope)
+        self._recalibrate(update.settings)
         self._calibration.applied(update, cycle=self.stats.cycles, t_s=self._t_s())
+
+    def _recalibrate(self, settings: EcuSettings) -> None:
+        """Run on ``settings`` from now on: the controller (its state carried over) and the
+        output envelope (the prewarm twin takes the same step at the same cycle boundary)."""
+        self.settings = settings
+        self.controller = self.controller.recalibrated(settings)
+        self._output.envelope = TorqueEnvelope.of(settings.envelope)
 
     def _mode(self, out: EcuOutput, torque_nm: float, safe: bool) -> tuple[AscMode, bool]:
         """Mode and Active of a frame carrying ``torque_nm``: a torque the engine must apply

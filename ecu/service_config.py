@@ -25,6 +25,9 @@ class TaskSection(StrictModel):
     recovery_s: float = Field(0.1, ge=0.0, le=10.0,
                               description="inputs valid this long before control resumes after a fault")
     realtime_priority: int = Field(0, ge=0, le=99, description="SCHED_FIFO priority; 0 = normal scheduling")
+    cpu_affinity: tuple[int, ...] = Field((), strict=False, description=(
+        "the CPUs the 20 ms task may run on (e.g. [1], the plant on another): a frame it sends then "
+        "never wakes its receiver on its own CPU, where the receiver could preempt it; [] = any"))
     wake_early_us: int = Field(0, ge=0, le=5000, description=(
         "wake this long before the trigger (or the timer deadline) is due and, under SCHED_FIFO, wait "
         "for it polling, at most as long again after it: the cycle starts without the wake-up latency; "

@@ -21,6 +21,7 @@ from antishuffle.resources import config_file
 from antishuffle.bus.node import LockstepClock, start_epoch
 from antishuffle.service_support import (add_bus_arguments, bus_mapping, enter_bus, enter_frame_log, enter_node_bus,
                                          enter_telemetry, start_time_argument, time_scale_argument)
+from antishuffle.runtime import apply_cpu_affinity
 from antishuffle.shutdown import stop_on_signals
 from plant_sim.scenario import Scenario, load_scenario
 from plant_sim.service import PlantService
@@ -89,6 +90,7 @@ def run_plant(args: argparse.Namespace) -> PlantRun:
         # that a full collection in the loop costs ~0 instead of ~60 ms (a deadline miss).
         gc.collect()
         gc.freeze()
+        print(apply_cpu_affinity(pacing.cpu_affinity), flush=True)
         trace = service.run(stop, loops=args.loops)
     stats = service.stats.summary()
     if args.stats_json:

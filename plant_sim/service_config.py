@@ -19,6 +19,7 @@ class PacingSection(StrictModel):
                                     description="lockstep: longest wait for the ECU's frame of a cycle")
     start_timeout_s: float = Field(30.0, gt=0.0, le=600.0,
                                    description="lockstep: longest wait for the ECU's first answer")
+    cpu_affinity: tuple[int, ...] = Field((), strict=False, description="realtime: the CPUs the plant may run on; [] = any")
     wake_early_us: int = Field(0, ge=0, le=5000, description=(
         "realtime, under SCHED_FIFO: stop sleeping this long before each period's deadline and wait "
         "for it polling, so that the frames go out on time rather than a wake-up latency late; 0 = "

@@ -519,28 +519,43 @@ def _performance_table(bench: dict) -> str:
         rows = [target[n] for n in names if n in target]
         if any(r["met"] is None for r in rows) or not rows:
             return "not measured"
-        return "met" if all(r["met"] for r in rows) else "**not met**"
+        if all(r["met"] for r in rows):
+            return "met"
+        return "**not met**" if not any(r["met"] for r in rows) else "**partly met**"
 
     def targets(*names: str) -> str:
         found = [n for n in names if n in target]
         if len(found) == 1:
             return target[found[0]]["target"].replace(" us", " µs")
-        return "; ".join(f"{n.split(',')[-1].strip()} {target[n]['target']}".replace(" us", " µs") for n in found)
+        return "; ".join(f"{n.split(',', 1)[-1].strip()} {target[n]['target']}".replace(" us", " µs") for n in found)
 
     step = bench["control_step_us"]
     control = bench["control"]
+    fifo = control["control_step_us_fifo"]
     horizons = sorted(step, key=int)
     others = [n for n in horizons if n != "50"]
     ref = control["reference_step_us"]
     gain = control["gain_us"]
     bus = bench["bus"]["configs"]
+    derived = bench["bus"]["derived"]
     sim = bench["sim"]
-    start = control["start_up_s"]
+    start = bench["startup"]
+    floor = bench["floor"]
     memory = bench["memory"]
+    # the bus configurations of the targets, as their labels name them (antishuffle/apps/bench/suite.py)
+    configs = {"idle, normal": "no-load-normal", "idle, normal, ECU and plant on separate CPUs": "no-load-normal-pinned",
+               "idle, SCHED_FIFO": "no-load-fifo", "loaded, SCHED_FIFO": "load-fifo"}
+    fifo_labels = ("idle, SCHED_FIFO", "loaded, SCHED_FIFO")
+    cycle_labels = ("idle, normal", *fifo_labels)
+
+    def each(labels, value) -> str:
+        return "; ".join(f"{label} {value(bus[configs[label]])}" for label in labels)
+
     rows = [
         ("control step, N = 50 (alqt: operating point, Jacobian, ZOH, Riccati, Kalman, RLS, switch)",
          f"median {us(step['50']['p50'])}, p99 {us(step['50']['p99'])}, max {us(step['50']['max'])} "
-         f"({step['50']['n']} steps)",
+         f"({step['50']['n']} steps); under SCHED_FIFO (in bursts: the kernel's real-time bandwidth limit) max "
+         f"{us(fifo['50']['max'])}",
          targets("control step N=50, median", "control step N=50, p99"),
          verdict("control step N=50, median", "control step N=50, p99")),
         (f"control step, N = {' / '.join(others)}",
@@ -559,18 +574,25 @@ def _performance_table(bench: dict) -> str:
         ("gain alone: compiled N-step recursion (N = 25) / DARE + gain / dlqr",
          f"{us(gain['riccati_fast']['25']['p50'])} / {us(gain['scipy_dare']['p50'])} / {us(gain['dlqr']['p50'])}",
          "", ""),
-        (f"RX→TX, ECU process, udp_multicast cross-process ({bench['bus']['scenario']} run, "
+        (f"ECU service cycle, trigger in hand → its bookkeeping done (docs/performance.md), median / p99; "
+         f"against the control step at the shipped N = {derived['control_step_horizon']} "
+         f"({us(derived['control_step_p50_us'])})",
+         each(cycle_labels, lambda c: f"{us(c['service_cycle_us']['p50'])} / {us(c['service_cycle_us']['p99'])}")
+         + " (" + " / ".join(f"{derived['cycle_over_step'][configs[label]]:.0f}×" for label in cycle_labels)
+         + " the step)",
+         "median ≤ 3× the step, p99 ≤ 200 µs",
+         verdict(*(f"service cycle / control step, median, {label}" for label in cycle_labels),
+                 *(f"service cycle p99, {label}" for label in cycle_labels))),
+        (f"RX→TX p99, ECU process, udp_multicast cross-process ({bench['bus']['scenario']} run, "
          f"{bus['no-load-normal']['cycles']} cycles)",
-         f"p99 {ms(bus['no-load-normal']['rx_tx_ms']['p99'])}; with a busy loop per core and SCHED_FIFO "
-         f"{ms(bus['load-fifo']['rx_tx_ms']['p99'])}",
-         targets("RX->TX p99, no load added", "RX->TX p99, load + SCHED_FIFO"),
-         verdict("RX->TX p99, no load added", "RX->TX p99, load + SCHED_FIFO")),
-        ("ECU period jitter \\|T − 20 ms\\|",
-         f"p99 {ms(bus['no-load-normal']['jitter_ms']['p99'])}; with the load and SCHED_FIFO "
-         f"{ms(bus['load-fifo']['jitter_ms']['p99'])} (with the load, no SCHED_FIFO: "
-         f"{ms(bus['load-normal']['jitter_ms']['p99'])})",
-         targets("period jitter p99, no load added", "period jitter p99, load + SCHED_FIFO"),
-         verdict("period jitter p99, no load added", "period jitter p99, load + SCHED_FIFO")),
+         each(("idle, normal", "idle, normal, ECU and plant on separate CPUs", *fifo_labels),
+              lambda c: ms(c["rx_tx_ms"]["p99"])),
+         "≤ 0.5 ms idle, normal; ≤ 0.3 ms SCHED_FIFO",
+         verdict(*(f"RX->TX p99, {label}" for label in configs))),
+        ("ECU period jitter \\|T − 20 ms\\|, p99",
+         each(("idle, normal", *fifo_labels), lambda c: ms(c["jitter_ms"]["p99"]))
+         + f" (with the load, no SCHED_FIFO: {ms(bus['load-normal']['jitter_ms']['p99'])})",
+         "≤ 0.2 ms SCHED_FIFO", verdict(*(f"period jitter p99, {label}" for label in fifo_labels))),
         ("plant alone (eq. 1 + rigid twin, RK4)",
          f"{sim['plant_x_realtime']:.0f}× real time in 20 ms calls, {sim['plant_x_realtime_single_call']:.0f}× in "
          f"one call (readable float code {sim['plant_reference_x_realtime']:.1f}×)",
@@ -583,10 +605,16 @@ def _performance_table(bench: dict) -> str:
          f"{sim['batch_sim_s_per_s']:.0f} simulated s per wall s ({sim['batch']['sim_s_per_s_with_start_up']:.0f} "
          f"counting the {sim['batch']['start_up_s']:.1f} s worker start-up)",
          targets("batch (2 cores)"), verdict("batch (2 cores)")),
-        ("ECU start-up",
-         f"controller built in {start['warm_cache']['construct_s']:.2f} s with the kernel cache (after "
-         f"{start['warm_cache']['import_s']:.1f} s of imports); {start['cold_cache']['construct_s']:.0f} s the first "
-         "time on a machine (numba compiles, then caches in `__pycache__`)", "", ""),
+        ("ECU start → ready, after the install-time `antishuffle warmup`: first start / the next",
+         f"{start['cold_s']:.2f} s / {start['warm_s']:.2f} s (the warm-up {start['warmup_s']:.0f} s; without it "
+         f"{start['no_warmup_s']:.2f} s on the reference backend, nothing compiled)",
+         targets("ECU start to ready, first start after the warm-up"),
+         verdict("ECU start to ready, first start after the warm-up")),
+        ("machine floor, SCHED_FIFO: a thread woken at a deadline / woken early and polling; the control step "
+         "once per 20 ms (cold caches) against back to back",
+         f"late p99 {us(floor['sleep_late_us']['p99'])} / {us(floor['poll_late_us']['p99'])}; "
+         f"{us(floor['cold_step_us']['p50'])} against {us(floor['warm_step_us']['p50'])} "
+         f"({floor['cold_warm_ratio']:.0f}×)", "", ""),
     ]
     cli = bench.get("cli")
     if cli:

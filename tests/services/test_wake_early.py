@@ -12,18 +12,26 @@ import pytest
 from antishuffle.config.loader import ConfigError
 from antishuffle.service_support import DeferredFrameLog, enter_bus
 from antishuffle.telemetry.sink import NullPublisher, RecordingSink
+from ecu.calibration.exchange import CalibrationExchange
+from ecu.calibration.parameter_set import CalibrationSet
 from ecu.service import EcuService
 from ecu.service_config import TaskSection
 from plant_sim.service import PlantService
 from plant_sim.service_config import ActuatorSection, PacingSection
 
 
-def _realtime_run(settings, scenario, task: TaskSection, plant_early_us: int, channel: str):
+def _realtime_run(settings, scenario, task: TaskSection, plant_early_us: int, channel: str, calibration=None,
+                  during=None):
     sink = RecordingSink()
     stop_ecu, stop_plant = threading.Event(), threading.Event()
     with contextlib.ExitStack() as stack:
         cfg = {"interface": "virtual", "channel": channel}
-        ecu = EcuService(settings=settings, task=task, mode="alqt", bus=enter_bus(stack, cfg), telemetry=sink)
+        ecu = EcuService(settings=settings, task=task, mode="alqt", bus=enter_bus(stack, cfg), telemetry=sink,
+                         calibration=calibration)
+        if during is not None:
+            timer = threading.Timer(0.6, during)
+            timer.start()
+            stack.callback(timer.cancel)
         plant = PlantService(scenario=scenario, pacing=PacingSection(mode="realtime", wake_early_us=plant_early_us),
                              actuator=ActuatorSection(), bus=enter_bus(stack, cfg), telemetry=NullPublisher())
         thread = threading.Thread(target=ecu.run, args=(stop_ecu,), daemon=True)
@@ -36,19 +44,28 @@ def _realtime_run(settings, scenario, task: TaskSection, plant_early_us: int, ch
     return ecu, plant, sink
 
 
-def test_the_prewarm_twin_repeats_each_cycle_bit_for_bit(settings, paper):
+@pytest.mark.parametrize("recalibrated", [False, True], ids=["as-configured", "recalibrated-mid-run"])
+def test_the_prewarm_twin_repeats_each_cycle_bit_for_bit(settings, paper, recalibrated):
     """The twin runs the cycle again on the last cycle's frames: the same code path on the
-    same data, so it must reach the same estimate and command (else it warms the wrong code)."""
+    same data, so it must reach the same estimate and command (else it warms the wrong code),
+    across a recalibration too (it takes the new values at the same cycle boundary)."""
     short = paper.__class__(**{**paper.__dict__, "duration_s": 1.2})
     task = TaskSection(trigger="frame", time_base="monotonic", wake_early_us=500, prewarm=True)
-    ecu, plant, sink = _realtime_run(settings, short, task, plant_early_us=300, channel="t-prewarm")
+    exchange = CalibrationExchange(CalibrationSet.from_settings(settings), writes_enabled=True)
+    ecu, plant, sink = _realtime_run(
+        settings, short, task, plant_early_us=300, channel=f"t-prewarm-{recalibrated}",
+        calibration=exchange if recalibrated else None,
+        during=(lambda: exchange.submit({"regimes/dry/R": 0.05}, source="test", request_id="r")) if recalibrated
+        else None)
     # (both services share one interpreter here: on a busy machine an answer may come late;
     # what is checked is that the twin repeats whatever the ECU did)
     assert plant.stats.cycles == 60 and ecu.stats.cycles >= 60
+    if recalibrated:
+        assert exchange.change_count == 1 and ecu.settings.regime("dry").input_weight[0, 0] == 0.05
     twin = ecu._twin
     # every cycle since it was built, in lockstep (a twin that took too long is dropped and a
     # new one built: on a very busy machine), the last one too if the loop woke once more
-    assert twin is not None and twin.stats.cycles >= 20
+    assert twin is not None and twin.stats.cycles >= 20 and twin.settings is ecu.settings
     last = ecu._twin_since + twin.stats.cycles - 1          # the real cycle it repeated last
     assert last in (ecu.stats.cycles - 1, ecu.stats.cycles)
     out = twin._last_output[0]
@@ -122,3 +139,19 @@ def test_a_twin_too_slow_for_the_period_is_dropped_and_tried_again_later(setting
             ecu._catch_up_twin(0, None)
             cycles += 1
         assert 50 < cycles < 500                          # ~ln(5)*50 cycles of forgetting
+
+
+def test_cpu_affinity_is_applied_or_reported():
+    import os
+
+    from antishuffle.runtime import apply_cpu_affinity
+
+    before = os.sched_getaffinity(0)
+    try:
+        cpu = min(before)
+        assert apply_cpu_affinity((cpu,)) == f"cpu affinity: CPU {cpu}" and os.sched_getaffinity(0) == {cpu}
+        line = apply_cpu_affinity((4096,))           # no such CPU: the thread stays where it was
+        assert "not applied" in line and os.sched_getaffinity(0) == {cpu}
+        assert apply_cpu_affinity(()) == "cpu affinity: any CPU"
+    finally:
+        os.sched_setaffinity(0, before)

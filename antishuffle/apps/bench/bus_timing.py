@@ -14,6 +14,7 @@ triggered by the plant's frames, so the plant's timing is in it.  Without a priv
 namespace (no root, no ``unshare``) every figure is None and the reason is given.
 
     no-load    no load started by the bench (other jobs on the machine: see the load average)
+    pinned     normal scheduling, the ECU on CPU 1 and the plant on CPU 0 (``cpu_affinity``)
     rx_tx      ECU: trigger frame received -> ASC_TorqueComp sent [ms]
     jitter     ECU: |cycle start-to-start period - 20 ms| [ms]
     service_cycle_us   ECU: the cycle's work, trigger in hand -> its statistics done
@@ -26,6 +27,7 @@ from __future__ import annotations
 
 import json
 import os
+import re
 import subprocess
 import sys
 import tempfile
@@ -38,7 +40,9 @@ from antishuffle.resources import config_file
 
 # (CPU load started by the bench, scheduling): "no-load" adds none -- what other jobs on the
 # machine do meanwhile is in the load average reported with each run
-CONFIGS = (("no-load", "normal"), ("no-load", "fifo"), ("load", "normal"), ("load", "fifo"))
+CONFIGS = (("no-load", "normal"), ("no-load", "normal-pinned"), ("no-load", "fifo"), ("load", "normal"),
+           ("load", "fifo"))
+PINNED_CPUS = {"ecu": 1, "plant": 0}   # normal-pinned: the shipped configs with cpu_affinity set
 ECU_FIFO_PRIORITY = 50
 PLANT_FIFO_PRIORITY = 49
 
@@ -94,9 +98,27 @@ def _ms(stats: dict | None) -> dict:
     return {k: (None if stats.get(k) is None else stats[k] / 1e3) for k in ("p50", "p99", "max")}
 
 
-def run_config(out: Path, scenario: str, load: bool, fifo: bool, timeout_s: float) -> dict:
+def pinned_configs(directory: Path) -> list[str]:
+    """crossprocess arguments for copies of the shipped udp configs with ``cpu_affinity`` set."""
+    args = []
+    for service, option in (("ecu", "--ecu-config"), ("plant", "--plant-config")):
+        source = config_file("services", f"{service}-udp.toml")
+        text = re.sub(r'^(\s*\w+\s*=\s*)"\.\./', rf'\1"{source.parent.parent}/', source.read_text(), flags=re.M)
+        text, n = re.subn(r"^cpu_affinity = \[\]", f"cpu_affinity = [{PINNED_CPUS[service]}]", text, flags=re.M)
+        if n != 1:
+            raise ValueError(f"{source}: no 'cpu_affinity = []' line to pin")
+        directory.mkdir(parents=True, exist_ok=True)
+        target = directory / f"{service}-udp-pinned.toml"
+        target.write_text(text)
+        args += [option, str(target)]
+    return args
+
+
+def run_config(out: Path, scenario: str, load: bool, fifo: bool, timeout_s: float, pinned: bool = False) -> dict:
     cmd = [*NETNS_COMMAND, sys.executable, "-m", "antishuffle.apps.crossprocess", "--out", str(out),
            "--pacing", "realtime", "--scenario", scenario]
+    if pinned:
+        cmd += pinned_configs(out / "configs")
     if fifo:
         cmd += ["--realtime-priority", str(ECU_FIFO_PRIORITY), "--plant-realtime-priority", str(PLANT_FIFO_PRIORITY)]
     busy = start_load(timeout_s) if load else []
@@ -159,7 +181,7 @@ def run(quick: bool = False) -> dict:
         for load, sched in CONFIGS:
             name = f"{load}-{sched}"
             configs[name] = run_config(tmp_path / name, scenario, load == "load", sched == "fifo",
-                                       timeout_s=120.0 + 3 * duration_s)
+                                       timeout_s=120.0 + 3 * duration_s, pinned=sched.endswith("pinned"))
     base, best = configs.get("no-load-normal", {}), configs.get("load-fifo", {})
 
     def p99(c: dict, key: str):

@@ -10,6 +10,13 @@ the end, frames sent/received/lost in both directions, the faults counted, and t
 with the load other jobs put on it (load average, CPU pressure during the run).
 Exits 1 if memory grew by more than ``--max-rss-growth-mb``, a frame was lost, or a
 deadline was missed.  A benchmark, not a unit test: CI runs it for 2 minutes.
+
+Outliers: the ECU counts its cycles and control steps beyond 2 ms and keeps its slowest
+cycles with their thread CPU time.  Meanwhile a probe (SCHED_FIFO, one priority below the
+plant) wakes every 20 ms, polls the clock for 1 ms and notes every stretch it did not run
+for more than 1 ms: the machine's own stalls (the hypervisor, other jobs' real-time tasks).
+A slow cycle whose CPU time is far below its wall time, at a moment the probe stalled too,
+waited for the machine; ``outliers`` says which is which.
 """
 
 from __future__ import annotations
@@ -34,11 +41,95 @@ from antishuffle.resources import config_file
 from plant_sim.scenario import load_scenario
 
 SETTLE_S = 10.0   # the "start" memory is read after this much running (imports, JIT, caches)
+OUTLIER_MS = 2.0
+PROBE_STALL_MS = 1.0
+PROBE_SCRIPT = """
+import json, sys, time
+end, out = time.monotonic() + float(sys.argv[1]), sys.argv[2]
+clock = time.monotonic_ns
+stalls, periods, deadline = [], 0, clock() + 20_000_000
+while clock() < end * 1e9:
+    time.sleep(max(0.0, (deadline - clock()) / 1e9))
+    last = clock()
+    stop = last + 1_000_000
+    while (now := clock()) < stop:
+        if now - last > 1_000_000:
+            stalls.append([last / 1e9, (now - last) / 1e6])
+        last = now
+    periods += 1
+    deadline += 20_000_000
+    if deadline < clock():
+        stalls.append([deadline / 1e9, (clock() - deadline) / 1e6])   # woken this late
+        deadline = clock() + 20_000_000
+json.dump({"periods": periods, "stalls": stalls}, open(out, "w"))
+"""
+
+
+def _children(pid: int) -> list[int]:
+    """The children of ``pid`` (chrt execs the plant, so there are none today; kept exact)."""
+    try:
+        return [int(c) for c in Path(f"/proc/{pid}/task/{pid}/children").read_text().split()]
+    except OSError:
+        return []
 
 
 def rss_mb(pid: int) -> float | None:
     kib = rss_kib(pid)
     return None if kib is None else kib / 1024.0
+
+
+def foreign_real_time(own: set[int]) -> list[dict]:
+    """Processes under SCHED_FIFO/RR right now that are not ``own`` and not kernel threads:
+    other jobs' real-time tasks, which stop a SCHED_FIFO task of the same or lower priority."""
+    found = []
+    for stat in Path("/proc").glob("[0-9]*/stat"):
+        try:
+            text = stat.read_text()
+            cmdline = (stat.parent / "cmdline").read_bytes()
+        except OSError:
+            continue
+        pid = int(stat.parent.name)
+        fields = text[text.rindex(")") + 2:].split()
+        policy, priority = int(fields[38]), int(fields[37])   # stat fields 41 and 40
+        if policy in (1, 2) and pid not in own and cmdline:
+            found.append({"pid": pid, "priority": priority, "command": cmdline.split(b"\0")[0].decode(errors="replace")})
+    return found
+
+
+def _probe_chrt(ecu_priority: int) -> list[str]:
+    """The probe runs one priority below the plant (which runs at the ECU's): it measures
+    the machine, not the two services."""
+    chrt = shutil.which("chrt")
+    return [chrt, "-f", str(max(1, ecu_priority - 2))] if chrt and ecu_priority > 2 else []
+
+
+def outlier_verdict(ecu_stats: dict, probe_path: Path) -> dict:
+    """Cycles and steps beyond OUTLIER_MS, and for each of the slowest cycles beyond it
+    whether the ECU worked that long (its CPU time) or waited for the machine (a probe stall
+    at the same moment, or CPU time below the limit)."""
+    counts = ecu_stats.get("outliers", {})
+    cycle = ecu_stats["service_cycle"]
+    try:
+        probe = json.loads(probe_path.read_text())
+    except (OSError, ValueError):
+        probe = {"periods": 0, "stalls": []}
+    stalls = probe["stalls"]
+    slow = []
+    for w in cycle.get("worst_cycles", []):
+        if w["cycle_us"] <= OUTLIER_MS * 1e3:
+            continue
+        near = [s for s in stalls if s[0] - 0.05 <= w["t_s"] <= s[0] + s[1] / 1e3 + 0.05]
+        own = w["cpu_us"] > OUTLIER_MS * 1e3
+        slow.append({**w, "probe_stall_ms": max((s[1] for s in near), default=None),
+                     "cause": "the ECU's own work" if own else "the machine (CPU time below the limit"
+                     + (", the probe stalled too)" if near else ")")})
+    own_work = [w for w in slow if w["cause"] == "the ECU's own work"]
+    return {"limit_ms": OUTLIER_MS, "cycles_over": counts.get("cycles"), "steps_over": counts.get("steps"),
+            "cycle_max_us": cycle["cycle_us"]["max"], "step_max_us": cycle["stages_us"]["step"]["max"],
+            "slowest_over_limit": slow, "probe_periods": probe["periods"],
+            "probe_stalls": {"count": len(stalls), "max_ms": max((s[1] for s in stalls), default=0.0)},
+            "met": counts.get("cycles") == 0 and counts.get("steps") == 0,
+            "own_work_over_limit": len(own_work)}
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -74,7 +165,10 @@ def main(argv: list[str] | None = None) -> int:
                                  stdout=subprocess.DEVNULL)
         started = time.monotonic()
         pressure.start()
+        probe = subprocess.Popen([*_probe_chrt(args.realtime_priority), py, "-c", PROBE_SCRIPT,
+                                  str(loops * scenario.duration_s), str(out / "probe.json")])
         rss_start, rss_end = None, {}
+        foreign_seconds, foreign_seen = 0, set()
         while plant.poll() is None:
             time.sleep(1.0)
             elapsed = time.monotonic() - started
@@ -83,11 +177,16 @@ def main(argv: list[str] | None = None) -> int:
             if int(elapsed) % 10 == 0:
                 print(f"soak: {elapsed:5.0f} / {loops * scenario.duration_s:.0f} s, ECU RSS {rss_mb(ecu.pid):.1f} MB",
                       file=sys.stderr, flush=True)
+            others = foreign_real_time({ecu.pid, plant.pid, probe.pid, *_children(plant.pid)})
+            if others:
+                foreign_seconds += 1
+                foreign_seen.update((o["command"], o["priority"]) for o in others)
             if rss_start is not None:  # the last reading while both still run is the "end"
                 now = {"ecu": rss_mb(ecu.pid), "plant": rss_mb(plant.pid)}
                 rss_end = {k: v if v is not None else rss_end.get(k) for k, v in now.items()}
         plant_code = plant.wait()
         pressure.stop()
+        probe.wait(timeout=60)
     finally:
         ecu.send_signal(signal.SIGTERM)
         try:
@@ -115,6 +214,12 @@ def main(argv: list[str] | None = None) -> int:
         "exit_codes": {"ecu": ecu.returncode, "plant": plant_code},
         "machine": host, "load_average_end": load_average(), "cpu_pressure": pressure.share,
     }
+    report["outliers"] = outlier_verdict(ecu_stats, out / "probe.json")
+    report["outliers"]["foreign_real_time"] = {
+        "seconds_seen": foreign_seconds,
+        "processes": sorted({f"{cmd} (priority {prio})" for cmd, prio in foreign_seen})}
+    report["kernels_compiled_in_loop"] = ecu_stats.get("kernels_compiled_in_loop")
+    report["ecu_loop"] = {k: ecu_stats.get(k) for k in ("gc_runs", "triggers_polled", "prewarm_skips")}
     growth = {k: (rss_end[k] - rss_start[k]) for k in ("ecu", "plant")
               if rss_start and rss_start.get(k) and rss_end.get(k)}
     report["rss_growth_mb"] = growth

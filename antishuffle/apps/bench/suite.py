@@ -34,6 +34,7 @@ SECTIONS = ("control", "sim", "bus", "cli", "startup", "floor")
 # the bus configurations the targets name: (config, how the label says it)
 _IDLE, _IDLE_FIFO, _LOAD_FIFO = ("no-load-normal", "idle, normal"), ("no-load-fifo", "idle, SCHED_FIFO"), \
     ("load-fifo", "loaded, SCHED_FIFO")
+_IDLE_PINNED = ("no-load-normal-pinned", "idle, normal, ECU and plant on separate CPUs")
 
 # (label, where in the results, comparison, target, unit); "idle": no load added by the bench
 # (other jobs' load: the load average stored with each configuration)
@@ -44,7 +45,8 @@ TARGETS = (
        "x") for config, label in (_IDLE, _IDLE_FIFO, _LOAD_FIFO)),
     *((f"service cycle p99, {label}", ("bus", "configs", config, "service_cycle_us", "p99"), "<=", 200.0, "us")
       for config, label in (_IDLE, _IDLE_FIFO, _LOAD_FIFO)),
-    (f"RX->TX p99, {_IDLE[1]}", ("bus", "configs", _IDLE[0], "rx_tx_ms", "p99"), "<=", 0.5, "ms"),
+    *((f"RX->TX p99, {label}", ("bus", "configs", config, "rx_tx_ms", "p99"), "<=", 0.5, "ms")
+      for config, label in (_IDLE, _IDLE_PINNED)),
     *((f"RX->TX p99, {label}", ("bus", "configs", config, "rx_tx_ms", "p99"), "<=", 0.3, "ms")
       for config, label in (_IDLE_FIFO, _LOAD_FIFO)),
     *((f"period jitter p99, {label}", ("bus", "configs", config, "jitter_ms", "p99"), "<=", 0.2, "ms")
@@ -154,3 +156,4 @@ def run(args: argparse.Namespace) -> int:
         args.json.write_text(json.dumps(results, indent=2) + "\n")
         print(f"figures written to {args.json}")
     return 0
+
