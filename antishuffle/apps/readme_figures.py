@@ -504,6 +504,30 @@ def _gain_table(gain: dict) -> str:
     return "\n".join(lines)
 
 
+def _soak_row(soak: dict, us: Callable[[float], str], verdict: Callable[..., str]) -> tuple[str, str, str, str]:
+    """The outlier target's row: the bench's soak section, with when and how it ran (CI's
+    ``bench --quick`` does not run it, so the README quotes the committed run)."""
+    names = ("cycles beyond 2 ms, 10-minute soak, SCHED_FIFO", "control steps beyond 2 ms, 10-minute soak, SCHED_FIFO")
+    if soak.get("skipped") or soak.get("cycles") is None:
+        return ("cycles and control steps beyond 2 ms, 10-minute soak under SCHED_FIFO (`bench` soak section)",
+                f"not run: {soak.get('skipped', 'no soak section')}", "none", verdict(*names))
+    stalls = soak.get("machine_stalls") or {}
+    slow = soak.get("slowest_over_limit") or []
+    # the stage each slow cycle spent longest in ("receive" is waiting for the frame, not work)
+    work = [{k: v for k, v in w.get("stages_us", {}).items() if k != "receive"} for w in slow]
+    where = sorted({max(stages, key=stages.get) for stages in work if stages})
+    met = verdict(*names)
+    return (f"cycles and control steps beyond {soak['limit_ms']:g} ms, {soak['duration_s'] / 60:.0f}-minute soak under "
+            f"SCHED_FIFO (`bench` soak section, {soak['measured_at']}: `{soak['command']}`; CI's `--quick` does not "
+            "run it)",
+            f"{soak['cycles_over_limit']} of {soak['cycles']} cycles (max {us(soak['cycle_max_us'])}"
+            + (f", in the {' / '.join(where)} stage" if where else "")
+            + f", {soak['own_work_over_limit']} with as much CPU time as wall time), {soak['steps_over_limit']} "
+            f"control steps (max {us(soak['step_max_us'])}); the machine stalled {stalls.get('count', 0)} times, up "
+            f"to {stalls.get('max_ms', 0.0):.0f} ms; {soak['answers_late']} answers late", "none",
+            "**not met**" if met == "**partly met**" else met)   # one target: no outlier of either kind
+
+
 def _performance_table(bench: dict) -> str:
     """The Performance table from ``antishuffle bench --json``: each figure with its target
     and whether this run met it (a timing never fails the bench; the verdict is the run's)."""
@@ -593,6 +617,7 @@ def _performance_table(bench: dict) -> str:
          each(("idle, normal", *fifo_labels), lambda c: ms(c["jitter_ms"]["p99"]))
          + f" (with the load, no SCHED_FIFO: {ms(bus['load-normal']['jitter_ms']['p99'])})",
          "≤ 0.2 ms SCHED_FIFO", verdict(*(f"period jitter p99, {label}" for label in fifo_labels))),
+        _soak_row(bench.get("soak") or {}, us, verdict),
         ("plant alone (eq. 1 + rigid twin, RK4)",
          f"{sim['plant_x_realtime']:.0f}× real time in 20 ms calls, {sim['plant_x_realtime_single_call']:.0f}× in "
          f"one call (readable float code {sim['plant_reference_x_realtime']:.1f}×)",

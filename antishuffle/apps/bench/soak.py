@@ -22,6 +22,7 @@ waited for the machine; ``outliers`` says which is which.
 from __future__ import annotations
 
 import argparse
+import datetime
 import json
 import math
 import shutil
@@ -92,7 +93,9 @@ def foreign_real_time(own: set[int]) -> list[dict]:
         fields = text[text.rindex(")") + 2:].split()
         policy, priority = int(fields[38]), int(fields[37])   # stat fields 41 and 40
         if policy in (1, 2) and pid not in own and cmdline:
-            found.append({"pid": pid, "priority": priority, "command": cmdline.split(b"\0")[0].decode(errors="replace")})
+            # the program's name only: a committed soak names no path of this machine
+            program = Path(cmdline.split(b"\0")[0].decode(errors="replace")).name
+            found.append({"pid": pid, "priority": priority, "command": program})
     return found
 
 
@@ -152,6 +155,9 @@ def main(argv: list[str] | None = None) -> int:
         ecu_config = realtime_service_config(ecu_config, args.realtime_priority, out)
         chrt = [shutil.which("chrt") or "chrt", "-f", str(args.realtime_priority)]
     host = machine()
+    started_at = datetime.datetime.now(datetime.timezone.utc).strftime("%Y-%m-%d %H:%M UTC")
+    command = ("python -m antishuffle.apps.bench.soak --duration " + f"{args.duration:g}"
+               + (f" --realtime-priority {args.realtime_priority}" if args.realtime_priority else ""))
     pressure = CpuPressure()
     ecu = subprocess.Popen([py, "-m", "ecu", "--config", str(ecu_config),
                             "--stats-json", str(out / "ecu-stats.json"), "--no-telemetry"],
@@ -198,6 +204,7 @@ def main(argv: list[str] | None = None) -> int:
     cycles = plant_stats["cycles"]
     answered = plant_stats["answered"] + plant_stats["answered_late"]
     report = {
+        "measured_at": started_at, "command": command,
         "duration_s": loops * scenario.duration_s, "loops": loops, "cycles": cycles,
         "realtime_priority": args.realtime_priority,
         "deadline_misses": {"ecu_overruns": ecu_stats["overruns"], "plant_overran_periods": plant_stats["late_cycles"]},

@@ -6,14 +6,15 @@ RX->TX latency and period jitter over the bus (idle / loaded, normal / SCHED_FIF
 simulation speed (plant, one closed-loop run, a batch), peak memory, the start-up of the
 command line (``antishuffle --help`` and ``antishuffle simulate --help`` against ``python -c
 pass``, in the same run), the ECU's start-up after the install-time warm-up, and the
-machine's own floor (wake-up latency, the cold-cache cost of a step).
+machine's own floor (wake-up latency, the cold-cache cost of a step), and last a 10-minute
+soak under SCHED_FIFO for the cycles and control steps beyond 2 ms (``soak``; ``--soak-s``).
 
 Bus figures per configuration are in ``bus.configs.<config>``: ``rx_tx_ms``, ``jitter_ms``,
 ``service_cycle_us`` {p50, p99, max} (the ECU's work per cycle) and ``stages_us`` (each stage
 of it, docs/performance.md); the ratio of the service cycle to the control step at the
 shipped horizon is ``derived.cycle_over_step.<config>``.
 
---quick: small sizes (CI smoke, well under 3 minutes); every key of --json is kept.
+--quick: small sizes and no soak (CI smoke, well under 3 minutes); every key of --json is kept.
 It never fails on a timing: each figure is printed next to its target as "met" or "not met",
 and the exit code is 0 whatever they are.  Other jobs on the machine make figures noisy:
 the load average at start and end is printed and stored with them.
@@ -22,15 +23,16 @@ the load average at start and end is printed and stored with them.
 from __future__ import annotations
 
 import argparse
+import datetime
 import json
 import time
 from pathlib import Path
 
-from antishuffle.apps.bench import bus_timing, cli_start, common, control_step, floor, sim_speed, startup
+from antishuffle.apps.bench import bus_timing, cli_start, common, control_step, floor, sim_speed, soak_outliers, startup
 from antishuffle.resources import config_file
 from ecu.config import load_ecu_settings
 
-SECTIONS = ("control", "sim", "bus", "cli", "startup", "floor")
+SECTIONS = ("control", "sim", "bus", "cli", "startup", "floor", "soak")
 # the bus configurations the targets name: (config, how the label says it)
 _IDLE, _IDLE_FIFO, _LOAD_FIFO = ("no-load-normal", "idle, normal"), ("no-load-fifo", "idle, SCHED_FIFO"), \
     ("load-fifo", "loaded, SCHED_FIFO")
@@ -56,6 +58,11 @@ TARGETS = (
     ("batch (2 cores)", ("sim", "batch_sim_s_per_s"), ">=", 1000.0, "sim s / s"),   # issue 13
     ("antishuffle --help start / python -c pass", ("cli", "help_ratio"), "<=", 5.0, "x"),
     ("ECU start to ready, first start after the warm-up", ("startup", "cold_s"), "<=", 2.0, "s"),
+    # counted only in a soak of the target's length (soak_outliers.SOAK_S): else not measured
+    ("cycles beyond 2 ms, 10-minute soak, SCHED_FIFO", ("soak", "cycles_over_limit_in_target_soak"), "<=", 0.0,
+     "cycles"),
+    ("control steps beyond 2 ms, 10-minute soak, SCHED_FIFO", ("soak", "steps_over_limit_in_target_soak"), "<=",
+     0.0, "steps"),
 )
 
 
@@ -64,6 +71,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--json", type=Path, default=None, metavar="FILE", help="write every figure as JSON")
     parser.add_argument("--only", action="append", choices=SECTIONS, default=None,
                         help="run only this section (repeatable; default: all)")
+    parser.add_argument("--soak-s", type=float, default=soak_outliers.SOAK_S, metavar="S",
+                        help=f"the soak section's length (default {soak_outliers.SOAK_S:.0f} s, the target's; "
+                        "--quick skips the soak)")
 
 
 def derived_bus_figures(results: dict) -> dict:
@@ -105,12 +115,15 @@ def run(args: argparse.Namespace) -> int:
             "floor": floor}
     sections = args.only or list(SECTIONS)
     t_start = time.perf_counter()
-    results: dict = {"machine": common.machine(), "quick": bool(args.quick), "sections": sections,
+    measured_at = datetime.datetime.now(datetime.timezone.utc).strftime("%Y-%m-%d %H:%M UTC")
+    results: dict = {"machine": common.machine(), "measured_at": measured_at, "quick": bool(args.quick),
+                     "sections": sections,
                      "control_step_us": None, "dare_step_us": None, "control": None,
                      "sim": {"plant_x_realtime": None, "closed_loop_x_realtime": None, "batch_sim_s_per_s": None},
                      "bus": {"rx_tx_p99_ms": None, "jitter_p99_ms": None},
                      "cli": {"help_ratio": None, "simulate_help_ratio": None},
                      "startup": {"cold_s": None, "warm_s": None}, "floor": None,
+                     "soak": {"cycles_over_limit_in_target_soak": None, "steps_over_limit_in_target_soak": None},
                      "memory": {"ecu_peak_rss_mib": None, "batch_parent_peak_rss_mib": None,
                                 "batch_worker_peak_rss_mib": None}}
     print("machine: " + common.describe_machine(results["machine"]), flush=True)
@@ -136,6 +149,9 @@ def run(args: argparse.Namespace) -> int:
             r = mods[name].run(args.quick)
             results[name] = r
             print("\n".join(mods[name].report(r)), flush=True)
+    if "soak" in sections:   # last: ten minutes
+        results["soak"] = soak_outliers.run(args.quick, args.soak_s)
+        print("\n".join(soak_outliers.report(results["soak"])), flush=True)
     if "bus" in sections and results.get("control_step_us"):
         results["bus"]["derived"] = derived_bus_figures(results)
     mem = results["memory"]
