@@ -14,6 +14,7 @@ from pathlib import Path
 
 import can
 
+from antishuffle import deferred_mf4
 from antishuffle.bus.dbc import find_dbc_path
 
 
@@ -27,7 +28,10 @@ def _log_suffix(path: Path) -> str:
 
 
 def need_asammdf(path: Path) -> None:
-    if _log_suffix(Path(path)) == ".mf4" and importlib.util.find_spec("asammdf") is None:
+    if _log_suffix(Path(path)) != ".mf4":
+        return
+    deferred_mf4.load()   # a service defers asammdf until an MF4 is asked for
+    if importlib.util.find_spec("asammdf") is None:
         raise MissingExtraError(f"{path}: MF4 needs asammdf: pip install 'antishuffle[mf4]'")
 
 
@@ -44,6 +48,7 @@ def log_writer(path: Path, dbc_path: Path | None = None) -> can.Listener:
 
 def mf4_dbc(path: Path) -> tuple[str, bytes] | None:
     """(file name, bytes) of the DBC attached to the MF4 file ``path``, or None."""
+    deferred_mf4.load()
     # asammdf is the optional mf4 extra (and slow to import): loaded only to read an MF4
     from asammdf import MDF
 

@@ -2,7 +2,10 @@
 
 import sys
 
-import ecu.main
+from antishuffle import deferred_mf4
+
+deferred_mf4.defer()   # before python-can is imported: asammdf only when an MF4 log is asked for
+import ecu.main  # noqa: E402  (after the deferral)
 from antishuffle.command import run_module
 
 sys.exit(run_module(ecu.main, "python -m ecu"))

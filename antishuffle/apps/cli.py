@@ -17,6 +17,9 @@ from antishuffle import __version__
 from antishuffle.command import command_parser, execute
 
 
+SERVICES = ("ecu", "plant")   # long-running processes whose start is measured (issue 16: start in seconds)
+
+
 class Subcommand(NamedTuple):
     name: str
     module: str     # has add_arguments(parser) and run(args); its docstring is the --help text
@@ -66,6 +69,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
+    argv_from_process = argv is None   # the console script; a caller's argv is an in-process run
     argv = list(sys.argv[1:] if argv is None else argv)
     command = _BY_NAME.get(argv[0]) if argv else None
     if command is None:  # --help, --version, nothing, or an unknown command: argparse answers and exits
@@ -73,6 +77,10 @@ def main(argv: Sequence[str] | None = None) -> int:
         parser.parse_args(argv)
         parser.print_usage(sys.stderr)  # reached only for oddities such as "-- simulate"
         return 2
+    if argv_from_process and command.name in SERVICES:
+        # here, not at the top: ``antishuffle --help`` loads nothing but this module
+        from antishuffle import deferred_mf4
+        deferred_mf4.defer()   # a service's process: asammdf only when an MF4 is asked for
     module = importlib.import_module(command.module)  # the one lazy import: the chosen subcommand
     args = command_parser(module, f"antishuffle {command.name}").parse_args(argv[1:])
     return execute(module.run, args)
