@@ -14,6 +14,7 @@ lives" is generated from these docstrings):
         timing/           log loading and decoding, timing analysis and assertions
         xcp/              the XCP slave: protocol, seed & key, DAQ, UDP and CAN transports, A2L text
         buslog.py         writing bus logs (MF4 with the DBC embedded)
+        deferred_mf4.py   asammdf imported by a service only when it is asked for an MF4
         command.py        one command module as a process: parser, BLAS thread, errors
         errors.py         the errors a user can fix (one line, exit code 2)
         faults.py         fault injection between a service and its bus

@@ -130,3 +130,21 @@ def test_a_hand_edit_of_the_performance_table_fails_the_check(tmp_path):
     edited.write_text(text.replace(row, edited_row, 1))
     problems = [str(p) for p in rf.check(edited)]
     assert any("differs from its sources" in p for p in problems), problems
+
+
+def test_the_performance_doc_tables_follow_the_bench_json(bench, tmp_path):
+    """docs/performance.md's stage and target tables are the committed run's; another run's
+    figures make other tables (so the README check, which checks them too, fails)."""
+    registry = rf.Registry.load()
+    doc = REPO / "docs" / "performance.md"
+    assert rf.render_document(doc, rf.Resolver(registry)) == (doc.read_text(), [])
+    changed = copy.deepcopy(bench)
+    changed["bus"]["configs"]["load-fifo"]["stages_us"]["send"]["p50"] *= 3
+    changed["bus"]["configs"]["load-fifo"]["rx_tx_ms"]["p99"] = 0.25
+    changed["targets"] = suite.target_rows(changed)
+    path = tmp_path / "bench.json"
+    path.write_text(json.dumps(changed))
+    text, problems = rf.render_document(doc, rf.Resolver(registry, {"bench": path}))
+    assert not problems and text != doc.read_text()
+    row = next(line for line in text.splitlines() if line.startswith("| RX->TX p99, loaded, SCHED_FIFO"))
+    assert "0.25 ms" in row and row.endswith("| met |")

@@ -675,6 +675,59 @@ def block_renderers() -> dict[str, Callable[[Resolver], str]]:
             **tuning_renderers()}
 
 
+# the bench's bus configurations as the tables name them (antishuffle/apps/bench/suite.py's labels)
+BUS_CONFIG_LABELS = {"no-load-normal": "idle, normal", "no-load-normal-pinned": "idle, normal, pinned",
+                     "no-load-fifo": "idle, SCHED_FIFO", "load-fifo": "busy loop per core, SCHED_FIFO"}
+
+
+def _stage_table(bench: dict) -> str:
+    """docs/performance.md: the ECU's cycle stage by stage in each bus configuration of the
+    committed bench run, median / p99 µs."""
+    bus = bench["bus"]["configs"]
+    configs = [c for c in BUS_CONFIG_LABELS if c in bus]
+    stages: list[str] = []
+    for c in configs:
+        stages += [s for s in bus[c]["stages_us"] if s not in stages]
+
+    def cell(h: dict | None, digits: int | None = None) -> str:
+        if not h or h.get("p50") is None:
+            return "–"
+        return " / ".join(f"{v:.{digits if digits is not None else (0 if v >= 10 else 1)}f}" for v in (h["p50"], h["p99"]))
+    lines = ["| stage, median / p99 µs | " + " | ".join(BUS_CONFIG_LABELS[c] for c in configs) + " |",
+             "|---|" + "---|" * len(configs)]
+    for stage in stages:
+        label = "receive (waiting for the frame, not work)" if stage == "receive" else stage
+        lines.append(f"| {label} | " + " | ".join(cell(bus[c]["stages_us"].get(stage)) for c in configs) + " |")
+    lines.append("| **service cycle** (decode … stats) | "
+                 + " | ".join(cell(bus[c]["service_cycle_us"]) for c in configs) + " |")
+    lines.append("| RX→TX, ms | " + " | ".join(cell(bus[c]["rx_tx_ms"], digits=2) for c in configs) + " |")
+    lines.append("| period jitter, ms | " + " | ".join(cell(bus[c]["jitter_ms"], digits=2) for c in configs) + " |")
+    lines.append("| load average after | " + " | ".join(f"{bus[c]['load_average_after'][0]:.1f}" for c in configs)
+                 + " |")
+    return "\n".join(lines)
+
+
+def _target_table(bench: dict) -> str:
+    """docs/performance.md: every target of the committed bench run with its measurement."""
+    lines = [f"`antishuffle bench`, {bench.get('measured_at', 'date not recorded')}, load average "
+             f"{bench['machine']['load_average_1_5_15'][0]:.1f} at the start, {bench['load_average_end'][0]:.1f} at "
+             "the end (docs/measured/bench.json):", "", "| figure | target | measured | |", "|---|---|---|---|"]
+    for row in bench["targets"]:
+        value = row["measured"]
+        shown = "–" if value is None else (f"{value:.3g}" if abs(value) < 100 else f"{value:.0f}")
+        unit = row["target"].split(" ", 2)[2] if row["target"].count(" ") >= 2 else ""
+        verdict = {True: "met", False: "**not met**", None: "not measured"}[row["met"]]
+        target = row["target"].replace("<=", "≤").replace(">=", "≥").replace(" us", " µs")
+        lines.append(f"| {row['figure']} | {target} | {shown} {unit.replace('us', 'µs')} | {verdict} |")
+    return "\n".join(lines)
+
+
+def document_block_renderers() -> dict[str, dict[str, Callable[[Resolver], str]]]:
+    """Generated blocks of documents other than the README, by the document's path."""
+    return {"docs/performance.md": {"performance-targets": lambda r: _target_table(r.document("bench")),
+                                    "performance-stages": lambda r: _stage_table(r.document("bench"))}}
+
+
 _BLOCK = re.compile(r"(<!-- BEGIN ([\w-]+) -->\n)(.*?)([ \t]*<!-- END \2 -->)", re.S)
 
 
@@ -711,18 +764,16 @@ def _inside(pos: int, spans: Iterable[tuple[int, int]]) -> bool:
     return any(a <= pos < b for a, b in spans)
 
 
-def render(text: str, registry: Registry, resolve: Resolver) -> tuple[str, list[Problem]]:
-    """The README with every generated block and registered value as the sources give
-    them; and the problems: texts not found, blocks missing, values that cannot be made."""
-    problems: list[Problem] = []
-    renderers = block_renderers()
+def _render_blocks(text: str, renderers: Mapping[str, Callable[[Resolver], str]], resolve: Resolver,
+                   problems: list[Problem], document: str) -> str:
+    """``text`` with each generated block of ``renderers`` made again from the sources."""
     for match in list(_BLOCK.finditer(text)):
         if match[2] not in renderers:
             problems.append(Problem(_line_of(text, match.start()), f"generated block '{match[2]}' has no renderer"))
     for name, renderer in renderers.items():
         pattern = re.compile(rf"^([ \t]*)(<!-- BEGIN {name} -->\n)(.*?)([ \t]*<!-- END {name} -->)", re.S | re.M)
         if not pattern.search(text):
-            problems.append(Problem(0, f"README.md has no generated block '{name}'"))
+            problems.append(Problem(0, f"{document} has no generated block '{name}'"))
             continue
         try:
             body = renderer(resolve)
@@ -731,6 +782,23 @@ def render(text: str, registry: Registry, resolve: Resolver) -> tuple[str, list[
             continue
         text = pattern.sub(lambda m: m.group(1) + m.group(2) + "".join(
             f"{m.group(1)}{line}\n" if line else "\n" for line in body.split("\n")) + m.group(4), text)
+    return text
+
+
+def render_document(path: Path, resolve: Resolver) -> tuple[str, list[Problem]]:
+    """Another document with generated blocks (``DOCUMENT_BLOCKS``): only its blocks are
+    made from the sources; its prose is not a README claim."""
+    problems: list[Problem] = []
+    name = path.relative_to(REPO).as_posix() if path.is_relative_to(REPO) else path.name
+    text = _render_blocks(path.read_text(), document_block_renderers()[name], resolve, problems, name)
+    return text, problems
+
+
+def render(text: str, registry: Registry, resolve: Resolver) -> tuple[str, list[Problem]]:
+    """The README with every generated block and registered value as the sources give
+    them; and the problems: texts not found, blocks missing, values that cannot be made."""
+    problems: list[Problem] = []
+    text = _render_blocks(text, block_renderers(), resolve, problems, "README.md")
     for entry in registry.entries:
         if entry.kind == "literal":
             continue
@@ -788,6 +856,12 @@ def check(readme: Path = README, registry_path: Path = REGISTRY) -> list[Problem
             problems.append(Problem(a0 + 1, f"differs from its sources:\n    README:  {was}\n    sources: {wanted}"))
     problems += literal_problems(text, registry)
     problems += unsourced(text, registry)
+    for name in document_block_renderers():
+        expected, doc_problems = render_document(REPO / name, Resolver(registry))
+        problems += doc_problems
+        if expected != (REPO / name).read_text():
+            problems.append(Problem(0, f"{name}: a generated block differs from its sources (docs/measured/); run "
+                                       "scripts/readme-figures to regenerate"))
     return problems
 
 
@@ -984,6 +1058,14 @@ def main(argv: list[str] | None = None) -> int:
             if new != text:
                 args.readme.write_text(new)
                 print(f"{args.readme.name} rewritten from its sources")
+            for name in document_block_renderers():
+                doc_new, doc_problems = render_document(REPO / name, Resolver(registry))
+                problems += doc_problems
+                for problem in doc_problems:
+                    print(problem, file=sys.stderr)
+                if doc_new != (REPO / name).read_text():
+                    (REPO / name).write_text(doc_new)
+                    print(f"{name} rewritten from its sources")
             return 1 if problems else 0
     except FigureError as exc:
         print(f"error: {exc}", file=sys.stderr)
