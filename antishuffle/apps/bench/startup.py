@@ -52,7 +52,7 @@ def time_to_ready(cache: Path) -> dict:
     ready_s, kernels = None, None
     for line in proc.stdout:
         if "kernels" in line and kernels is None:
-            kernels = line.strip()
+            kernels = line.strip().replace(str(cache), "$NUMBA_CACHE_DIR")   # no path of this machine
         if "ready" in line:
             ready_s = time.perf_counter() - t0
             break
