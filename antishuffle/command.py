@@ -4,7 +4,7 @@ A command module has ``add_arguments(parser)`` and ``run(args) -> int`` and its 
 is its ``--help`` text.  ``antishuffle <command>`` (antishuffle/apps/cli.py) and the
 services' own ``python -m ecu`` / ``python -m plant_sim`` run theirs through ``execute``,
 so that every entry point reports the same errors the same way: a configuration or
-``--fault`` error is one line and exit code 2, Ctrl-C is exit code 130, never a traceback.
+``--fault`` error is one line per problem and exit code 2, Ctrl-C is exit code 130, never a traceback.
 """
 
 from __future__ import annotations
@@ -39,7 +39,9 @@ def execute(handler: Callable[[argparse.Namespace], int], args: argparse.Namespa
     except Exception as exc:
         for error, prefix in USER_ERRORS:
             if isinstance(exc, error):
-                print(f"{prefix}: {exc}", file=sys.stderr)
+                # one line per problem, each complete (a config error lists every problem found)
+                for line in str(exc).splitlines() or [""]:
+                    print(f"{prefix}: {line}", file=sys.stderr)
                 return 2
         raise
 

@@ -1,33 +1,72 @@
-"""The errors a user can fix, which every command reports as one line (exit code 2).
+"""The errors a user can fix, which every command reports one line per problem (exit code 2).
 
 No third-party import here: the command line catches these before it has loaded anything.
 """
 
 from __future__ import annotations
 
+from collections.abc import Iterable
 from pathlib import Path
+from typing import NamedTuple
+
+
+class ConfigProblem(NamedTuple):  # not a dataclass: its import costs --help ~30 ms
+    """One thing wrong in a configuration file: the file, the dotted key path (empty for the
+    file as a whole, e.g. a syntax error) and what is wrong."""
+
+    path: Path
+    key: str
+    reason: str
+
+    def __str__(self) -> str:
+        return f"{self.path}: key '{self.key}': {self.reason}" if self.key else f"{self.path}: {self.reason}"
 
 
 class ConfigError(ValueError):
     """A configuration file is unreadable, malformed or invalid.
 
-    ``path`` is the file, ``key`` the dotted key path (empty for a syntax error),
-    ``reason`` what is wrong.
+    It carries every problem found (``problems``), each with its file, key and reason, one
+    line each in the message.  ``path``, ``key`` and ``reason`` are those of the first.
     """
 
     def __init__(self, path: Path | str, key: str, reason: str) -> None:
-        self.path = Path(path)
-        self.key = key
-        self.reason = reason
-        where = f"{self.path}: key '{key}'" if key else f"{self.path}"
-        super().__init__(f"{where}: {reason}")
+        self._set((ConfigProblem(Path(path), key, reason),))
+
+    @classmethod
+    def of(cls, problems: Iterable[ConfigProblem]) -> ConfigError:
+        """One error listing every problem of ``problems`` (at least one), in order."""
+        listed = tuple(problems)
+        if not listed:
+            raise ValueError("a ConfigError needs at least one problem")
+        error = cls.__new__(cls)
+        error._set(listed)
+        return error
+
+    def _set(self, problems: tuple[ConfigProblem, ...]) -> None:
+        self.problems = problems
+        self.path, self.key, self.reason = problems[0].path, problems[0].key, problems[0].reason
+        super().__init__("\n".join(str(problem) for problem in problems))
+
+    def __reduce__(self):  # picklable (a batch worker's error reaches its parent)
+        return _rebuild, (type(self), self.problems)
+
+
+def _rebuild(cls: type[ConfigError], problems: tuple[ConfigProblem, ...]) -> ConfigError:
+    return cls.of(problems)
+
+
+def raise_problems(problems: Iterable[ConfigProblem]) -> None:
+    """Raise one ``ConfigError`` listing ``problems``; nothing when there are none."""
+    listed = tuple(problems)
+    if listed:
+        raise ConfigError.of(listed)
 
 
 class FaultSpecError(ValueError):
     """A ``--fault KIND:MESSAGE[:PARAM][@START-END]`` that cannot be parsed."""
 
 
-# (error class, the prefix of its one-line report)
+# (error class, the prefix of each line of its report)
 USER_ERRORS: tuple[tuple[type[Exception], str], ...] = (
     (ConfigError, "configuration error"),
     (FaultSpecError, "error"),

@@ -6,16 +6,17 @@ Validated once, at load; the 20 ms step then only reads plain numbers and arrays
 from __future__ import annotations
 
 import dataclasses
+from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Literal
 
 import numpy as np
-from pydantic import Field, field_validator, model_validator
+from pydantic import Field, field_validator
 
-from antishuffle.config.loader import ConfigError, read_toml, validate_model
+from antishuffle.config.loader import ConfigError, ConfigProblem, load_referenced, read_toml, validate_model
 from antishuffle.config.physics import Road, load_roads, load_vehicle
-from antishuffle.config.schema import StrictModel
+from antishuffle.config.schema import KeyPath, StrictModel, raise_key_problems
 from antishuffle.physics import VehicleParams
 from ecu import DT_ECU_S
 from ecu.envelope import MIN_RAMP_OUT_S
@@ -108,14 +109,13 @@ class RlsSection(StrictModel):
     min_wheel_speed_rad_s: float = Field(ge=0.0)
     slope_bounds: tuple[float, float] = Field(strict=False)  # a TOML array is a list
 
-    @model_validator(mode="after")
-    def _ordered(self) -> "RlsSection":
+    def cross_key_problems(self) -> Iterator[tuple[KeyPath, str]]:
         low, high = self.slope_bounds
         if not 0.0 <= low < high:
-            raise ValueError(f"slope_bounds must be 0 <= low < high, got {self.slope_bounds}")
+            yield ("slope_bounds",), f"must be [low, high] with 0 <= low < high, got {list(self.slope_bounds)}"
         if self.max_covariance < self.initial_covariance:
-            raise ValueError("max_covariance must be at least initial_covariance")
-        return self
+            yield ("max_covariance",), (f"max_covariance must be at least initial_covariance "
+                                        f"({self.initial_covariance:g}), got {self.max_covariance:g}")
 
 
 class MassEstimatorSection(StrictModel):
@@ -129,12 +129,10 @@ class MassEstimatorSection(StrictModel):
     bounds_rel: tuple[float, float] = Field((0.6, 1.8), strict=False, description="of the model's mass")
     step_rel: float = Field(0.01, gt=0.0, lt=0.5, description="the model follows once the estimate moved this much")
 
-    @model_validator(mode="after")
-    def _ordered(self) -> "MassEstimatorSection":
+    def cross_key_problems(self) -> Iterator[tuple[KeyPath, str]]:
         low, high = self.bounds_rel
         if not 0.0 < low <= 1.0 <= high:
-            raise ValueError(f"bounds_rel must be [low, high] with 0 < low <= 1 <= high, got {list(self.bounds_rel)}")
-        return self
+            yield ("bounds_rel",), f"must be [low, high] with 0 < low <= 1 <= high, got {list(self.bounds_rel)}"
 
 
 class SwitchSection(StrictModel):
@@ -163,15 +161,20 @@ class EcuConfig(StrictModel):
     envelope: EnvelopeSection
     regimes: list[RegimeEntry] = Field(min_length=1)
 
-    @model_validator(mode="after")
-    def _distinct_regimes(self) -> "EcuConfig":
-        names = [r.name for r in self.regimes]
-        if len(set(names)) != len(names):
-            raise ValueError(f"regime names must be distinct, got {names}")
-        slopes = [r.min_slope for r in self.regimes]
-        if len(set(slopes)) != len(slopes):
-            raise ValueError(f"regime thresholds must be distinct, got {slopes}")
-        return self
+    @field_validator("regimes")
+    @classmethod
+    def _distinct_regimes(cls, regimes: list[RegimeEntry]) -> list[RegimeEntry]:
+        def repeats(values: list) -> Iterator[tuple[int, int]]:
+            for index, value in enumerate(values):
+                if value in values[:index]:
+                    yield index, values.index(value)
+        raise_key_problems("regimes", [
+            *(((index, "name"), f"'{regimes[index].name}' is already the name of regimes[{first}]: names must "
+                                f"be distinct") for index, first in repeats([r.name for r in regimes])),
+            *(((index, "min_slope"), f"{regimes[index].min_slope:g} is already the threshold of regimes[{first}]: "
+                                     f"thresholds must be distinct") for index, first in
+              repeats([r.min_slope for r in regimes]))])
+        return regimes
 
 
 @dataclass(frozen=True)
@@ -202,14 +205,20 @@ class EcuSettings:
         raise KeyError(name)
 
 
+def _unknown_road_models(cfg: EcuConfig, roads: dict[str, Road], source: Path | str) -> list[ConfigProblem]:
+    return [ConfigProblem(Path(source), f"regimes[{index}].road_model",
+                          f"unknown road '{entry.road_model}' (known: {', '.join(sorted(roads))})")
+            for index, entry in enumerate(cfg.regimes) if entry.road_model not in roads]
+
+
 def build_regimes(cfg: EcuConfig, roads: dict[str, Road], source: Path | str) -> tuple[Regime, ...]:
     """The Table I rows of ``cfg`` as ``Regime`` objects, sorted by falling ``min_slope``;
     a road model that ``roads`` lacks is a ``ConfigError`` of ``source``."""
+    problems = _unknown_road_models(cfg, roads, source)
+    if problems:
+        raise ConfigError.of(problems)
     regimes = []
-    for index, entry in enumerate(cfg.regimes):
-        if entry.road_model not in roads:
-            raise ConfigError(source, f"regimes[{index}].road_model",
-                              f"unknown road '{entry.road_model}' (known: {', '.join(sorted(roads))})")
+    for entry in cfg.regimes:
         regimes.append(Regime(
             name=entry.name,
             road_model=entry.road_model,
@@ -252,9 +261,13 @@ def ecu_settings_from_data(data: dict, path: Path | str) -> EcuSettings:
     to it, and errors name it."""
     path = Path(path)
     cfg = validate_model(EcuConfig, data, path)
-    base = path.parent
-    params = load_vehicle(base / cfg.controller.vehicle_file)
-    roads = load_roads(base / cfg.controller.roads_file)
+    problems: list[ConfigProblem] = []
+    params = load_referenced(path, "controller.vehicle_file", cfg.controller.vehicle_file, load_vehicle, problems)
+    roads = load_referenced(path, "controller.roads_file", cfg.controller.roads_file, load_roads, problems)
+    if roads is not None:
+        problems += _unknown_road_models(cfg, roads, path)
+    if problems:
+        raise ConfigError.of(problems)
     return EcuSettings(
         source=path,
         params=params,

@@ -25,7 +25,7 @@ from ecu.config import load_ecu_settings
 from ecu.controller import available_modes
 from ecu.realtime import apply_realtime_priority
 from ecu.service import EcuService
-from ecu.service_config import load_ecu_service_config
+from ecu.service_config import ecu_config_file, load_ecu_service_config
 from ecu.xcp_binding import XcpTelemetrySink, enter_xcp
 
 
@@ -51,7 +51,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 def run(args: argparse.Namespace) -> int:
     path = args.config or config_file("services", "ecu-virtual.toml")
     cfg = load_ecu_service_config(path)
-    settings = load_ecu_settings(args.ecu_config or path.parent / cfg.ecu_config)
+    settings = load_ecu_settings(args.ecu_config or ecu_config_file(path, cfg))
     mode = args.controller or cfg.controller
     if mode not in available_modes(settings):
         print(f"error: unknown controller '{mode}' (known: {', '.join(available_modes(settings))})", file=sys.stderr)

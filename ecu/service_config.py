@@ -3,14 +3,16 @@
 from __future__ import annotations
 
 import ipaddress
+from collections.abc import Iterator
 from pathlib import Path
 from typing import Literal
 
-from pydantic import Field, model_validator
+from pydantic import Field
 
-from antishuffle.config.loader import load_model
-from antishuffle.config.schema import StrictModel
+from antishuffle.config.loader import ConfigProblem, load_model, referenced_file, resolve_reference
+from antishuffle.config.schema import KeyPath, StrictModel
 from antishuffle.config.services import BusSection, TelemetrySection
+from antishuffle.errors import raise_problems
 from ecu.plausibility import PlausibilityLimits
 
 
@@ -76,13 +78,11 @@ class CalibrationSection(StrictModel):
     interfaces: tuple[str, ...] = Field(("lo",), min_length=1, strict=False,
                                         description="network interfaces calibration clients may come in on")
 
-    @model_validator(mode="after")
-    def _writes_need_a_writer(self) -> "CalibrationSection":
+    def cross_key_problems(self) -> Iterator[tuple[KeyPath, str]]:
         if self.writes and not self.enabled:
-            raise ValueError("writes = true needs enabled = true")
+            yield ("writes",), "writes = true needs enabled = true"
         if self.writes and not self.writer_cert_common_names:
-            raise ValueError("writes = true needs writer_cert_common_names (the identity allowed to write)")
-        return self
+            yield ("writer_cert_common_names",), "writes = true needs the identities allowed to write (certificate CNs)"
 
     def config_path(self, base: Path) -> Path:
         return (base / self.zenoh_config).resolve()
@@ -95,15 +95,13 @@ class XcpUdpSection(StrictModel):
     host: str = Field("127.0.0.1", description="bind address; loopback only")
     port: int = Field(5555, ge=0, le=65535, description="UDP port (0: any free port, printed at start)")
 
-    @model_validator(mode="after")
-    def _loopback_only(self) -> "XcpUdpSection":
+    def cross_key_problems(self) -> Iterator[tuple[KeyPath, str]]:
         try:
             loopback = ipaddress.ip_address(self.host).is_loopback
         except ValueError:
             loopback = False
         if not loopback:
-            raise ValueError(f"host {self.host!r}: XCP on UDP binds a loopback address only (127.0.0.1)")
-        return self
+            yield ("host",), f"host {self.host!r}: XCP on UDP binds a loopback address only (127.0.0.1)"
 
 
 class XcpCanSection(StrictModel):
@@ -125,15 +123,13 @@ class XcpSection(StrictModel):
     udp: XcpUdpSection = XcpUdpSection()
     can: XcpCanSection = XcpCanSection()
 
-    @model_validator(mode="after")
-    def _guarded(self) -> "XcpSection":
+    def cross_key_problems(self) -> Iterator[tuple[KeyPath, str]]:
         if self.writes and not self.enabled:
-            raise ValueError("writes = true needs enabled = true")
+            yield ("writes",), "writes = true needs enabled = true"
         if self.enabled and not self.key_file:
-            raise ValueError("enabled = true needs key_file (the seed & key secret; make one with scripts/gen-xcp-key)")
+            yield ("key_file",), "enabled = true needs key_file (the seed & key secret; make one with scripts/gen-xcp-key)"
         if self.enabled and not (self.udp.enabled or self.can.enabled):
-            raise ValueError("enabled = true needs [xcp.udp] or [xcp.can] enabled")
-        return self
+            yield ("enabled",), "enabled = true needs [xcp.udp] or [xcp.can] enabled"
 
     def key_path(self, base: Path) -> Path:
         return (base / (self.key_file or "")).resolve()
@@ -151,4 +147,20 @@ class EcuServiceConfig(StrictModel):
 
 
 def load_ecu_service_config(path: Path | str) -> EcuServiceConfig:
-    return load_model(EcuServiceConfig, path)
+    """Load and validate an ECU service config; the files it names (``ecu_config``, and the
+    Zenoh configs of what is enabled) must exist, else every missing one is reported with
+    its key."""
+    cfg = load_model(EcuServiceConfig, path)
+    references = [("ecu_config", cfg.ecu_config)]
+    if cfg.telemetry.enabled:
+        references.append(("telemetry.zenoh_config", cfg.telemetry.zenoh_config))
+    if cfg.calibration.enabled:
+        references.append(("calibration.zenoh_config", cfg.calibration.zenoh_config))
+    raise_problems(found for key, value in references
+                   if isinstance(found := resolve_reference(path, key, value), ConfigProblem))
+    return cfg
+
+
+def ecu_config_file(path: Path | str, cfg: EcuServiceConfig) -> Path:
+    """The ecu.toml that the service config ``cfg`` (read from ``path``) names."""
+    return referenced_file(path, "ecu_config", cfg.ecu_config)

@@ -25,7 +25,7 @@ from antishuffle.runtime import apply_cpu_affinity
 from antishuffle.shutdown import stop_on_signals
 from plant_sim.scenario import Scenario, load_scenario
 from plant_sim.service import PlantService
-from plant_sim.service_config import load_plant_service_config
+from plant_sim.service_config import load_plant_service_config, scenario_source
 from plant_sim.trace import Trace
 
 
@@ -64,7 +64,7 @@ def run_plant(args: argparse.Namespace) -> PlantRun:
     """Run the plant service as ``args`` say; write ``--stats-json``."""
     path = args.config or config_file("services", "plant-virtual.toml")
     cfg = load_plant_service_config(path)
-    scenario = load_scenario(args.scenario or cfg.scenario)
+    scenario = load_scenario(args.scenario or scenario_source(path, cfg))
     pacing = cfg.pacing if not args.pacing else cfg.pacing.model_copy(update={"mode": args.pacing})
     if args.time_scale is not None:
         pacing = pacing.model_copy(update={"time_scale": args.time_scale})

@@ -8,15 +8,16 @@ events (steps, linear ramps, raised-cosine transitions), and the sensor noise.
 from __future__ import annotations
 
 import math
+from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Literal
 
-from pydantic import Field, model_validator
+from pydantic import Field, ValidationInfo, field_validator
 
-from antishuffle.config.loader import ConfigError, read_toml, validate_model
+from antishuffle.config.loader import ConfigError, ConfigProblem, load_referenced, read_toml, validate_model
 from antishuffle.config.physics import Road, load_roads, load_vehicle
-from antishuffle.config.schema import StrictModel
+from antishuffle.config.schema import KeyPath, StrictModel, raise_key_problems
 from antishuffle.physics import VehicleParams
 from antishuffle.resources import config_file
 
@@ -26,11 +27,16 @@ class RoadSegmentEntry(StrictModel):
     from_s: float | None = Field(None, ge=0.0)
     from_m: float | None = Field(None, ge=0.0)
 
-    @model_validator(mode="after")
-    def _one_start(self) -> "RoadSegmentEntry":
-        if (self.from_s is None) == (self.from_m is None):
-            raise ValueError("give exactly one of from_s (time) or from_m (distance)")
-        return self
+    def cross_key_problems(self) -> Iterator[tuple[KeyPath, str]]:
+        if self.from_s is None and self.from_m is None:
+            yield (), "give one of from_s (start time) or from_m (start distance)"
+        elif self.from_s is not None and self.from_m is not None:
+            yield ("from_m",), "give one of from_s (start time) or from_m (start distance), not both"
+
+    @property
+    def start(self) -> float:
+        """Where the segment starts: s (``from_s``) or m (``from_m``)."""
+        return self.from_s if self.from_s is not None else self.from_m
 
 
 class DemandEvent(StrictModel):
@@ -39,27 +45,25 @@ class DemandEvent(StrictModel):
     to_nm: float
     duration_s: float = Field(0.0, ge=0.0)
 
-    @model_validator(mode="after")
-    def _duration(self) -> "DemandEvent":
+    def cross_key_problems(self) -> Iterator[tuple[KeyPath, str]]:
         if self.kind == "step" and self.duration_s != 0.0:
-            raise ValueError("a step has no duration_s")
+            yield ("duration_s",), "a step has no duration_s (use a ramp or raised_cosine for a transition)"
         if self.kind != "step" and self.duration_s <= 0.0:
-            raise ValueError(f"a {self.kind} needs duration_s > 0")
-        return self
+            yield ("duration_s",), f"a {self.kind} needs duration_s > 0"
 
 
 class DemandSection(StrictModel):
     initial_nm: float
     events: list[DemandEvent] = Field(default_factory=list)
 
-    @model_validator(mode="after")
-    def _ordered(self) -> "DemandSection":
-        end = -math.inf
-        for index, event in enumerate(self.events):
+    def cross_key_problems(self) -> Iterator[tuple[KeyPath, str]]:
+        for index in range(1, len(self.events)):
+            previous, event = self.events[index - 1], self.events[index]
+            end = previous.at_s + previous.duration_s
             if event.at_s < end:
-                raise ValueError(f"events[{index}] starts at {event.at_s} s, before the previous one ends ({end} s)")
-            end = event.at_s + event.duration_s
-        return self
+                yield (("events", index, "at_s"),
+                       f"{event.at_s:g} s is before events[{index - 1}] ends ({end:g} s): events may not overlap "
+                       f"and are listed in time order")
 
 
 class NoiseSection(StrictModel):
@@ -76,28 +80,56 @@ class ScenarioConfig(StrictModel):
     plant_step_s: float = Field(0.0005, gt=0.0, le=0.005)
     initial_speed_m_s: float = Field(gt=0.0)
     initial_torque_nm: float
-    vehicle_file: str = "../vehicle.toml"
+    vehicle_file: str | None = Field(None, description="default: the shipped config/vehicle.toml; "
+                                                       "a relative path is read from this file's folder")
     # values that differ from the vehicle file for this scenario's car, e.g. { mass_kg = 1650.0 }
     # (the ECU keeps its own model: a scenario may test it against another car)
     vehicle: dict[str, float] = Field(default_factory=dict)
-    roads_file: str = "../roads.toml"
+    roads_file: str | None = Field(None, description="default: the shipped config/roads.toml; "
+                                                     "a relative path is read from this file's folder")
     road_sequence: list[RoadSegmentEntry] = Field(min_length=1)
     demand: DemandSection
     noise: NoiseSection = NoiseSection()
 
-    @model_validator(mode="after")
-    def _sequence(self) -> "ScenarioConfig":
-        by_time = self.road_sequence[0].from_s is not None
-        starts = []
-        for index, seg in enumerate(self.road_sequence):
-            if (seg.from_s is not None) != by_time:
-                raise ValueError(f"road_sequence[{index}]: mix of from_s and from_m; use one kind")
-            starts.append(seg.from_s if by_time else seg.from_m)
-        if starts[0] != 0.0:
-            raise ValueError("road_sequence[0] must start at 0")
-        if any(b <= a for a, b in zip(starts, starts[1:])):
-            raise ValueError("road_sequence starts must increase")
-        return self
+    @field_validator("road_sequence")
+    @classmethod
+    def _segments_in_the_run(cls, segments: list[RoadSegmentEntry], info: ValidationInfo) -> list[RoadSegmentEntry]:
+        raise_key_problems("road_sequence", _segment_problems(segments, info.data.get("duration_s")))
+        return segments
+
+    @field_validator("demand")
+    @classmethod
+    def _events_in_the_run(cls, demand: DemandSection, info: ValidationInfo) -> DemandSection:
+        duration_s = info.data.get("duration_s")
+        if duration_s is not None:
+            raise_key_problems("demand", (
+                (("events", index, "at_s"), f"{event.at_s:g} s is at or after the end of the run (duration_s = "
+                                            f"{duration_s:g} s): the {event.kind} would never happen")
+                for index, event in enumerate(demand.events) if event.at_s >= duration_s))
+        return demand
+
+
+def _segment_problems(segments: list[RoadSegmentEntry], duration_s: float | None) -> Iterator[tuple[KeyPath, str]]:
+    """The road sequence's rules: one kind of start (time or distance) throughout, the first
+    at 0, in increasing order, and (by time) each before the end of the run."""
+    by_time = segments[0].from_s is not None
+    kind, other = ("from_s", "from_m") if by_time else ("from_m", "from_s")
+    unit = "s" if by_time else "m"
+    previous = None
+    for index, segment in enumerate(segments):
+        if getattr(segment, kind) is None:
+            yield (index, other), f"road_sequence[0] starts by {kind}: use {kind} in every segment"
+            continue
+        start = segment.start
+        if index == 0 and start != 0.0:
+            yield (0, kind), f"the first segment must start at 0, got {start:g} {unit}"
+        if previous is not None and start <= previous:
+            yield ((index, kind), f"{start:g} {unit} is not after the previous segment's start ({previous:g} {unit}): "
+                                  f"segments are listed in order")
+        if by_time and duration_s is not None and start >= duration_s:
+            yield ((index, kind), f"{start:g} s is at or after the end of the run (duration_s = {duration_s:g} s): "
+                                  f"the segment would never be driven")
+        previous = start
 
 
 @dataclass(frozen=True)
@@ -186,21 +218,29 @@ def scenario_path(name_or_path: str | Path) -> Path:
 
 
 def load_scenario(name_or_path: str | Path) -> Scenario:
+    """Load a scenario and the vehicle and roads files it names; every problem found (in the
+    scenario, in a file it names, a road it names that the roads file lacks) is reported at
+    once, each with its file and key."""
     path = scenario_path(name_or_path)
     if not path.exists():
         available = sorted(p.stem for p in config_file("scenarios").glob("*.toml"))
         raise ConfigError(path, "", f"no such scenario (shipped: {', '.join(available)})")
     cfg = validate_model(ScenarioConfig, read_toml(path), path)
-    params = load_vehicle(path.parent / cfg.vehicle_file, overrides=cfg.vehicle, overridden_in=path)
-    roads = load_roads(path.parent / cfg.roads_file)
-    for index, seg in enumerate(cfg.road_sequence):
-        if seg.road not in roads:
-            raise ConfigError(path, f"road_sequence[{index}].road",
-                              f"unknown road '{seg.road}' (known: {', '.join(sorted(roads))})")
+    problems: list[ConfigProblem] = []
+    params = load_referenced(path, "vehicle_file", cfg.vehicle_file or config_file("vehicle.toml"),
+                             lambda file: load_vehicle(file, overrides=cfg.vehicle, overridden_in=path), problems)
+    roads = load_referenced(path, "roads_file", cfg.roads_file or config_file("roads.toml"), load_roads, problems)
+    if roads is not None:
+        for index, seg in enumerate(cfg.road_sequence):
+            if seg.road not in roads:
+                problems.append(ConfigProblem(path, f"road_sequence[{index}].road",
+                                              f"unknown road '{seg.road}' (known: {', '.join(sorted(roads))})"))
+    if problems:
+        raise ConfigError.of(problems)
     by_distance = cfg.road_sequence[0].from_m is not None
     schedule = RoadSchedule(
         road_ids=tuple(seg.road for seg in cfg.road_sequence),
-        starts=tuple((seg.from_m if by_distance else seg.from_s) for seg in cfg.road_sequence),
+        starts=tuple(seg.start for seg in cfg.road_sequence),
         by_distance=by_distance,
     )
     return Scenario(

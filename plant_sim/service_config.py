@@ -7,9 +7,10 @@ from typing import Literal
 
 from pydantic import Field
 
-from antishuffle.config.loader import load_model
+from antishuffle.config.loader import ConfigProblem, load_model, referenced_file, resolve_reference
 from antishuffle.config.schema import StrictModel
 from antishuffle.config.services import BusSection, TelemetrySection
+from antishuffle.errors import raise_problems
 
 
 class PacingSection(StrictModel):
@@ -36,7 +37,8 @@ class ActuatorSection(StrictModel):
 
 
 class PlantServiceConfig(StrictModel):
-    scenario: str = "paper"
+    scenario: str = Field("paper", min_length=1,
+                          description="a shipped scenario's name, or a .toml path read from this file's folder")
     bus: BusSection
     pacing: PacingSection
     actuator: ActuatorSection = ActuatorSection()
@@ -44,4 +46,23 @@ class PlantServiceConfig(StrictModel):
 
 
 def load_plant_service_config(path: Path | str) -> PlantServiceConfig:
-    return load_model(PlantServiceConfig, path)
+    """Load and validate a plant service config; the files it names (a scenario given as a
+    path, the Zenoh config when telemetry is on) must exist, else each missing one is
+    reported with its key."""
+    cfg = load_model(PlantServiceConfig, path)
+    references = [("scenario", cfg.scenario)] if _is_path(cfg.scenario) else []
+    if cfg.telemetry.enabled:
+        references.append(("telemetry.zenoh_config", cfg.telemetry.zenoh_config))
+    raise_problems(found for key, value in references
+                   if isinstance(found := resolve_reference(path, key, value), ConfigProblem))
+    return cfg
+
+
+def _is_path(scenario: str) -> bool:
+    return scenario.endswith(".toml") or "/" in scenario
+
+
+def scenario_source(path: Path | str, cfg: PlantServiceConfig) -> str | Path:
+    """The scenario the service config ``cfg`` (read from ``path``) names: a shipped name
+    as is, a path resolved against the config's folder."""
+    return referenced_file(path, "scenario", cfg.scenario) if _is_path(cfg.scenario) else cfg.scenario

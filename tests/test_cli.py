@@ -10,6 +10,7 @@ import sys
 import pytest
 
 from antishuffle.apps import cli
+from antishuffle.resources import config_file
 
 _MODULES_AFTER_HELP = """
 import json, sys
@@ -77,10 +78,29 @@ def test_the_services_run_alone(package, prog):
     assert proc.stdout.startswith(f"usage: {prog}")
 
 
-def test_a_bad_config_is_one_line_and_exit_2(tmp_path):
+def test_a_bad_config_is_one_line_per_problem_and_exit_2(tmp_path):
     bad = tmp_path / "plant.toml"
     bad.write_text("scenario = 3\n")
     proc = subprocess.run([sys.executable, "-m", "plant_sim", "--config", str(bad)], capture_output=True, text=True)
     assert proc.returncode == 2
-    assert proc.stderr.startswith(f"configuration error: {bad}: key 'scenario'"), proc.stderr
-    assert "Traceback" not in proc.stderr
+    assert proc.stderr.splitlines() == [
+        f"configuration error: {bad}: key 'scenario': Input should be a valid string, got 3",
+        f"configuration error: {bad}: key 'bus': missing required key",
+        f"configuration error: {bad}: key 'pacing': missing required key"], proc.stderr
+
+
+def test_a_scenario_with_three_errors_prints_three_lines(tmp_path):
+    """The newcomer's copy of paper.toml with three mistakes: three lines, each with file and key."""
+    scenario = tmp_path / "my.toml"
+    scenario.write_text(config_file("scenarios", "paper.toml").read_text()
+                        .replace("duration_s = 10.0", 'duration_s = "ten"')
+                        .replace("initial_speed_m_s = 5.0", "initial_speed_m_s = -5.0")
+                        .replace("seed = 1", "seed = 1.5"))
+    proc = subprocess.run([sys.executable, "-m", "antishuffle.apps.cli", "simulate", "--scenario", str(scenario),
+                           "--controller", "alqt"], capture_output=True, text=True)
+    assert proc.returncode == 2, proc.stderr
+    lines = proc.stderr.splitlines()
+    assert [line.split(": ")[2] for line in lines] == [
+        "key 'duration_s'", "key 'initial_speed_m_s'", "key 'noise.seed'"], proc.stderr
+    assert all(line.startswith(f"configuration error: {scenario}: key '") for line in lines), proc.stderr
+    assert "got \"ten\"" in lines[0] and "greater than 0" in lines[1] and "got 1.5" in lines[2], proc.stderr

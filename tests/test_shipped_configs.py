@@ -89,6 +89,14 @@ BROKEN = [
      "pacing.answer_timeout_s", "number"),
     ("services/ecu-virtual.toml", lambda t: t.replace("enabled = false", 'enabled = "no"'), "telemetry.enabled",
      "boolean"),
+    # a file named by another: resolved against the naming file, a missing one reported at its key
+    ("services/ecu-virtual.toml", lambda t: t.replace('ecu_config = "../ecu.toml"', 'ecu_config = "ecu.toml"'),
+     "ecu_config", "config/services/ecu.toml, which does not exist"),
+    ("services/ecu-virtual.toml", lambda t: t.replace("enabled = false\nzenoh_config = \"../zenoh/peer-listen.json5\"",
+                                                      "enabled = true\nzenoh_config = \"peer-listen.json5\""),
+     "telemetry.zenoh_config", "config/services/peer-listen.json5, which does not exist"),
+    ("services/plant-virtual.toml", lambda t: t.replace('scenario = "paper"', 'scenario = "paper.toml"'),
+     "scenario", "config/services/paper.toml, which does not exist"),
 ]
 
 
@@ -124,3 +132,13 @@ def test_every_schema_is_a_strict_model():
     assert len(schemas) >= 20
     assert all(issubclass(cls, StrictModel) for cls in schemas), sorted(c.__name__ for c in schemas)
     assert StrictModel.model_config == {"extra": "forbid", "frozen": True, "strict": True}
+
+
+def test_a_plant_config_names_its_scenario_relative_to_itself(tmp_path):
+    from plant_sim.service_config import scenario_source
+
+    service = _broken_copy(tmp_path, "services/plant-virtual.toml",
+                           lambda t: t.replace('scenario = "paper"', 'scenario = "../scenarios/soak.toml"'))
+    source = scenario_source(service, load_plant_service_config(service))
+    assert source == (tmp_path / "config" / "scenarios" / "soak.toml").resolve()
+    assert load_scenario(source).name == "soak"

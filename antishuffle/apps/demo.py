@@ -14,8 +14,8 @@ from tqdm import tqdm
 
 from antishuffle.apps.bus_loop import run_over_bus
 from antishuffle.faults import parse_fault
-from antishuffle.apps.metrics import compute_metrics
-from antishuffle.apps.report import format_table, run_result, write_json
+from antishuffle.apps.metrics import compute_metrics, coverage_notes
+from antishuffle.apps.report import bus_run_note, coverage_lines, format_table, run_result, write_json
 from antishuffle.resources import config_file
 from antishuffle.service_support import start_time_argument
 from antishuffle.apps.simulate import write_figures
@@ -41,7 +41,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--no-noise", action="store_true")
     parser.add_argument("--no-plots", action="store_true")
     parser.add_argument("--fault", action="append", default=[], metavar="KIND:MESSAGE[:PARAM][@START-END]",
-                        help="inject a fault into the plant's frames (repeatable), e.g. drop:ESC_WheelSpeedRear@3.5-5")
+                        help="inject a fault at the node that sends MESSAGE (by the DBC: ASC_* at the ECU, EMS_* and "
+                             "ESC_* at the plant; silence:* at both; babble and foreign from a third node); "
+                             "repeatable, scenario seconds; e.g. drop:ESC_WheelSpeedRear@3.5-5, "
+                             "stuck:ASC_TorqueComp@2-3")
     parser.add_argument("--start-time", type=start_time_argument, metavar="ISO-8601",
                         help="lockstep: the date of each log's first frame, e.g. 2026-01-01T00:00:00Z for a "
                              "reproducible log (default: when the run starts)")
@@ -80,7 +83,9 @@ def run(args: argparse.Namespace) -> int:
         runs.append((run.trace, result))
         results.append(result)
     print(f"scenario {scenario.name} over the bus ({args.interface}, {args.pacing}): {scenario.description}")
-    print(format_table(results))
+    print(format_table(results, note=bus_run_note(settings.period_s)))
+    for line in coverage_lines({trace.controller: coverage_notes(trace) for trace, _ in runs}):
+        print(line)
     if not args.no_plots:
         for path in write_figures(runs, scenario, settings, args.out):
             print(f"figure {path}")

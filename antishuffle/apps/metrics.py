@@ -34,6 +34,12 @@ METRIC_NAMES = ("shuffle_rms", "residual_rms", "shuffle_vs_rigid_rms", "residual
                 "speed_err_rms", "wheel_err_rms", "t90", "slope_mae", "switch_ok")
 RING_NAMES = ("ring_frequency_hz", "damping_ratio")
 EXTRA_NAMES = RING_NAMES + ("switch_delay_s",)  # in the JSON, not in the paper's table
+METRIC_UNITS = {  # as docs/metrics.md gives them; "1" is dimensionless, a fraction is of the ECU's periods
+    "shuffle_rms": "m/s^2", "residual_rms": "m/s^2", "shuffle_vs_rigid_rms": "m/s^2",
+    "residual_vs_rigid_rms": "m/s^2", "overshoot": "m/s^2", "speed_err_rms": "m/s",
+    "wheel_err_rms": "rad/s", "t90": "s", "slope_mae": "1", "switch_ok": "fraction",
+    "ring_frequency_hz": "Hz", "damping_ratio": "1", "switch_delay_s": "s",
+}
 
 
 @functools.lru_cache(maxsize=8)
@@ -118,6 +124,26 @@ def road_regime_index(road: str, trace: Trace, regimes: tuple[Regime, ...]) -> i
             if match(regime):
                 return _name_index(regime.name, trace)
     return None
+
+
+def coverage_notes(trace: Trace) -> list[str]:
+    """What the run did not cover that its scenario asked for: a road segment never reached
+    (a road by distance beyond where the car got), a tip-in too late for its whole window.
+    The rules a scenario file can break by itself are checked at load; these depend on the run."""
+    notes = []
+    dt = float(trace.t_s[1] - trace.t_s[0])
+    end_s = float(trace.t_s[-1]) + dt
+    driven = set(np.unique(trace.road_index).tolist())
+    for index, road in enumerate(trace.road_ids):
+        if index not in driven:
+            notes.append(f"road_sequence[{index}] ({road}) was never reached in the {end_s:g} s of the run, "
+                         f"so it has no row")
+    for key, start, end in segment_bounds(trace):
+        tip = next((tip for tip in trace.tip_ins_s if start <= tip < end), None)
+        if tip is not None and tip + WINDOW_S > end_s:
+            notes.append(f"{key}: the tip-in at {tip:g} s leaves {end_s - tip:.2f} s of its {WINDOW_S:g} s window "
+                         f"before the end of the run: its row covers the shorter window")
+    return notes
 
 
 def _correct_regime(road: str, true_slope: np.ndarray, trace: Trace,

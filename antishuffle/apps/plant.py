@@ -11,8 +11,8 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from antishuffle.apps.metrics import compute_metrics
-from antishuffle.apps.report import format_table, run_result, write_json
+from antishuffle.apps.metrics import compute_metrics, coverage_notes
+from antishuffle.apps.report import bus_run_note, coverage_lines, format_table, run_result, write_json
 from antishuffle.resources import config_file
 from ecu.config import load_ecu_settings
 from plant_sim import main as plant_main
@@ -31,7 +31,9 @@ def run(args: argparse.Namespace) -> int:
     plant = plant_main.run_plant(args)
     if plant.trace is not None:
         result = run_result(args.label, plant.scenario.name, compute_metrics(plant.trace, settings.regimes))
-        print(format_table([result]))
+        print(format_table([result], note=bus_run_note(settings.period_s)))
+        for line in coverage_lines({args.label: coverage_notes(plant.trace)}):
+            print(line)
         if args.json:
             write_json(args.json, result)
     plant_main.print_summary(plant)

@@ -65,7 +65,7 @@ from antishuffle.timing.loading import FrameLog, LogReadError, load_log
 from ecu.config import load_ecu_settings
 from ecu.controller import available_modes
 from ecu.service import EcuService
-from ecu.service_config import load_ecu_service_config
+from ecu.service_config import ecu_config_file, load_ecu_service_config
 
 
 
@@ -173,7 +173,7 @@ def replay(log: FrameLog | Iterable[can.Message], *, controller: str = "alqt", r
     messages = list(log)
     path = service_config or config_file("services", "ecu-virtual.toml")
     cfg = load_ecu_service_config(path)
-    settings = load_ecu_settings(path.parent / cfg.ecu_config)
+    settings = load_ecu_settings(ecu_config_file(path, cfg))
     if controller not in available_modes(settings):
         raise ValueError(f"unknown controller '{controller}' (known: {', '.join(available_modes(settings))})")
     task = cfg.task.model_copy(update={"trigger": "frame",

@@ -9,8 +9,8 @@ from pathlib import Path
 from tqdm import tqdm
 
 from antishuffle.apps.closed_loop import run_closed_loop
-from antishuffle.apps.metrics import compute_metrics
-from antishuffle.apps.report import format_table, run_result, write_json
+from antishuffle.apps.metrics import compute_metrics, coverage_notes
+from antishuffle.apps.report import coverage_lines, format_table, run_result, write_json
 from antishuffle.resources import config_file
 from ecu.config import EcuSettings, load_ecu_settings
 from ecu.controller import MODE_ADAPTIVE, available_modes
@@ -73,6 +73,8 @@ def run(args: argparse.Namespace) -> int:
     results = [result for _, result in runs]
     print(f"scenario {scenario.name}: {scenario.description}")
     print(format_table(results))
+    for line in coverage_lines({trace.controller: coverage_notes(trace) for trace, _ in runs}):
+        print(line)
     if args.json:
         write_json(args.json, results if args.controller == "all" else results[0])
         print(f"metrics written to {args.json}")

@@ -7,7 +7,7 @@ from pathlib import Path
 
 from pydantic import Field
 
-from antishuffle.config.loader import ConfigError, load_model, validate_model
+from antishuffle.config.loader import ConfigError, ConfigProblem, load_model, validate_model
 from antishuffle.config.schema import StrictModel
 from antishuffle.physics import MagicFormula, VehicleParams
 
@@ -69,14 +69,15 @@ def load_vehicle(path: Path | str, overrides: dict[str, float] | None = None,
     if not overrides:
         return load_model(VehicleConfig, path).params()
     base = load_model(VehicleConfig, path).model_dump()
-    unknown = sorted(set(overrides) - set(base))
-    where = overridden_in or path
+    where = Path(overridden_in or path)
+    unknown = [ConfigProblem(where, f"vehicle.{key}", f"unknown key (known: {', '.join(sorted(base))})")
+               for key in sorted(set(overrides) - set(base))]
     if unknown:
-        raise ConfigError(where, f"vehicle.{unknown[0]}", f"unknown key (known: {', '.join(sorted(base))})")
+        raise ConfigError.of(unknown)
     try:
         merged = validate_model(VehicleConfig, {**base, **overrides}, where)
-    except ConfigError as exc:
-        raise ConfigError(where, f"vehicle.{exc.key}", exc.reason) from None
+    except ConfigError as exc:   # every problem, at the overriding key
+        raise ConfigError.of(ConfigProblem(where, f"vehicle.{p.key}", p.reason) for p in exc.problems) from None
     return merged.params()
 
 

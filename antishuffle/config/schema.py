@@ -2,7 +2,15 @@
 
 from __future__ import annotations
 
-from pydantic import BaseModel, ConfigDict
+from collections.abc import Iterable
+
+from pydantic import BaseModel, ConfigDict, ValidationError, model_validator
+from pydantic_core import InitErrorDetails, PydanticCustomError
+
+# A key path inside a section, as pydantic writes it: ("events", 2, "at_s") is events[2].at_s
+KeyPath = tuple[str | int, ...]
+
+CROSS_KEY_ERROR = "cross_key"  # the pydantic error type of a ``cross_key_problems`` finding
 
 
 class StrictModel(BaseModel):
@@ -12,6 +20,34 @@ class StrictModel(BaseModel):
     not coerced (``strict``: TOML values are typed, so ``true`` or ``"25"`` is not a number,
     while an integer is accepted as a float); a validated section is frozen.  A TOML array
     reaches a tuple field as a list: such a field says ``Field(strict=False)``.
+
+    Checks that involve several keys of a section go in ``cross_key_problems``: each finding
+    names the key it is about, and all of them are reported together with every other
+    problem of the file (not the first one only).  They run once the section's own keys are
+    valid; a rule between a section and a sibling key (a road segment against the run's
+    ``duration_s``) is a field validator of the section that calls ``raise_key_problems``
+    with what it finds (pydantic hands it the keys declared before it that were valid).
     """
 
     model_config = ConfigDict(extra="forbid", frozen=True, strict=True)
+
+    def cross_key_problems(self) -> Iterable[tuple[KeyPath, str]]:
+        """(key path inside this section, reason) for each rule across keys this section
+        breaks; runs once its own keys are valid."""
+        return ()
+
+    @model_validator(mode="after")
+    def _check_across_keys(self) -> StrictModel:
+        raise_key_problems(type(self).__name__, self.cross_key_problems())
+        return self
+
+
+def raise_key_problems(title: str, found: Iterable[tuple[KeyPath, str]]) -> None:
+    """Raise the (key path, reason) findings of a validator as one ``ValidationError``;
+    nothing when there are none.  Raised inside a validator, its errors join the file's
+    others, each at its own key below the validated value."""
+    errors = [InitErrorDetails(type=PydanticCustomError(CROSS_KEY_ERROR, "{reason}", {"reason": reason}),
+                               loc=key, input=None)
+              for key, reason in found]
+    if errors:
+        raise ValidationError.from_exception_data(title, errors)

@@ -62,8 +62,7 @@ class CalibrationSet:
             settings = settings_from_config(cfg, self.settings)   # also checks the threshold order
         except ConfigError as exc:
             keys = ", ".join(c.key for c in applied)
-            reason = exc.reason.removeprefix("Value error, ")
-            where = f"{exc.key}: " if exc.key else ""
+            reasons = "; ".join(f"{p.key}: {p.reason}" if p.key else p.reason for p in exc.problems)
             raise CalibrationError(keys if len(applied) == 1 else "",
-                                   f"the configuration would be invalid: {where}{reason}") from None
+                                   f"the configuration would be invalid: {reasons}") from None
         return CalibrationSet(document=document, settings=settings, parameters=self.parameters), tuple(applied)

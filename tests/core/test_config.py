@@ -101,7 +101,7 @@ ECU_CASES = [
     ("unknown road in a regime", r'^road_model = "wet"$', 'road_model = "ice"', "regimes[1].road_model",
      "unknown road 'ice'"),
     ("forgetting above 1", r"^forgetting = 0\.85 ", "forgetting = 1.5 ", "rls.forgetting", None),
-    ("unordered slope bounds", r"^slope_bounds = .*$", "slope_bounds = [80.0, 0.5]", "rls", "slope_bounds"),
+    ("unordered slope bounds", r"^slope_bounds = .*$", "slope_bounds = [80.0, 0.5]", "rls.slope_bounds", "low < high"),
 ]
 
 
@@ -131,10 +131,10 @@ def test_error_in_the_roads_file_names_the_road(config_dir):
     _assert_names(_load_error(load_ecu_settings, config_dir / "ecu.toml"), roads, "roads.wet.b", None)
 
 
-def test_missing_referenced_file_is_named(config_dir):
-    _edit(config_dir / "ecu.toml", r'^roads_file = "roads.toml" ', 'roads_file = "surfaces.toml" ')
-    err = _load_error(load_ecu_settings, config_dir / "ecu.toml")
-    assert err.path == config_dir / "surfaces.toml" and "file not found" in str(err)
+def test_missing_referenced_file_is_named_by_the_file_and_key_that_name_it(config_dir):
+    path = _edit(config_dir / "ecu.toml", r'^roads_file = "roads.toml" ', 'roads_file = "surfaces.toml" ')
+    err = _load_error(load_ecu_settings, path)
+    _assert_names(err, path, "controller.roads_file", "'surfaces.toml' is .*surfaces.toml, which does not exist")
 
 
 SCENARIO_CASES = [
@@ -156,6 +156,78 @@ SCENARIO_CASES = [
 def test_bad_scenario_names_file_and_key(config_dir, pattern, replacement, key, reason):
     path = _edit(config_dir / "scenarios" / "paper.toml", pattern, replacement)
     _assert_names(_load_error(load_scenario, path), path, key, reason)
+
+
+SCENARIO_RULE_CASES = [
+    # rules across keys, reported at the key that breaks them
+    ("road after the end", r"^from_s = 6\.68$", "from_s = 12.0", "road_sequence[2].from_s",
+     r"12 s is at or after the end of the run \(duration_s = 10 s\)"),
+    ("event after the end", r"^at_s = 9\.18$", "at_s = 10.5", "demand.events[5].at_s",
+     r"10\.5 s is at or after the end of the run.*the raised_cosine would never happen"),
+    ("tip-in after the end", r"\Z", '\n[[demand.events]]\nkind = "step"\nat_s = 12.0\nto_nm = 120.0\n',
+     "demand.events[6].at_s", r"12 s is at or after the end of the run.*the step would never happen"),
+    ("overlapping events", r"^at_s = 3\.64$", "at_s = 2.8", "demand.events[2].at_s",
+     r"2\.8 s is before events\[1\] ends \(3 s\)"),
+    ("roads out of order", r"^from_s = 6\.68$", "from_s = 3.0", "road_sequence[2].from_s",
+     r"not after the previous segment's start \(3\.34 s\)"),
+    ("first road not at 0", r"^from_s = 0\.0$", "from_s = 0.5", "road_sequence[0].from_s", "must start at 0"),
+    ("time and distance mixed", r"^from_s = 3\.34$", "from_m = 20.0", "road_sequence[1].from_m",
+     "use from_s in every segment"),
+    ("a step with a duration", r"^to_nm = 90\.0\n(?=\n\[\[demand\.events\]\]\nkind = \"raised_cosine\"\nat_s = 2\.5)",
+     "to_nm = 90.0\nduration_s = 0.2\n", "demand.events[0].duration_s", "a step has no duration_s"),
+    ("missing referenced file", r"\A", 'vehicle_file = "vehicle.toml"\n', "vehicle_file",
+     r"'vehicle\.toml' is .*/scenarios/vehicle\.toml, which does not exist"),
+]
+
+
+@pytest.mark.parametrize(("pattern", "replacement", "key", "reason"),
+                         [case[1:] for case in SCENARIO_RULE_CASES], ids=[case[0] for case in SCENARIO_RULE_CASES])
+def test_scenario_rules_across_keys_name_the_key(config_dir, pattern, replacement, key, reason):
+    path = _edit(config_dir / "scenarios" / "paper.toml", pattern, replacement)
+    err = _load_error(load_scenario, path)
+    _assert_names(err, path, key, reason)
+    assert len(err.problems) == 1, str(err)
+
+
+def test_a_scenario_with_three_errors_lists_three_errors_each_with_its_key(config_dir):
+    """A type error, a road after the end and a tip-in after the end: all three, at once."""
+    path = config_dir / "scenarios" / "paper.toml"
+    _edit(path, r"^seed = 1$", "seed = 1.5")
+    _edit(path, r"^from_s = 6\.68$", "from_s = 11.0")
+    _edit(path, r"^at_s = 9\.18$", "at_s = 10.0")
+    err = _load_error(load_scenario, path)
+    assert [(p.path, p.key) for p in err.problems] == [
+        (path, "road_sequence[2].from_s"), (path, "demand.events[5].at_s"), (path, "noise.seed")], str(err)
+    assert "got 1.5" in err.problems[2].reason
+    lines = str(err).splitlines()
+    assert len(lines) == 3 and all(line.startswith(f"{path}: key '") for line in lines), str(err)
+    assert "more problem" not in str(err)
+
+
+def test_problems_of_the_scenario_and_of_the_files_it_names_come_together(config_dir):
+    scenario = _edit(config_dir / "scenarios" / "paper.toml", r"^road = \"wet\"$", 'road = "ice"')
+    _edit(scenario, r"\A", 'vehicle_file = "../vehicle.toml"\nroads_file = "../roads.toml"\n')
+    vehicle = _edit(config_dir / "vehicle.toml", r"^mass_kg = 1420\.0$", "mass_kg = -1420.0")
+    err = _load_error(load_scenario, scenario)
+    assert [(p.path, p.key) for p in err.problems] == [
+        (vehicle.resolve(), "mass_kg"), (scenario, "road_sequence[1].road")], str(err)
+
+
+def test_a_copied_scenario_loads_anywhere(tmp_path):
+    """Shipped scenarios name no vehicle or roads file: the shipped ones are used wherever
+    the copy lives."""
+    copy = tmp_path / "elsewhere" / "my.toml"
+    copy.parent.mkdir()
+    shutil.copy(config_file("scenarios", "paper.toml"), copy)
+    assert load_scenario(copy).params == load_scenario("paper").params
+
+
+def test_unknown_key_suggests_the_known_one(config_dir):
+    path = _edit(config_dir / "scenarios" / "paper.toml", r"^initial_torque_nm = 15\.0$", "initial_torqe_nm = 15.0")
+    err = _load_error(load_scenario, path)
+    assert {p.key: p.reason for p in err.problems} == {
+        "initial_torqe_nm": "unknown key (did you mean 'initial_torque_nm'?)",
+        "initial_torque_nm": "missing required key"}
 
 
 def test_scenario_syntax_error(config_dir):
