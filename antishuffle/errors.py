@@ -66,8 +66,18 @@ class FaultSpecError(ValueError):
     """A ``--fault KIND:MESSAGE[:PARAM][@START-END]`` that cannot be parsed."""
 
 
+class BusUnavailableError(RuntimeError):
+    """The bus a service process was asked for cannot be opened here, or could never reach
+    another process; the message says what to use instead."""
+
+
+class NamespaceError(BusUnavailableError):
+    """``udp_multicast`` asked for in a network namespace that has interfaces other than loopback."""
+
+
 # (error class, the prefix of each line of its report)
 USER_ERRORS: tuple[tuple[type[Exception], str], ...] = (
     (ConfigError, "configuration error"),
     (FaultSpecError, "error"),
+    (BusUnavailableError, "bus error"),
 )

@@ -1,5 +1,10 @@
 """What both service processes set up the same way: the bus, the frame log, telemetry.
 
+A service runs as its own OS process, so its bus must reach another process: without
+``--config`` it takes the shipped SocketCAN config where ``vcan0`` exists and otherwise
+refuses at once, saying what to use (``service_config_path``); python-can's in-process
+``virtual`` bus is there for both services in one process (``antishuffle demo``, tests).
+
 Every resource is entered into the caller's ``contextlib.ExitStack``, so that it is closed
 once, in reverse order, on every exit path (normal end, exception, SIGINT/SIGTERM).
 """
@@ -9,6 +14,9 @@ from __future__ import annotations
 import argparse
 import contextlib
 import datetime
+import errno
+import socket
+import sys
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
@@ -20,6 +28,8 @@ from antishuffle.bus import open_bus
 from antishuffle.bus.node import NodeBus, echo_config
 from antishuffle.buslog import MissingExtraError, log_writer, need_asammdf
 from antishuffle.config.services import BusSection, TelemetrySection
+from antishuffle.errors import BusUnavailableError
+from antishuffle.resources import config_file
 from antishuffle.telemetry.publisher import TelemetryPublisher
 from antishuffle.telemetry.session import open_session
 from antishuffle.telemetry.sink import NullPublisher
@@ -104,8 +114,59 @@ def bus_mapping(section: BusSection, args: argparse.Namespace) -> dict[str, Any]
     return cfg
 
 
+VCAN_CHANNEL = "vcan0"
+_CONFIG_OF_INTERFACE = {"socketcan": "socketcan", "udp_multicast": "udp", "virtual": "virtual"}
+# what reaches another process, for the hints (README "Two processes on a bus")
+TWO_PROCESS_HINT = ("use SocketCAN vcan0 (sudo docker/setup-vcan.sh, then --interface socketcan), or "
+                    "udp_multicast with both processes inside one scripts/in-private-netns shell "
+                    "(--interface udp_multicast), or `antishuffle demo` for both in one process")
+
+
+def has_network_interface(name: str) -> bool:
+    """Whether this network namespace has the interface ``name`` (e.g. ``vcan0``)."""
+    return name in (n for _, n in socket.if_nameindex())
+
+
+def service_config_path(service: str, args: argparse.Namespace) -> Path:
+    """The service config of ``service`` (``ecu`` or ``plant``): ``--config``; else the
+    shipped one of ``--interface``; else the SocketCAN one where ``vcan0`` exists; else a
+    ``BusUnavailableError``: the in-process ``virtual`` bus would never meet the other service."""
+    if args.config is not None:
+        return args.config
+    if args.interface:
+        return config_file("services", f"{service}-{_CONFIG_OF_INTERFACE[args.interface]}.toml")
+    if has_network_interface(VCAN_CHANNEL):
+        return config_file("services", f"{service}-socketcan.toml")
+    raise BusUnavailableError(f"{service}: no --config, and this machine has no {VCAN_CHANNEL}; python-can's "
+                              f"'virtual' bus reaches only this process, never the other service: "
+                              f"{TWO_PROCESS_HINT}")
+
+
+def warn_if_alone(service: str, cfg: dict[str, Any]) -> None:
+    """One line on stderr when ``cfg`` is the in-process ``virtual`` bus: fine for both
+    services in one process, but nothing in another process will ever answer."""
+    if cfg["interface"] == "virtual":
+        print(f"{service}: on python-can's in-process 'virtual' bus '{cfg['channel']}': only this process "
+              f"is on it (two processes: {TWO_PROCESS_HINT})", file=sys.stderr, flush=True)
+
+
 def enter_bus(stack: contextlib.ExitStack, cfg: dict[str, Any]) -> can.BusABC:
-    bus = open_bus(cfg)
+    """Open the bus ``cfg`` describes, shut down on exit; a bus this machine cannot open is
+    a ``BusUnavailableError`` that says what to do."""
+    try:
+        bus = open_bus(cfg)
+    except OSError as exc:
+        if cfg["interface"] != "socketcan":
+            raise
+        if exc.errno == errno.EAFNOSUPPORT:
+            fix = "this kernel has no SocketCAN"
+        elif exc.errno == errno.ENODEV:
+            fix = f"no such device: create it (sudo docker/setup-vcan.sh for {VCAN_CHANNEL})"
+        else:
+            fix = exc.strerror or str(exc)
+        raise BusUnavailableError(f"cannot open socketcan {cfg['channel']}: {fix}; otherwise "
+                                  f"udp_multicast inside scripts/in-private-netns (--interface udp_multicast), "
+                                  f"or `antishuffle demo` in one process") from None
     stack.callback(bus.shutdown)
     return bus
 

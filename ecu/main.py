@@ -12,10 +12,9 @@ from pathlib import Path
 from antishuffle.faults import parse_fault
 from antishuffle.kernel_cache import compiled_signatures, use_cached_kernels
 from antishuffle.physics import _kernels as physics_kernels
-from antishuffle.resources import config_file
 from antishuffle.runtime import apply_cpu_affinity
 from antishuffle.service_support import (add_bus_arguments, bus_mapping, enter_frame_log, enter_node_bus,
-                                         enter_telemetry, time_scale_argument)
+                                         enter_telemetry, service_config_path, time_scale_argument, warn_if_alone)
 from antishuffle.shutdown import stop_on_signals
 from ecu import _kernels as ecu_kernels
 from ecu.calibration.exchange import CalibrationExchange
@@ -31,7 +30,9 @@ from ecu.xcp_binding import XcpTelemetrySink, enter_xcp
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--config", type=Path, default=None,
-                        help="service config (default: config/services/ecu-virtual.toml)")
+                        help="service config (default: config/services/ecu-<interface>.toml for --interface; "
+                             "without either, ecu-socketcan.toml where vcan0 exists, else an error saying what "
+                             "to use)")
     parser.add_argument("--controller", help="none, flqt-<regime>, alqt (overrides the config)")
     parser.add_argument("--ecu-config", type=Path, default=None,
                         help="controller tuning, e.g. config/tuned/ecu.toml (overrides the config's ecu_config)")
@@ -49,7 +50,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    path = args.config or config_file("services", "ecu-virtual.toml")
+    path = service_config_path("ecu", args)
     cfg = load_ecu_service_config(path)
     settings = load_ecu_settings(args.ecu_config or ecu_config_file(path, cfg))
     mode = args.controller or cfg.controller
@@ -64,6 +65,7 @@ def run(args: argparse.Namespace) -> int:
     print(use_cached_kernels([ecu_kernels, physics_kernels], "ecu"), flush=True)
     with stop_on_signals() as stop, contextlib.ExitStack() as stack:
         bus_cfg = bus_mapping(cfg.bus, args)
+        warn_if_alone("ecu", bus_cfg)
         frame_log = enter_frame_log(stack, args.log, deferred=True)   # written after each cycle
         bus = enter_node_bus(stack, bus_cfg, frame_log=frame_log)  # every frame once, one clock
         faults = [parse_fault(text) for text in args.fault]

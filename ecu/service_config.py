@@ -38,14 +38,13 @@ class TaskSection(StrictModel):
         "when woken early, run the cycle's code once on a twin fed the last cycle's frames, so that "
         "the real cycle finds it in the CPU caches (needs wake_early_us > 0)"))
 
-    @model_validator(mode="after")
-    def _prewarm_needs_an_early_wake(self) -> "TaskSection":
-        if self.prewarm and self.wake_early_us == 0:
-            raise ValueError("prewarm = true needs wake_early_us > 0 (the time the twin runs in)")
-        return self
     time_scale: float = Field(1.0, ge=1.0, le=1000.0,
                               description="monotonic time base: wall seconds per simulated second (> 1: slower "
                                           "than real time, e.g. for an emulated target); the numerics keep the period")
+
+    def cross_key_problems(self) -> Iterator[tuple[KeyPath, str]]:
+        if self.prewarm and self.wake_early_us == 0:
+            yield ("prewarm",), "prewarm = true needs wake_early_us > 0 (the time the twin runs in)"
 
 
 class PlausibilitySection(StrictModel):

@@ -17,10 +17,10 @@ from pathlib import Path
 from antishuffle.faults import parse_fault
 from antishuffle.kernel_cache import use_cached_kernels
 from antishuffle.physics import _kernels as physics_kernels
-from antishuffle.resources import config_file
 from antishuffle.bus.node import LockstepClock, start_epoch
 from antishuffle.service_support import (add_bus_arguments, bus_mapping, enter_bus, enter_frame_log, enter_node_bus,
-                                         enter_telemetry, start_time_argument, time_scale_argument)
+                                         enter_telemetry, service_config_path, start_time_argument,
+                                         time_scale_argument, warn_if_alone)
 from antishuffle.runtime import apply_cpu_affinity
 from antishuffle.shutdown import stop_on_signals
 from plant_sim.scenario import Scenario, load_scenario
@@ -31,7 +31,9 @@ from plant_sim.trace import Trace
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--config", type=Path, default=None,
-                        help="service config (default: config/services/plant-virtual.toml)")
+                        help="service config (default: config/services/plant-<interface>.toml for --interface; "
+                             "without either, plant-socketcan.toml where vcan0 exists, else an error saying what "
+                             "to use)")
     parser.add_argument("--scenario", help="scenario name or path (overrides the config)")
     parser.add_argument("--pacing", choices=("realtime", "lockstep"), help="override [pacing] mode")
     parser.add_argument("--seed", type=int, default=None)
@@ -62,7 +64,7 @@ class PlantRun:
 
 def run_plant(args: argparse.Namespace) -> PlantRun:
     """Run the plant service as ``args`` say; write ``--stats-json``."""
-    path = args.config or config_file("services", "plant-virtual.toml")
+    path = service_config_path("plant", args)
     cfg = load_plant_service_config(path)
     scenario = load_scenario(args.scenario or scenario_source(path, cfg))
     pacing = cfg.pacing if not args.pacing else cfg.pacing.model_copy(update={"mode": args.pacing})
@@ -73,6 +75,7 @@ def run_plant(args: argparse.Namespace) -> PlantRun:
     print(use_cached_kernels([physics_kernels], "plant"), flush=True)   # never compile at start-up
     with stop_on_signals() as stop, contextlib.ExitStack() as stack:
         bus_cfg = bus_mapping(cfg.bus, args)
+        warn_if_alone("plant", bus_cfg)
         frame_log = enter_frame_log(stack, args.log, deferred=True)   # written after each period's frames
         # lockstep: the start epoch plus simulated time; realtime: the wire's stamps
         clock = LockstepClock(args.start_time or start_epoch()) if pacing.mode == "lockstep" else None

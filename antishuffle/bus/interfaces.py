@@ -42,6 +42,8 @@ from typing import Any
 import can
 import can.util
 
+from antishuffle.errors import NamespaceError
+
 SUPPORTED_INTERFACES = ("socketcan", "udp_multicast", "virtual")
 UDP_MULTICAST_DEFAULT_GROUP = "239.74.163.2"
 UDP_MULTICAST_DEFAULT_PORT = 43113
@@ -53,10 +55,6 @@ _BOOLEAN_KEYS = ("fd", "receive_own_messages")
 
 class BusConfigError(ValueError):
     """The bus configuration is invalid."""
-
-
-class NamespaceError(RuntimeError):
-    """The network namespace has interfaces other than loopback."""
 
 
 def non_loopback_interfaces() -> list[str]:
@@ -74,8 +72,8 @@ def require_loopback_only_namespace() -> None:
     if others:
         raise NamespaceError(
             "udp_multicast is only opened in a network namespace whose only interface is "
-            f"'lo', but this one also has {others}. Run inside `unshare -n` with "
-            "`ip link set lo up` and `ip route add 224.0.0.0/4 dev lo`."
+            f"'lo', but this one also has {others}: run the command inside scripts/in-private-netns "
+            "(`unshare -n` with lo up and the route 224.0.0.0/4 dev lo)"
         )
 
 

@@ -97,8 +97,8 @@ def test_the_ecu_log_is_complete_after_sigterm_without_any_input(tmp_path):
     """No network namespace needed: on the virtual bus the ECU sees nothing and sends only
     its final frame, which its log must hold."""
     log = tmp_path / "ecu.blf"
-    proc = subprocess.Popen([PYTHON, "-m", "ecu", "--log", str(log), "--no-telemetry"], stdout=subprocess.PIPE,
-                            stderr=subprocess.PIPE, text=True, env=child_env(), cwd=REPO)
+    proc = subprocess.Popen([PYTHON, "-m", "ecu", "--interface", "virtual", "--log", str(log), "--no-telemetry"],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=child_env(), cwd=REPO)
     try:
         for line in proc.stdout:
             if "ready" in line:
@@ -150,7 +150,7 @@ def test_the_ecu_log_is_complete_after_an_exception(tmp_path, monkeypatch, suffi
     monkeypatch.setattr(service_support, "enter_bus", broken_bus)   # under the node's bus
     log = tmp_path / f"ecu{suffix}"
     with pytest.raises(can.CanOperationError, match="the frame source broke"):
-        cli_main(["ecu", "--log", str(log), "--no-telemetry"])
+        cli_main(["ecu", "--interface", "virtual", "--log", str(log), "--no-telemetry"])
     frames = load_log(log)
     received = [m for m in frames if m.arbitration_id in INPUT_IDS]
     own = [m for m in frames if m.arbitration_id == 0x120]
@@ -165,8 +165,8 @@ def test_the_ecu_log_is_complete_after_an_exception(tmp_path, monkeypatch, suffi
 
 def test_the_plant_log_is_complete_after_sigint_and_sigterm(tmp_path):
     cases = {".blf": signal.SIGINT, ".asc": signal.SIGTERM}
-    procs = {suffix: subprocess.Popen([PYTHON, "-m", "plant_sim", "--pacing", "realtime", "--log",
-                                       str(tmp_path / f"plant{suffix}"), "--no-telemetry"],
+    procs = {suffix: subprocess.Popen([PYTHON, "-m", "plant_sim", "--interface", "virtual", "--pacing", "realtime",
+                                       "--log", str(tmp_path / f"plant{suffix}"), "--no-telemetry"],
                                       stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
                                       env=child_env(), cwd=REPO)
              for suffix in cases}
@@ -205,7 +205,7 @@ def test_the_plant_log_is_complete_after_an_exception(tmp_path, monkeypatch):
     monkeypatch.setattr(service_support, "enter_bus", lambda stack, cfg: source)
     log = tmp_path / "plant.blf"
     with pytest.raises(can.CanOperationError):
-        cli_main(["plant", "--pacing", "lockstep", "--log", str(log), "--no-telemetry"])
+        cli_main(["plant", "--interface", "virtual", "--pacing", "lockstep", "--log", str(log), "--no-telemetry"])
     frames = load_log(log)
     assert [m.arbitration_id for m in frames] == [0x110, 0x100, 0x111]   # the first cycle, sent
 

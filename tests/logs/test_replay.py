@@ -199,8 +199,8 @@ def test_the_ecu_in_listen_only_transmits_nothing_while_computing(golden, tmp_pa
     feeder.start()
     stats_json, log = tmp_path / "stats.json", tmp_path / "ecu.blf"
     try:
-        rc = cli_main(["ecu", "--listen-only", "--channel", channel, "--no-telemetry", "--max-cycles", "150",
-                       "--stats-json", str(stats_json), "--log", str(log)])
+        rc = cli_main(["ecu", "--interface", "virtual", "--listen-only", "--channel", channel, "--no-telemetry",
+                       "--max-cycles", "150", "--stats-json", str(stats_json), "--log", str(log)])
     finally:
         opened.set()
         feeder.join(30.0)

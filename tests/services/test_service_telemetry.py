@@ -63,7 +63,8 @@ def test_independent_subscriber_receives_documented_telemetry(settings, paper, t
 
 def test_ecu_exits_cleanly_on_sigterm_with_zenoh_open(tmp_path):
     listen, _ = _write_configs(tmp_path, _free_port())
-    proc = subprocess.Popen([sys.executable, "-m", "ecu", "--telemetry", str(listen), "--time-base", "monotonic",
+    proc = subprocess.Popen([sys.executable, "-m", "ecu", "--interface", "virtual", "--telemetry", str(listen),
+                             "--time-base", "monotonic",
                              "--stats-json", str(tmp_path / "stats.json")],
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     deadline = time.monotonic() + 60
