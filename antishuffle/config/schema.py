@@ -5,12 +5,9 @@ from __future__ import annotations
 from collections.abc import Iterable
 
 from pydantic import BaseModel, ConfigDict, ValidationError, model_validator
-from pydantic_core import InitErrorDetails, PydanticCustomError
 
 # A key path inside a section, as pydantic writes it: ("events", 2, "at_s") is events[2].at_s
 KeyPath = tuple[str | int, ...]
-
-CROSS_KEY_ERROR = "cross_key"  # the pydantic error type of a ``cross_key_problems`` finding
 
 
 class StrictModel(BaseModel):
@@ -46,8 +43,9 @@ def raise_key_problems(title: str, found: Iterable[tuple[KeyPath, str]]) -> None
     """Raise the (key path, reason) findings of a validator as one ``ValidationError``;
     nothing when there are none.  Raised inside a validator, its errors join the file's
     others, each at its own key below the validated value."""
-    errors = [InitErrorDetails(type=PydanticCustomError(CROSS_KEY_ERROR, "{reason}", {"reason": reason}),
-                               loc=key, input=None)
+    # pydantic's own "value_error", as a ValueError raised in a validator gives: its
+    # message is "Value error, <reason>", which the loader reports as the reason
+    errors = [{"type": "value_error", "loc": key, "input": None, "ctx": {"error": ValueError(reason)}}
               for key, reason in found]
     if errors:
         raise ValidationError.from_exception_data(title, errors)
