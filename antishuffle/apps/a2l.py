@@ -20,7 +20,7 @@ from antishuffle.resources import config_file
 from antishuffle.xcp.a2l import render
 from ecu.calibration.parameter_set import CalibrationSet
 from ecu.config import load_ecu_settings
-from ecu.service_config import load_ecu_service_config
+from ecu.service_config import ecu_config_file, load_ecu_service_config
 from ecu.xcp_a2l import DEFAULT_CAN_BAUDRATE, ecu_a2l
 
 
@@ -35,7 +35,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 def run(args: argparse.Namespace) -> int:
     path = args.config or config_file("services", "ecu-virtual.toml")
     service = load_ecu_service_config(path)
-    settings = load_ecu_settings(path.parent / service.ecu_config)
+    settings = load_ecu_settings(ecu_config_file(path, service))
     calibration = CalibrationSet.from_settings(settings)
     udp = service.xcp.udp
     module = ecu_a2l(calibration, udp=(udp.host, udp.port or 5555), can=xcp_frame_ids(load_database()),
