@@ -17,6 +17,7 @@ from pydantic import Field, field_validator
 from antishuffle.config.loader import ConfigError, ConfigProblem, load_referenced, read_toml, validate_model
 from antishuffle.config.physics import Road, load_roads, load_vehicle
 from antishuffle.config.schema import KeyPath, StrictModel, raise_key_problems
+from antishuffle.errors import raise_problems
 from antishuffle.physics import VehicleParams
 from ecu import DT_ECU_S
 from ecu.envelope import MIN_RAMP_OUT_S
@@ -237,16 +238,18 @@ def _check_threshold_order(cfg: EcuConfig, regimes: list[Regime], roads: dict[st
     """Table I's thresholds keep the order of their road models: a regime with a higher
     threshold assumes a stiffer road (a larger slope at zero slip).  Otherwise a set meant
     for dry asphalt would act below the cobble band, where Table I says "no compensation"."""
+    problems = []
     for upper, lower in zip(regimes, regimes[1:]):
         stiff_upper = roads[upper.road_model].tyre.slope(0.0)
         stiff_lower = roads[lower.road_model].tyre.slope(0.0)
         if stiff_upper < stiff_lower:
             index = next(i for i, entry in enumerate(cfg.regimes) if entry.name == lower.name)
-            raise ConfigError(source, f"regimes[{index}].min_slope",
-                              f"threshold {lower.min_slope:g} of '{lower.name}' (road '{lower.road_model}', "
-                              f"slope {stiff_lower:.1f} at zero slip) is below {upper.min_slope:g} of "
-                              f"'{upper.name}' (road '{upper.road_model}', {stiff_upper:.1f}): thresholds must "
-                              f"keep the order of their road models")
+            problems.append(ConfigProblem(
+                Path(source), f"regimes[{index}].min_slope",
+                f"threshold {lower.min_slope:g} of '{lower.name}' (road '{lower.road_model}', slope "
+                f"{stiff_lower:.1f} at zero slip) is below {upper.min_slope:g} of '{upper.name}' (road "
+                f"'{upper.road_model}', {stiff_upper:.1f}): thresholds must keep the order of their road models"))
+    raise_problems(problems)
 
 
 def load_ecu_settings(path: Path | str) -> EcuSettings:
