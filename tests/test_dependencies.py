@@ -160,8 +160,10 @@ def test_the_runtime_dependencies_are_what_the_package_imports_unconditionally()
         else:
             problems.append(f"{imp} ({', '.join(sorted(dists))}), which [project] dependencies do not declare")
     used = set().union(*(distributions_of(imp.module) for imp in imports))
-    for name in sorted(_named(RUNTIME) - used - set(NOT_IMPORTED)):
-        problems.append(f"[project] dependencies declare {name}, which nothing in {', '.join(PACKAGE)} imports")
+    for text in RUNTIME:   # a requirement is used if it or an extra it asks for is imported (dask[distributed])
+        name = canonicalize_name(Requirement(text).name)
+        if name not in NOT_IMPORTED and not _provided([text]) & used:
+            problems.append(f"[project] dependencies declare {name}, which nothing in {', '.join(PACKAGE)} imports")
     assert not problems, "\n".join(problems)
 
 

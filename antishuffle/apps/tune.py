@@ -33,6 +33,7 @@ held-out ``--test-suite`` (never run during the search) and on ``paper``.
 from __future__ import annotations
 
 import argparse
+import importlib.util
 import math
 import os
 import signal
@@ -171,6 +172,10 @@ def open_storage(url: str | None, out_dir: Path):
         return JournalStorage(JournalFileBackend(str(path))), str(path)
     if "://" not in url:
         raise TuneError(f"--storage {url!r}: expected a .journal file, sqlite:///FILE or postgresql+psycopg://...")
+    if url.startswith("postgresql+psycopg:") and importlib.util.find_spec("psycopg") is None:
+        # SQLAlchemy loads the driver by the URL's name; without it, say which extra installs it
+        raise TuneError(f"--storage {mask_url(url)}: the PostgreSQL driver psycopg is not installed "
+                        f"(pip install -e '.[postgres]')")
     try:
         storage = RDBStorage(url, heartbeat_interval=HEARTBEAT_S, grace_period=GRACE_S,
                              heartbeat_stale_trial_callback=RetryHeartbeatStaleTrialCallback(max_retry=3),
