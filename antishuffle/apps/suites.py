@@ -30,9 +30,10 @@ import numpy as np
 import tomli_w
 from pydantic import Field, model_validator
 
-from antishuffle.config.loader import ConfigError, load_model
+from antishuffle.config.loader import ConfigError, ConfigProblem, load_model, load_referenced
 from antishuffle.config.physics import load_roads, load_vehicle
 from antishuffle.config.schema import StrictModel
+from antishuffle.errors import raise_problems
 from antishuffle.resources import config_file
 from plant_sim.scenario import load_scenario
 
@@ -147,10 +148,13 @@ def load_suite(name_or_path: str | Path) -> Suite:
         available = sorted(p.stem for p in config_file("suites").glob("*.toml"))
         raise ConfigError(path, "", f"no such suite (shipped: {', '.join(available) or 'none'})")
     cfg = load_model(SuiteConfig, path)
-    roads = load_roads(path.parent / cfg.roads_file)
-    unknown = [r for r in cfg.roads if r not in roads]
-    if unknown:
-        raise ConfigError(path, "roads", f"unknown road '{unknown[0]}' (known: {', '.join(sorted(roads))})")
+    problems: list[ConfigProblem] = []   # every problem at once, a missing file at the key naming it
+    load_referenced(path, "vehicle_file", cfg.vehicle_file, load_vehicle, problems)
+    roads = load_referenced(path, "roads_file", cfg.roads_file, load_roads, problems)
+    if roads is not None:
+        problems += [ConfigProblem(path, f"roads[{index}]", f"unknown road '{road}' (known: {', '.join(sorted(roads))})")
+                     for index, road in enumerate(cfg.roads) if road not in roads]
+    raise_problems(problems)
     return Suite(cfg, path)
 
 

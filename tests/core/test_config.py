@@ -13,6 +13,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from antishuffle.apps.suites import load_suite
 from antishuffle.config.loader import ConfigError
 from antishuffle.resources import config_file
 from ecu.config import load_ecu_settings
@@ -243,3 +244,19 @@ def test_loaded_weights_are_the_matrices_of_table_one(config_dir):
     cobble = load_ecu_settings(config_dir / "ecu.toml").regime("cobble")
     assert np.array_equal(cobble.output_weight, np.diag([5.0, 5.0, 500.0]))
     assert cobble.input_weight.shape == (1, 1) and cobble.input_weight[0, 0] == 0.1
+
+
+def test_a_suite_copied_away_from_its_files_names_each_missing_one_at_its_key(tmp_path):
+    copy = tmp_path / "elsewhere" / "suite.toml"
+    copy.parent.mkdir()
+    copy.write_text(config_file("suites", "test.toml").read_text().replace('"cobble"]', '"cobble", "ice"]'))
+    with pytest.raises(ConfigError) as info:
+        load_suite(copy)
+    assert [(p.path, p.key) for p in info.value.problems] == [(copy, "vehicle_file"), (copy, "roads_file")], \
+        str(info.value)
+    assert all("does not exist" in p.reason for p in info.value.problems)
+    shutil.copy(config_file("vehicle.toml"), tmp_path / "vehicle.toml")
+    shutil.copy(config_file("roads.toml"), tmp_path / "roads.toml")
+    with pytest.raises(ConfigError) as info:
+        load_suite(copy)
+    assert [(p.key, p.reason.split(" (")[0]) for p in info.value.problems] == [("roads[3]", "unknown road 'ice'")]
