@@ -1,16 +1,23 @@
 """The command line: ``antishuffle --help`` loads no subcommand; each subcommand loads and
-describes itself; the services' ``python -m`` entry points answer like ``antishuffle``."""
+describes itself; the services' ``python -m`` entry points answer like ``antishuffle``; every
+entry point ends quietly when the reader of its output has gone (``| head``)."""
 
 from __future__ import annotations
 
 import json
+import os
 import subprocess
 import sys
+from pathlib import Path
 
 import pytest
 
 from antishuffle.apps import cli
+from antishuffle.command import CLOSED_PIPE_EXIT, run_cli
 from antishuffle.resources import config_file
+
+REPO = Path(__file__).resolve().parents[1]
+GOLDEN_LOG = REPO / "tests/data/golden-alqt.blf"
 
 _MODULES_AFTER_HELP = """
 import json, sys
@@ -104,3 +111,44 @@ def test_a_scenario_with_three_errors_prints_three_lines(tmp_path):
         "key 'duration_s'", "key 'initial_speed_m_s'", "key 'noise.seed'"], proc.stderr
     assert all(line.startswith(f"configuration error: {scenario}: key '") for line in lines), proc.stderr
     assert "got \"ten\"" in lines[0] and "greater than 0" in lines[1] and "got 1.5" in lines[2], proc.stderr
+
+
+def _into_closed_pipe(argv: list[str]) -> subprocess.CompletedProcess:
+    """``argv`` with stdout a pipe whose reader has already gone, like ``| head`` after its lines."""
+    read_end, write_end = os.pipe()
+    os.close(read_end)
+    try:
+        return subprocess.run(argv, stdout=write_end, stderr=subprocess.PIPE, text=True, timeout=300, cwd=REPO)
+    finally:
+        os.close(write_end)
+
+
+def test_a_closed_pipe_ends_a_command_quietly():
+    proc = _into_closed_pipe([sys.executable, "-m", "antishuffle.apps.cli", "timing", str(GOLDEN_LOG)])
+    assert (proc.returncode, proc.stderr) == (CLOSED_PIPE_EXIT, "")
+
+
+@pytest.mark.parametrize("argv", [
+    ["-m", "antishuffle.apps.cli", "--help"],
+    ["-m", "antishuffle.apps.cli", "timing", "--help"],
+    ["-m", "ecu", "--help"],
+    ["-m", "plant_sim", "--help"],
+    ["-m", "antishuffle.apps.batch", "--help"],
+    ["-m", "antishuffle.apps.bench.soak", "--help"],
+    ["scripts/readme-figures", "--list"],
+    ["scripts/fuzz-receive", "--frames", "10"],
+], ids=" ".join)
+def test_every_entry_point_ends_quietly_on_a_closed_pipe(argv):
+    """Help text is flushed at exit (exit code 0 if it fitted the buffer), longer output breaks
+    the pipe while it is written (141): either way no traceback, no "Exception ignored"."""
+    proc = _into_closed_pipe([sys.executable, *argv])
+    assert proc.returncode in (0, CLOSED_PIPE_EXIT) and proc.stderr == "", (proc.returncode, proc.stderr)
+
+
+def test_a_broken_pipe_that_is_not_stdout_is_an_error(capsys):
+    """A socket's broken pipe must not pass for a closed ``| head``: stdout here is healthy."""
+    def send_on_a_dead_socket() -> int:
+        raise BrokenPipeError(32, "Broken pipe")
+
+    with pytest.raises(BrokenPipeError):
+        run_cli(send_on_a_dead_socket)

@@ -37,6 +37,7 @@ from tqdm import tqdm
 from antishuffle.apps.comparison import compare, format_comparison
 from antishuffle.apps.engine import Engine, EngineError, Job
 from antishuffle.apps.suites import load_suite
+from antishuffle.command import run_cli
 from antishuffle.config.loader import ConfigError, read_toml
 from antishuffle.resources import config_file
 from ecu.config import ecu_settings_from_data, load_ecu_settings
@@ -236,4 +237,4 @@ def main(argv: list[str] | None = None) -> int:
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    sys.exit(run_cli(main))

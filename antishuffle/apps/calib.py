@@ -39,6 +39,7 @@ from typing import Any
 
 import zenoh
 
+from antishuffle.command import run_cli
 from antishuffle.config.loader import ConfigError, read_toml, validate_model
 from antishuffle.config.toml_writer import dumps_toml
 from antishuffle.resources import config_file
@@ -365,4 +366,4 @@ def main(argv: list[str] | None = None) -> int:
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    sys.exit(run_cli(main))

@@ -14,7 +14,7 @@ from collections.abc import Sequence
 from typing import NamedTuple
 
 from antishuffle import __version__
-from antishuffle.command import command_parser, execute
+from antishuffle.command import command_parser, execute, run_cli
 
 
 SERVICES = ("ecu", "plant")   # long-running processes whose start is measured (issue 16: start in seconds)
@@ -70,7 +70,10 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: Sequence[str] | None = None) -> int:
     argv_from_process = argv is None   # the console script; a caller's argv is an in-process run
-    argv = list(sys.argv[1:] if argv is None else argv)
+    return run_cli(_dispatch, list(sys.argv[1:] if argv is None else argv), argv_from_process)
+
+
+def _dispatch(argv: list[str], argv_from_process: bool) -> int:
     command = _BY_NAME.get(argv[0]) if argv else None
     if command is None:  # --help, --version, nothing, or an unknown command: argparse answers and exits
         parser = build_parser()

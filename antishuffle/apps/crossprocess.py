@@ -30,6 +30,7 @@ from pathlib import Path
 
 from antishuffle.apps.bench.common import CpuPressure, load_average, machine
 from antishuffle.bus import require_loopback_only_namespace
+from antishuffle.command import run_cli
 from antishuffle.timing import LogReadError, analyze, load_log
 from antishuffle.memory import rss_kib
 from antishuffle.resources import config_file
@@ -189,4 +190,4 @@ def main(argv: list[str] | None = None) -> int:
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    sys.exit(run_cli(main))

@@ -51,6 +51,7 @@ from antishuffle.apps.readme_layout import code_layout
 from antishuffle.apps.readme_tuning import renderers as tuning_renderers
 from antishuffle.apps.report import _COLUMNS
 from antishuffle.bus import load_database, markdown_table
+from antishuffle.command import run_cli
 from antishuffle.resources import config_file
 from antishuffle.telemetry.schema import render_markdown
 
@@ -1074,4 +1075,4 @@ def main(argv: list[str] | None = None) -> int:
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    sys.exit(run_cli(main))

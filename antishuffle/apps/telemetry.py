@@ -16,6 +16,7 @@ import sys
 from collections.abc import Sequence
 from pathlib import Path
 
+from antishuffle.command import run_cli
 from antishuffle.telemetry.mcap_recorder import McapRecorder
 from antishuffle.telemetry.schema import DEFAULT_KEY_PREFIX
 from antishuffle.telemetry.session import (
@@ -126,4 +127,4 @@ def main(argv: Sequence[str] | None = None) -> int:
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    sys.exit(run_cli(main))

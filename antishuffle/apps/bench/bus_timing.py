@@ -35,6 +35,7 @@ import time
 from pathlib import Path
 
 from antishuffle.apps.bench.common import load_average, standalone_main
+from antishuffle.command import run_cli
 from antishuffle.netns import NETNS_COMMAND, private_netns_problem
 from antishuffle.resources import config_file
 
@@ -241,4 +242,4 @@ def main(argv: list[str] | None = None) -> int:
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    sys.exit(run_cli(main))

@@ -21,6 +21,7 @@ import time
 from pathlib import Path
 
 from antishuffle.apps.bench.common import percentiles, ratio, standalone_main
+from antishuffle.command import run_cli
 
 
 def commands() -> dict[str, list[str]]:
@@ -74,4 +75,4 @@ def main(argv: list[str] | None = None) -> int:
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    sys.exit(run_cli(main))

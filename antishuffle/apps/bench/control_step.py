@@ -37,6 +37,7 @@ import numpy as np
 from scipy.linalg import solve_discrete_are
 
 from antishuffle.apps.bench.common import fifo_child_json, fmt_stats, percentiles, ratio, standalone_main, time_calls_us
+from antishuffle.command import run_cli
 from antishuffle.resources import config_file
 from antishuffle.runtime import limit_blas_threads
 from ecu import _kernels as kern
@@ -264,4 +265,4 @@ def main(argv: list[str] | None = None) -> int:
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    sys.exit(run_cli(main))

@@ -22,6 +22,7 @@ import time
 
 from antishuffle.apps.bench.common import fifo_child_json, load_average, percentiles, ratio, standalone_main
 from antishuffle.apps.bench.control_step import _setup, record_paper_inputs
+from antishuffle.command import run_cli
 from ecu.controller import AntiShuffleController
 
 PERIOD_S = 0.02
@@ -97,4 +98,4 @@ def main(argv: list[str] | None = None) -> int:
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    sys.exit(run_cli(main))

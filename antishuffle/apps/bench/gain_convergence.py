@@ -22,6 +22,7 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import json
+import sys
 import time
 from pathlib import Path
 
@@ -30,6 +31,7 @@ from scipy.linalg import solve_discrete_are
 
 from antishuffle.apps.closed_loop import run_closed_loop
 from antishuffle.apps.metrics import compute_metrics
+from antishuffle.command import run_cli
 from antishuffle.physics.driveline import quasi_static_state, slip_ratio
 from antishuffle.resources import config_file
 from antishuffle.runtime import limit_blas_threads
@@ -121,4 +123,4 @@ def main() -> None:
 
 
 if __name__ == "__main__":
-    main()
+    sys.exit(run_cli(main))

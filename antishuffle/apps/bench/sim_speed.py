@@ -24,6 +24,7 @@ import numpy as np
 from antishuffle.apps.batch import make_jobs, run_batch
 from antishuffle.apps.bench.common import ratio, standalone_main
 from antishuffle.apps.closed_loop import run_closed_loop
+from antishuffle.command import run_cli
 from antishuffle.resources import config_file
 from antishuffle.runtime import limit_blas_threads
 from ecu.config import load_ecu_settings
@@ -135,4 +136,4 @@ def main(argv: list[str] | None = None) -> int:
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    sys.exit(run_cli(main))

@@ -37,6 +37,7 @@ from pathlib import Path
 from antishuffle.bus import require_loopback_only_namespace
 from antishuffle.apps.bench.common import CpuPressure, load_average, machine
 from antishuffle.apps.crossprocess import _wait_ready, realtime_service_config
+from antishuffle.command import run_cli
 from antishuffle.memory import rss_kib
 from antishuffle.resources import config_file
 from plant_sim.scenario import load_scenario
@@ -247,4 +248,4 @@ def main(argv: list[str] | None = None) -> int:
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    sys.exit(run_cli(main))

@@ -27,6 +27,7 @@ import time
 from pathlib import Path
 
 from antishuffle.apps.bench.common import load_average, standalone_main
+from antishuffle.command import run_cli
 from antishuffle.physics._kernels import BACKEND_ENV
 from antishuffle.resources import config_file
 
@@ -103,4 +104,4 @@ def main(argv: list[str] | None = None) -> int:
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    sys.exit(run_cli(main))
