@@ -127,16 +127,14 @@ class InputGate:
 
     def __init__(self, recovery_s: float) -> None:
         self._recovery_s = recovery_s
-        self._valid_for_s = 0.0
-        self._ever_invalid = False
+        self._valid_for_s = math.inf      # never invalid yet: open from the start
 
     def update(self, valid: bool, dt_s: float) -> bool:
         if not valid:
             self._valid_for_s = 0.0
-            self._ever_invalid = True
             return False
         self._valid_for_s += dt_s
-        return not self._ever_invalid or self._valid_for_s >= self._recovery_s - 1e-9
+        return self._valid_for_s >= self._recovery_s - 1e-9
 
 
 class OutputStage:

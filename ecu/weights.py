@@ -35,7 +35,7 @@ def weight_problem(weight: np.ndarray, *, definite: bool = False) -> str | None:
     (smallest eigenvalue ...)"``."""
     if weight.ndim != 2 or weight.shape[0] != weight.shape[1]:
         return f"must be square, got shape {weight.shape}"
-    scale = max(1.0, float(np.abs(weight).max(initial=0.0)))
+    scale = max(1.0, float(np.abs(weight).max()))
     if not np.all(np.abs(weight - weight.T) <= _RELATIVE_TOLERANCE * scale):
         return "must be symmetric"
     smallest = float(np.linalg.eigvalsh(weight).min())

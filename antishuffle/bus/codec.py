@@ -130,7 +130,7 @@ class EncodedFrame:
             arbitration_id=self.frame_id,
             data=self.data,
             is_extended_id=self.is_extended_id,
-            is_fd=False,
+            is_fd=False,    # pragma: no mutate (python-can's default, spelled out: dropping it is equivalent)
         )
 
 
@@ -305,7 +305,8 @@ class MessageCodec:
             self._check_value(message_name, name, value, spec.ranges[name])
 
         counter = self._next_counter[message_name]
-        with_e2e = {**values, CRC_SIGNAL: 0, COUNTER_SIGNAL: counter}
+        with_e2e = {**values, COUNTER_SIGNAL: counter}
+        with_e2e[CRC_SIGNAL] = 0   # pragma: no mutate (a placeholder: e2e.protect writes the CRC over it)
         if spec.layout is not None:
             frame = spec.layout.pack(with_e2e)
         else:
@@ -324,8 +325,10 @@ class MessageCodec:
     @staticmethod
     def _check_value(message_name: str, signal_name: str, value: object,
                      limits: SignalRange) -> None:
-        if not (type(value) is float or type(value) is int or isinstance(value, numbers.Real)) \
-                or not math.isfinite(value):
+        # The type tests are a fast path: float and int are numbers.Real as well, so that
+        # weakening them (an `and` for an `or`, a `type(None)`) is equivalent.
+        real = type(value) is float or type(value) is int or isinstance(value, numbers.Real)  # pragma: no mutate
+        if not real or not math.isfinite(value):
             raise SignalRangeError(message_name=message_name, signal_name=signal_name,
                                    value=value, bound_name="finite", bound=None)
         if value < limits.minimum - limits.tolerance:
@@ -378,8 +381,9 @@ class MessageCodec:
         ranges = spec.ranges
         for signal_name, value in decoded.items():
             limits = ranges[signal_name]
-            if not ((type(value) is float or type(value) is int or isinstance(value, numbers.Real))
-                    and math.isfinite(value) and limits.contains(value)):
+            # a fast path, as in _check_value: weakening the type tests is equivalent
+            real = type(value) is float or type(value) is int or isinstance(value, numbers.Real)  # pragma: no mutate
+            if not (real and math.isfinite(value) and limits.contains(value)):
                 return reject(FrameStatus.OUT_OF_RANGE,
                               f"{signal_name} = {value!r} outside "
                               f"[{limits.minimum:g}, {limits.maximum:g}]")

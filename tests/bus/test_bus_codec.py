@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import math
 
+import cantools
 import pytest
 
 from antishuffle.bus import e2e
@@ -12,9 +13,11 @@ from antishuffle.bus.codec import (
     CodecError,
     FrameStatus,
     MessageCodec,
+    SignalRange,
     SignalRangeError,
     SignalSetError,
     UnknownMessageError,
+    _signal_range,
     classify_counter,
 )
 
@@ -93,7 +96,8 @@ def test_encoded_frame_to_can_message(codec, nominal_values):
     frame = codec.encode("ASC_Status", nominal_values["ASC_Status"])
     message = frame.to_can_message()
     assert message.arbitration_id == 0x300 and bytes(message.data) == frame.data
-    assert message.dlc == 8 and not message.is_extended_id and not message.is_fd
+    assert message.dlc == 8 and message.is_extended_id is False and message.is_fd is False
+    assert frame.message_name == "ASC_Status" and frame.is_extended_id is False
 
 
 # ------------------------------------------------------------------ encode errors
@@ -140,8 +144,16 @@ def test_encode_needs_exactly_the_payload_signals(codec, nominal_values, change)
         values["CRC"] = 0
     else:
         values["AliveCounter"] = 3
-    with pytest.raises(SignalSetError):
+    with pytest.raises(SignalSetError) as caught:
         codec.encode("ASC_TorqueComp", values)
+    assert str(caught.value) == {
+        "missing": "ASC_TorqueComp: missing signals ['Active'], unexpected signals []",
+        "extra": "ASC_TorqueComp: missing signals [], unexpected signals ['Bogus']",
+        "crc": "ASC_TorqueComp: missing signals [], unexpected signals ['CRC'] "
+               "(CRC and AliveCounter are filled by the codec)",
+        "counter": "ASC_TorqueComp: missing signals [], unexpected signals ['AliveCounter'] "
+                   "(CRC and AliveCounter are filled by the codec)",
+    }[change]
 
 
 def test_unknown_message_name_raises(codec):
@@ -273,3 +285,67 @@ def test_e2e_check_never_raises_on_short_frames(database):
 def test_invalid_e2e_configs_are_refused(kwargs):
     with pytest.raises(ValueError):
         e2e.E2EConfig(**kwargs)
+
+
+@pytest.mark.parametrize(("value", "text"), [
+    (-0.01, "EMS_EngineData.EngineSpeed must be >= minimum 0, got -0.01"),
+    (10000.25, "EMS_EngineData.EngineSpeed must be <= maximum 10000, got 10000.25"),
+    (math.nan, "EMS_EngineData.EngineSpeed must be a finite number, got nan"),
+    ("2000", "EMS_EngineData.EngineSpeed must be a finite number, got '2000'"),
+])
+def test_an_encode_error_says_which_bound_and_the_value(codec, nominal_values, value, text):
+    with pytest.raises(SignalRangeError) as caught:
+        codec.encode("EMS_EngineData", {**nominal_values["EMS_EngineData"], "EngineSpeed": value})
+    assert str(caught.value) == text
+
+
+def test_values_at_the_edge_of_the_rounding_slack_are_encoded(codec, nominal_values):
+    """The slack is 1e-6 of a scale step on both sides, its edges included (TorqueComp: scale
+    0.05 Nm, range -400..400)."""
+    limits = codec.signal_range("ASC_TorqueComp", "TorqueComp")
+    assert limits.tolerance == pytest.approx(0.05e-6)
+    for torque in (limits.minimum - limits.tolerance, limits.maximum + limits.tolerance):
+        frame = codec.encode("ASC_TorqueComp", {**nominal_values["ASC_TorqueComp"], "TorqueComp": torque})
+        assert codec.decode(frame.frame_id, frame.data).signals["TorqueComp"] == pytest.approx(torque, abs=1e-6)
+    with pytest.raises(SignalRangeError):
+        codec.encode("ASC_TorqueComp", {**nominal_values["ASC_TorqueComp"], "TorqueComp": 400.0 + 1e-6})
+
+
+def test_signal_range_of_an_unknown_signal_names_it(codec):
+    with pytest.raises(SignalSetError, match="ASC_TorqueComp has no signal 'Torque'"):
+        codec.signal_range("ASC_TorqueComp", "Torque")
+
+
+def test_message_name_by_id(codec):
+    assert codec.message_name(0x120) == "ASC_TorqueComp"
+    assert codec.message_name(0x120, is_extended_id=True) is None     # the DBC has 11-bit ids only
+    assert codec.message_name(0x7FF) is None
+
+
+def test_a_decode_result_names_the_frame_and_what_failed(codec, nominal_values):
+    frame = codec.encode("ESC_WheelSpeedFront", nominal_values["ESC_WheelSpeedFront"])
+    ok = codec.decode(frame.frame_id, frame.data)
+    assert (ok.frame_id, ok.message_name, ok.counter) == (0x111, "ESC_WheelSpeedFront", 0)
+    unknown = codec.decode(0x7FF, frame.data)
+    assert (unknown.status, unknown.frame_id, unknown.detail) == (FrameStatus.UNKNOWN_ID, 0x7FF, "id not in the DBC")
+    short = codec.decode(frame.frame_id, frame.data[:7])
+    assert (short.status, short.frame_id, short.detail) == (
+        FrameStatus.WRONG_DLC, 0x111, "7 data bytes, DLC None, DBC length 8")
+    bad = codec.decode(frame.frame_id, bytes([frame.data[0] ^ 1]) + frame.data[1:])
+    assert (bad.status, bad.detail) == (FrameStatus.CRC_ERROR, "P01 CRC mismatch")
+    repeated = codec.decode(frame.frame_id, frame.data, previous_counter=0)
+    assert (repeated.status, repeated.detail, repeated.counter) == (FrameStatus.COUNTER_REPEATED, "counter 0 after 0", 0)
+
+
+def test_a_signal_range_holds_its_slack_inclusive():
+    limits = SignalRange(minimum=0.0, maximum=10.0, tolerance=0.25)
+    assert limits.contains(-0.25) and limits.contains(10.25) and limits.contains(5.0)
+    assert not limits.contains(-0.2500001) and not limits.contains(10.2500001)
+
+
+@pytest.mark.parametrize("minimum, maximum", [(None, 10.0), (0.0, None)])
+def test_a_signal_without_a_dbc_range_is_refused(minimum, maximum):
+    signal = cantools.database.can.Signal("Speed", start=16, length=16, minimum=minimum, maximum=maximum)
+    message = cantools.database.can.Message(0x123, "Probe", 8, [signal])
+    with pytest.raises(ValueError, match="Probe.Speed has no minimum/maximum in the DBC"):
+        _signal_range(message, "Speed")

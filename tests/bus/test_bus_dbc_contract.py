@@ -13,7 +13,10 @@ import canmatrix.formats
 import pytest
 
 from antishuffle.bus import dbc
-from antishuffle.bus.e2e import COUNTER_SIGNAL, CRC_SIGNAL, e2e_table
+from antishuffle.bus.codec import FrameStatus, MessageCodec
+from antishuffle.bus.layout import FrameLayout
+from antishuffle.bus.monitor import ReceiveMonitor
+from antishuffle.bus.e2e import COUNTER_SIGNAL, CRC_SIGNAL, E2EConfig, check_layout, e2e_table
 from antishuffle.bus.enums import TIMEOUT_FAULT_BY_MESSAGE, AscMode, FaultFlag, RoadClass
 
 NODES = {"EMS", "ESC", "ASC", "CAL"}
@@ -240,3 +243,92 @@ def test_the_codec_refuses_a_layout_the_e2e_library_cannot_protect(tmp_path):
     unprotected = _variant(tmp_path, 'BA_ "E2EProfile" BO_ 768 1;', "")
     with pytest.raises(ValueError, match="ASC_Status has no E2E profile"):
         MessageCodec(dbc.load_database(unprotected))
+
+
+def test_a_message_without_the_fast_layout_is_coded_by_cantools(tmp_path, nominal_values):
+    """A big-endian EngineSpeed: FrameLayout cannot take it, so cantools encodes and decodes
+    it; the frame is E2E-protected, carries the value big-endian, and decodes to the values."""
+    database = dbc.load_database(_variant(tmp_path, "SG_ EngineSpeed : 16|16@1+", "SG_ EngineSpeed : 23|16@0+"))
+    message = database.get_message_by_name("EMS_EngineData")
+    assert FrameLayout.of(message) is None
+    codec = MessageCodec(database)
+    values = dict(nominal_values["EMS_EngineData"])
+    frame = codec.encode("EMS_EngineData", values)
+    assert len(frame.data) == 8 and frame.data[2:4] == round(values["EngineSpeed"] / 0.25).to_bytes(2, "big")
+    assert message.decode(frame.data)[COUNTER_SIGNAL] == 0
+    result = codec.decode(frame.frame_id, frame.data)
+    assert result.status is FrameStatus.OK and dict(result.signals) == pytest.approx(values)
+    corrupted = bytes([frame.data[0] ^ 1]) + frame.data[1:]
+    assert codec.decode(frame.frame_id, corrupted).status is FrameStatus.CRC_ERROR
+
+
+def test_an_extended_id_message_is_encoded_and_sent_as_one(tmp_path, nominal_values):
+    text = dbc.find_dbc_path().read_text().replace("BO_ 256 ", "BO_ 2147483904 ")    # 0x100 with the extended bit
+    path = tmp_path / "extended.dbc"
+    path.write_text(text)
+    codec = MessageCodec(dbc.load_database(path))
+    frame = codec.encode("EMS_EngineData", dict(nominal_values["EMS_EngineData"]))
+    assert (frame.message_name, frame.frame_id, frame.is_extended_id) == ("EMS_EngineData", 0x100, True)
+    assert frame.to_can_message().is_extended_id is True
+    assert codec.decode(0x100, frame.data, is_extended_id=True).ok
+    assert codec.decode(0x100, frame.data).status is FrameStatus.UNKNOWN_ID    # the 11-bit id is another frame
+    monitor = ReceiveMonitor(dbc.load_database(path), ["EMS_EngineData"])
+    assert monitor.update(0x100, frame.data, 0, is_extended_id=True).ok
+    assert monitor.update(0x100, frame.data, 0).status is FrameStatus.UNKNOWN_ID
+
+
+def test_a_message_with_value_tables_off_the_fast_path_decodes_to_numbers(tmp_path, nominal_values):
+    """ASC_TorqueComp's Mode and Active have value tables (VAL_): through cantools the codec
+    still hands numbers on, not choice names."""
+    database = dbc.load_database(_variant(tmp_path, "SG_ TorqueComp : 16|16@1-", "SG_ TorqueComp : 23|16@0-"))
+    assert FrameLayout.of(database.get_message_by_name("ASC_TorqueComp")) is None
+    codec = MessageCodec(database)
+    values = dict(nominal_values["ASC_TorqueComp"])
+    frame = codec.encode("ASC_TorqueComp", values)
+    result = codec.decode(frame.frame_id, frame.data)
+    assert result.ok and dict(result.signals) == pytest.approx(values)
+    assert all(type(v) in (int, float) for v in result.signals.values())
+
+
+@pytest.mark.parametrize("kwargs, error", [
+    ({"profile": "P03", "length_bytes": 8}, "unknown E2E profile 'P03'; known: ['P01', 'P02']"),
+    ({"profile": "P01", "length_bytes": 1}, "E2E length must be 2..8 bytes, got 1"),
+    ({"profile": "P01", "length_bytes": 9}, "E2E length must be 2..8 bytes, got 9"),
+    ({"profile": "P01", "length_bytes": 8, "data_id": 0x10000}, "E2E data ID must be 0..0xFFFF, got 65536"),
+    ({"profile": "P01", "length_bytes": 8, "data_id": -1}, "E2E data ID must be 0..0xFFFF, got -1"),
+    ({"profile": "P02", "length_bytes": 8, "data_id_list": bytes(15)}, "profile 2 needs a 16-byte data ID list, got 15 bytes"),
+])
+def test_an_e2e_configuration_out_of_its_ranges_is_refused(kwargs, error):
+    with pytest.raises(ValueError) as caught:
+        E2EConfig(**kwargs)
+    assert str(caught.value) == error
+
+
+@pytest.mark.parametrize("kwargs", [{"profile": "P01", "length_bytes": 2}, {"profile": "P01", "length_bytes": 8},
+                                    {"profile": "P01", "length_bytes": 8, "data_id": 0xFFFF},
+                                    {"profile": "P02", "length_bytes": 8, "data_id_list": bytes(range(16))}])
+def test_an_e2e_configuration_at_its_bounds_is_taken(kwargs):
+    assert E2EConfig(**kwargs).profile == kwargs["profile"]
+
+
+def test_a_message_without_a_crc_signal_is_named(database):
+    message = database.get_message_by_name("XCP_Command")
+    with pytest.raises(ValueError) as caught:
+        check_layout(message)
+    assert str(caught.value) == "XCP_Command has no CRC signal"
+
+
+def test_the_e2e_table_reads_profile_2_and_skips_unprotected_messages_anywhere(tmp_path):
+    """EMS_EngineData unprotected (first in the DBC) and ESC_WheelSpeedRear on profile 2: the
+    table skips the one, reads the other's data ID list, and still has the rest."""
+    text = dbc.find_dbc_path().read_text()
+    text = text.replace('BA_ "E2EProfile" BO_ 256 1;', 'BA_ "E2EProfile" BO_ 256 0;')
+    ids = bytes(range(0x20, 0x30))
+    text = text.replace('BA_ "E2EProfile" BO_ 272 1;',
+                        f'BA_ "E2EProfile" BO_ 272 2;\nBA_ "E2EDataIDList" BO_ 272 "{ids.hex()}";')
+    path = tmp_path / "p02.dbc"
+    path.write_text(text)
+    table = e2e_table(dbc.load_database(path))
+    assert "EMS_EngineData" not in table and {"ESC_WheelSpeedFront", "ASC_TorqueComp", "ASC_Status"} <= set(table)
+    rear = table["ESC_WheelSpeedRear"]
+    assert (rear.profile, rear.data_id_list, rear.counter_modulus) == ("P02", ids, 16)

@@ -198,3 +198,86 @@ def test_the_monitor_keeps_no_reference_to_caller_buffers(monitor, front_frame):
 def test_reading_an_unmonitored_message_raises(monitor):
     with pytest.raises(KeyError, match="not monitored"):
         monitor.values("ASC_Status")
+
+
+def test_a_status_snapshot_names_its_message_and_shows_the_values_while_valid(monitor, front_frame):
+    assert monitor.update(FRONT_ID, front_frame(0, fl=18.5), 0).ok
+    status = monitor.status(FRONT)
+    assert status.name == FRONT and status.valid
+    assert status.values["WheelSpeedFL"] == pytest.approx(18.5) and status.values["WheelSpeedFR"] == pytest.approx(17.0)
+    monitor.check_timeouts(61 * MS)
+    assert monitor.status(FRONT).values is None                 # values only while valid
+
+
+def test_messages_without_a_timeout_bit_set_none(database):
+    """The plant's monitor watches the ECU's messages: ASC_Status has no FaultFlags bit of its
+    own, and its timeout sets none (not some other message's)."""
+    monitor = ReceiveMonitor(database, ["ASC_Status"])
+    assert monitor.check_timeouts(0) == ("ASC_Status",)
+    assert monitor.take_fault_flags() == FaultFlag(0)
+
+
+def test_construction_errors_say_what_is_wrong(database):
+    with pytest.raises(ValueError, match="needs at least one message name"):
+        ReceiveMonitor(database, [])
+    with pytest.raises(ValueError, match="timeout_cycles must be > 0, got 0"):
+        ReceiveMonitor(database, [FRONT], timeout_cycles=0)
+    assert ReceiveMonitor(database, [FRONT], timeout_cycles=0.5).status(FRONT).timeout_ns == 10 * MS
+    with pytest.raises(ValueError, match="XCP_Command has no GenMsgCycleTime; give its timeout in timeouts_ns"):
+        ReceiveMonitor(database, ["XCP_Command"])
+    with pytest.raises(ValueError, match=f"timeout of {FRONT} must be > 0 ns, got 0"):
+        ReceiveMonitor(database, [FRONT], timeouts_ns={FRONT: 0})
+    assert ReceiveMonitor(database, [FRONT], timeouts_ns={FRONT: 1}).status(FRONT).timeout_ns == 1
+
+
+def test_max_counter_delta_reaches_the_codec(database, front_frame):
+    strict = ReceiveMonitor(database, [FRONT], max_counter_delta=1)
+    assert strict.update(FRONT_ID, front_frame(0), 0).ok
+    assert strict.update(FRONT_ID, front_frame(2), 20 * MS).status is FrameStatus.COUNTER_SKIPPED
+
+
+def test_an_unmonitored_frame_is_reported_by_id_and_name(monitor):
+    result = monitor.update(0x300, bytes(8), 0)
+    assert (result.status, result.frame_id, result.message_name, result.detail) == (
+        FrameStatus.UNKNOWN_ID, 0x300, "ASC_Status", "not monitored")
+    assert monitor.update(0x300, bytes(8), 0, is_extended_id=True).message_name is None   # 29-bit 0x300: not in the DBC
+
+
+def test_the_counter_reference_is_fresh_up_to_the_timeout(monitor, front_frame):
+    """A repeated counter exactly one timeout after the reference is still a repeat; one ns
+    later the reference is stale and the frame re-synchronizes."""
+    assert monitor.update(FRONT_ID, front_frame(3), 0).ok
+    assert monitor.update(FRONT_ID, front_frame(3), 60 * MS).status is FrameStatus.COUNTER_REPEATED
+    assert monitor.update(FRONT_ID, front_frame(3), 120 * MS + 1).ok
+
+
+def test_counts_and_the_valid_flag(monitor, front_frame):
+    for k in range(3):
+        assert monitor.update(FRONT_ID, front_frame(k), 20 * MS * k).ok
+    assert monitor.status(FRONT).ok_count == 3
+    monitor.check_timeouts(200 * MS)
+    assert monitor.is_valid(FRONT) is False and monitor.status(FRONT).valid is False
+    assert monitor.update(FRONT_ID, front_frame(9), 300 * MS).ok
+    monitor.check_timeouts(400 * MS)
+    assert monitor.status(FRONT).timeout_count == 2
+
+
+def test_a_timeout_is_reported_even_when_the_message_is_back(monitor, front_frame):
+    """FaultFlags: the fault was present at least once since the previous take, also when the
+    message has come back since; with the other faults of that interval."""
+    assert monitor.update(FRONT_ID, front_frame(0), 0).ok
+    monitor.take_fault_flags()
+    monitor.update(FRONT_ID, bytes(8), 10 * MS)                     # a CRC error first
+    monitor.check_timeouts(61 * MS)                                 # then the timeout
+    assert monitor.update(FRONT_ID, front_frame(5), 70 * MS).ok     # and back
+    flags = monitor.take_fault_flags()
+    assert flags & FaultFlag.ESC_WHEEL_SPEED_FRONT_TIMEOUT and flags & FaultFlag.CRC_ERROR
+
+
+def test_a_timeout_of_a_message_without_a_bit_sets_none(database, physical_frame, nominal_values):
+    plant = ReceiveMonitor(database, ["ASC_TorqueComp"])
+    assert plant.update(0x120, physical_frame("ASC_TorqueComp", nominal_values["ASC_TorqueComp"], counter=0), 0).ok
+    plant.check_timeouts(61 * MS)
+    assert plant.update(0x120, physical_frame("ASC_TorqueComp", nominal_values["ASC_TorqueComp"], counter=4),
+                        70 * MS).ok
+    assert plant.take_fault_flags() == FaultFlag(0)

@@ -262,3 +262,20 @@ def test_any_exception_while_validating_is_a_rejection(initial, monkeypatch):
     with pytest.raises(CalibrationError, match="could not be validated .RecursionError: maximum recursion"):
         exchange.submit({"regimes/wet/R": 0.4}, source="t", request_id="1")
     assert exchange.take_update() is None and exchange.latest is initial
+
+
+def test_a_reason_names_the_type_and_value_it_got_and_stays_short(initial):
+    with pytest.raises(CalibrationError) as info:
+        initial.with_changes({"regimes/wet/R": "0.4"})
+    assert str(info.value) == "regimes/wet/R: must be a number, got str '0.4'"
+    with pytest.raises(CalibrationError) as info:
+        initial.with_changes({"regimes/wet/Q": ["a" * 100] * 6})
+    got = str(info.value).partition(", got ")[2]
+    assert got.startswith("list ['aaaa") and len(got) == 80          # the value's description is cut at 80
+
+
+def test_an_error_names_the_key_and_the_reason_apart():
+    error = CalibrationError("regimes/wet/R", "must be a number")
+    assert (error.key, error.reason, str(error)) == ("regimes/wet/R", "must be a number", "regimes/wet/R: must be a number")
+    whole = CalibrationError("", "a write needs at least one parameter")
+    assert str(whole) == "a write needs at least one parameter"              # no key: no prefix

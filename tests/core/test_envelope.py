@@ -97,3 +97,13 @@ def test_a_tightened_limit_is_reached_at_the_rate_limit_not_in_one_step():
     output.sent_nm = 45.0
     output.envelope = TorqueEnvelope(5.0, 100.0, 0.15)
     assert output.apply(45.0, ramping_out=False) == pytest.approx(43.0)
+
+
+def test_the_output_starts_at_zero_nm():
+    """The receivers assume 0 Nm before the ECU's first frame: the first frame is at most one
+    rate step from 0, and there is nothing to ramp out."""
+    output = OutputEnvelope(TorqueEnvelope(50.0, 1000.0, 0.25), 0.02)
+    assert output.sent_nm == 0.0 and output.cycles_to_zero() == 0
+    assert output.apply(45.0, ramping_out=False) == pytest.approx(20.0, abs=1e-12)   # 1000 Nm/s x 20 ms
+    output = OutputEnvelope(TorqueEnvelope(50.0, 1000.0, 0.25), 0.02)
+    assert output.apply(-45.0, ramping_out=False) == pytest.approx(-20.0, abs=1e-12)

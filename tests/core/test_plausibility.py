@@ -104,3 +104,22 @@ def test_slip_is_not_judged_below_1_m_s():
     loose = PlausibilityLimits(max_twist_rate_rad_s=100.0, max_slip=0.25)
     assert monitor(loose).check_cycle(4.0 * 1.0, 1.0, 1.0, 2.0, 2.0) == OK          # rolling 2 rad/s = 1 m/s
     assert monitor(loose).check_cycle(4.0 * 1.0, 1.0, 1.0, 2.001, 2.001) == BAD
+
+
+def test_after_a_change_the_stuck_count_starts_again():
+    m = monitor()
+    values = [20.0, 20.0, 20.0, 21.0, 21.0, 21.0, 21.0, 21.0]
+    flags = [m.on_frame("ESC_WheelSpeedFront", front(v, 19.0 + 0.01 * k), 0.02 if k else None)
+             for k, v in enumerate(values)]
+    # FL: 21.0 is new at frame 3; its 4th repeat (frame 7) is stuck, not its 3rd
+    assert flags == [OK, OK, OK, OK, OK, OK, OK, STUCK]
+
+
+def test_one_frame_can_be_stuck_and_implausible_at_once():
+    """Both flags, whichever signal of the frame raised which."""
+    for stuck_side in ("FL", "FR"):
+        m = monitor()
+        for k in range(5):
+            m.on_frame("ESC_WheelSpeedFront", front(20.0, 20.0), 0.02 if k else None)
+        jump = {"FL": front(20.0, 30.0), "FR": front(30.0, 20.0)}[stuck_side]
+        assert m.on_frame("ESC_WheelSpeedFront", jump, 0.02) == BAD | STUCK

@@ -7,7 +7,7 @@ import math
 import numpy as np
 import pytest
 
-from ecu.regimes import NO_COMPENSATION, SwitchState, classify, next_regime
+from ecu.regimes import NO_COMPENSATION, Regime, SwitchState, classify, next_regime
 
 DT = 0.02
 
@@ -109,3 +109,35 @@ def test_below_the_lowest_band_means_no_compensation(regimes, switch):
 def test_a_large_drop_goes_straight_to_the_band_it_lands_in(regimes, switch):
     active = _drive(regimes, switch, "dry", [5.0] * 5)
     assert "wet" not in active and active[-1] == "cobble"
+
+
+def _two_bands():
+    weight = np.eye(3)
+    return (Regime("high", "dry", 40.0, weight, weight, np.eye(1)), Regime("low", "wet", 20.0, weight, weight, np.eye(1)))
+
+
+def test_the_hysteresis_band_holds_its_lower_edge_not_its_upper():
+    """With 25 % hysteresis "low" (20..40) is kept from 15 up to, not including, 50."""
+    bands = _two_bands()
+    low = SwitchState(active="low")
+    assert next_regime(low, 15.0, DT, bands, 0.25, 0.0).active == "low"
+    assert next_regime(low, 14.999, DT, bands, 0.25, 0.0).active == NO_COMPENSATION
+    assert next_regime(low, 49.999, DT, bands, 0.25, 0.0).active == "low"
+    assert next_regime(low, 50.0, DT, bands, 0.25, 0.0).active == "high"
+
+
+def test_a_new_candidate_starts_its_dwell_from_zero():
+    bands = _two_bands()
+    state = next_regime(SwitchState(active="low"), 60.0, DT, bands, 0.0, 0.05)      # "high" for 20 ms
+    assert (state.active, state.candidate) == ("low", "high")
+    state = next_regime(state, 1.0, DT, bands, 0.0, 0.05)                           # then "none": 20 ms, not 40
+    assert (state.active, state.candidate, state.candidate_for_s) == ("low", NO_COMPENSATION, DT)
+    state = next_regime(state, 1.0, DT, bands, 0.0, 0.05)
+    assert state.active == "low" and state.candidate_for_s == pytest.approx(2 * DT)
+
+
+def test_the_dwell_allows_for_the_round_off_of_its_sum():
+    """A candidate held for dwell_s less 1 ns takes over; 2 ns less does not."""
+    bands = _two_bands()
+    for held_s, active in [(0.5 - 1e-9, "high"), (0.5 - 2e-9, "low")]:
+        assert next_regime(SwitchState(active="low"), 60.0, held_s, bands, 0.0, 0.5).active == active

@@ -51,3 +51,28 @@ def test_schema_calibration_and_solver_give_the_same_verdict(settings):
     regime = settings.regime("wet")
     with pytest.raises(ValueError, match="Q must be symmetric"):
         check_weights(output_matrix(settings.params), np.array(bad), regime.input_weight, regime.terminal_weight)
+
+
+def test_a_weight_is_a_float_matrix_whatever_its_entries():
+    weight = as_weight_matrix([1, 2, 3], "Q")
+    assert weight.dtype == np.float64 and np.array_equal(weight, np.diag([1.0, 2.0, 3.0]))
+
+
+@pytest.mark.parametrize("shape", [(3,), (2, 3), (3, 3, 1)])
+def test_only_a_square_matrix_is_a_weight(shape):
+    assert weight_problem(np.ones(shape)) == f"must be square, got shape {shape}"
+
+
+def test_the_tolerances_are_relative_to_the_largest_entry_at_least_one():
+    """Symmetry and semidefiniteness to 1e-12 of max(1, largest |entry|), the bounds inclusive."""
+    off = np.eye(3)
+    off[0, 1] = 1e-12
+    assert weight_problem(off) is None                           # exactly the tolerance: symmetric
+    small = np.diag([0.1, 0.1, 0.1])
+    small[0, 1] = 0.1 + 1.5e-12                                  # entries below 1: the tolerance stays 1e-12
+    small[1, 0] = 0.1
+    assert weight_problem(small) == "must be symmetric"
+    assert weight_problem(np.diag([1.0, 1.0, -1e-12])) is None   # exactly the tolerance: semidefinite
+    assert weight_problem(np.diag([1.0, 1.0, -1.5e-12])).startswith("must be positive semidefinite")
+    assert weight_problem(np.diag([1e6, 1e6, -1e-7])) is None    # 1e-12 of 1e6
+    assert weight_problem(np.diag([1e6, 1e6, -2e-6])).startswith("must be positive semidefinite")
