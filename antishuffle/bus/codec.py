@@ -310,8 +310,11 @@ class MessageCodec:
         if spec.layout is not None:
             frame = spec.layout.pack(with_e2e)
         else:
-            frame = bytearray(spec.message.encode(with_e2e, scaling=True, padding=False,
-                                                  strict=False))  # the range check is done above
+            frame = bytearray(spec.message.encode(
+                with_e2e,
+                scaling=True,    # pragma: no mutate (cantools' default, spelled out: dropping it is equivalent)
+                padding=False,   # unused bits 0, as on the fast path
+                strict=False))   # the range check (with its slack) is done above
         e2e.protect(frame, spec.e2e_config)
         self._next_counter[message_name] = (counter + 1) % spec.e2e_config.counter_modulus
         return EncodedFrame(
@@ -374,7 +377,8 @@ class MessageCodec:
             decoded = spec.layout.unpack(data)     # integers scaled: always finite numbers
         else:
             try:
-                decoded = spec.message.decode(bytes(data), decode_choices=False, scaling=True)
+                # the keywords spell out cantools' defaults: dropping them, or None for them, is equivalent
+                decoded = spec.message.decode(bytes(data), decode_choices=False, scaling=True)  # pragma: no mutate
             except Exception as error:  # any failure of cantools is a bad frame
                 return reject(FrameStatus.DECODE_ERROR, f"{type(error).__name__}: {error}")
 

@@ -260,6 +260,24 @@ def test_a_message_without_the_fast_layout_is_coded_by_cantools(tmp_path, nomina
     assert result.status is FrameStatus.OK and dict(result.signals) == pytest.approx(values)
     corrupted = bytes([frame.data[0] ^ 1]) + frame.data[1:]
     assert codec.decode(frame.frame_id, corrupted).status is FrameStatus.CRC_ERROR
+    assert frame.data[1] >> 4 == 0                                  # unused bits are 0, as on the fast path
+    limits = codec.signal_range("EMS_EngineData", "EngineSpeed")    # the slack holds on this path too
+    edge = codec.encode("EMS_EngineData", {**values, "EngineSpeed": limits.maximum + limits.tolerance})
+    assert codec.decode(edge.frame_id, edge.data).signals["EngineSpeed"] == limits.maximum
+
+
+def test_any_failure_of_cantools_while_decoding_is_a_bad_frame(tmp_path, nominal_values, monkeypatch):
+    database = dbc.load_database(_variant(tmp_path, "SG_ EngineSpeed : 16|16@1+", "SG_ EngineSpeed : 23|16@0+"))
+    codec = MessageCodec(database)
+    frame = codec.encode("EMS_EngineData", dict(nominal_values["EMS_EngineData"]))
+
+    def fail(*args, **kwargs):
+        raise cantools.database.DecodeError("no such multiplexer value")
+
+    monkeypatch.setattr(database.get_message_by_name("EMS_EngineData"), "decode", fail)
+    result = codec.decode(frame.frame_id, frame.data)
+    assert (result.status, result.message_name, result.detail) == (
+        FrameStatus.DECODE_ERROR, "EMS_EngineData", "DecodeError: no such multiplexer value")
 
 
 def test_an_extended_id_message_is_encoded_and_sent_as_one(tmp_path, nominal_values):

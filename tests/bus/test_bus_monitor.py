@@ -218,8 +218,9 @@ def test_messages_without_a_timeout_bit_set_none(database):
 
 
 def test_construction_errors_say_what_is_wrong(database):
-    with pytest.raises(ValueError, match="needs at least one message name"):
+    with pytest.raises(ValueError) as caught:
         ReceiveMonitor(database, [])
+    assert str(caught.value) == "a ReceiveMonitor needs at least one message name"
     with pytest.raises(ValueError, match="timeout_cycles must be > 0, got 0"):
         ReceiveMonitor(database, [FRONT], timeout_cycles=0)
     assert ReceiveMonitor(database, [FRONT], timeout_cycles=0.5).status(FRONT).timeout_ns == 10 * MS

@@ -65,3 +65,9 @@ def test_a_refused_value_names_the_key_and_the_reason(param, value, reason):
         check_value(param, value)
     assert (info.value.key, info.value.reason) == (param.key, reason)
     assert str(info.value) == f"{param.key}: {reason}"
+
+
+def test_a_parameter_of_an_unknown_kind_is_a_programming_error():
+    bogus = Parameter("x/y", ("x", "y"), "matrix4", "1", 0.0, 1.0, "")
+    with pytest.raises(AssertionError, match="unknown parameter kind matrix4"):
+        check_value(bogus, 0.5)
