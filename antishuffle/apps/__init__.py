@@ -31,6 +31,7 @@
     plots.py         the figures of the paper (Figs. 3, 6, 7, 8)
     readme_figures.py  every README number from its source: render, check, compare re-runs
     readme_layout.py   the README's code-layout table from the tree's docstrings
+    mutation_score.py  mutmut over the safety modules: the score per module (scripts/mutation-score)
 
 ``antishuffle ecu`` runs ``ecu/main.py`` directly.
 """

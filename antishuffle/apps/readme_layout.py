@@ -31,7 +31,7 @@ DATA = {
     "docs": "the paper's equations, the plant and scenario values, the metrics, platform notes; the figures",
     "docker": "the image and compose file for vcan0 (README \"Run on vcan0 in Docker\")",
     "scripts": "tools: the loopback-only network namespace, test certificates, the receive fuzzer, the VM "
-               "test, the README's figures (`readme-figures`)",
+               "test, the README's figures (`readme-figures`), the mutation score (`mutation-score`)",
     "tests": "the test suite (`make test`), one folder per part",
     ".ci": "`run`: what CI runs on a clean clone (the tests, lint-imports, fuzz, soak, bench smoke)",
 }
