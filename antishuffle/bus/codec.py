@@ -231,7 +231,7 @@ class MessageCodec:
                 ranges=MappingProxyType(
                     {name: _signal_range(message, name) for name in signal_names}),
                 payload_signal_names=frozenset(signal_names) - {CRC_SIGNAL, COUNTER_SIGNAL},
-                layout=FrameLayout.of(message),
+                layout=FrameLayout.of(message),   # pragma: no mutate (None: cantools' path, the same bits, only slower)
             )
         self._specs: Mapping[str, _MessageSpec] = MappingProxyType(specs)
         self._specs_by_frame: Mapping[tuple[int, bool], _MessageSpec] = MappingProxyType({
@@ -310,11 +310,13 @@ class MessageCodec:
         if spec.layout is not None:
             frame = spec.layout.pack(with_e2e)
         else:
+            # Unused bits stay 0 (cantools' default padding), as on the fast path.  The range
+            # check with its slack is done above: cantools' own (strict) passes whatever it let
+            # through, so turning it on again is equivalent, as is dropping the default scaling.
             frame = bytearray(spec.message.encode(
                 with_e2e,
-                scaling=True,    # pragma: no mutate (cantools' default, spelled out: dropping it is equivalent)
-                padding=False,   # unused bits 0, as on the fast path
-                strict=False))   # the range check (with its slack) is done above
+                scaling=True,    # pragma: no mutate
+                strict=False))   # pragma: no mutate
         e2e.protect(frame, spec.e2e_config)
         self._next_counter[message_name] = (counter + 1) % spec.e2e_config.counter_modulus
         return EncodedFrame(

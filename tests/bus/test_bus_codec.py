@@ -244,8 +244,9 @@ def test_max_counter_delta_is_configurable_and_checked(database, raw_frame):
     frame = raw_frame("ESC_WheelSpeedFront", {}, counter=7)
     assert strict.decode(0x111, frame, previous_counter=5).status is FrameStatus.COUNTER_SKIPPED
     for bad in (0, 15):
-        with pytest.raises(ValueError, match="max_counter_delta"):
+        with pytest.raises(ValueError) as caught:
             MessageCodec(database, max_counter_delta=bad)
+        assert str(caught.value) == f"max_counter_delta must be 1..14, got {bad}"   # profile 1 counts 0..14
 
 
 def test_decode_does_not_modify_its_input(codec, nominal_values):
