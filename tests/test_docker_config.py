@@ -130,7 +130,7 @@ def test_dockerfile_installs_like_the_vm_image():
         if inst == "COPY" and rest.split()[-1].startswith("/src"):
             copied.update(rest.split()[:-1])
     assert copied == set(vm_script.PROJECT_PATHS) | {"docker/install.sh"}
-    ignore = (DOCKER / "Dockerfile.dockerignore").read_text().splitlines()
+    ignore = (REPO / ".dockerignore").read_text().splitlines()
     for inst, rest in steps:
         if inst == "COPY":
             for source in rest.split()[:-1]:

@@ -74,6 +74,7 @@ RESULTS_KEY = f"{PARAMS_PREFIX}/results"
 BATCH_KEY = f"{PARAMS_PREFIX}/{BATCH}"
 DOCUMENT_KEY = f"{PARAMS_PREFIX}/document"
 
+DEFAULT_CERT_DIR = Path("~/.config/antishuffle/certs")   # scripts/gen-test-certs' default
 TLS_FILE_KEYS = tuple(f"transport/link/tls/{name}" for name in (
     "root_ca_certificate", "listen_private_key", "listen_certificate", "connect_private_key", "connect_certificate"))
 
@@ -96,7 +97,8 @@ class CalibrationConfigError(ConfigError):
 # -- configuration ---------------------------------------------------------------------------
 
 def tls_file_overrides(path: Path | str) -> dict[str, str]:
-    """The certificate and key paths of the Zenoh config at ``path``, relative ones made
+    """The certificate and key paths of the Zenoh config at ``path``: ``~`` expanded to the
+    home directory (where scripts/gen-test-certs puts them by default), relative ones made
     absolute against the file's directory (Zenoh itself would read them against the working
     directory); raises ``ConfigError`` for a file that does not exist."""
     path = Path(path)
@@ -111,10 +113,11 @@ def tls_file_overrides(path: Path | str) -> dict[str, str]:
         value = json.loads(config.get_json(key))
         if not value:
             continue
-        resolved = (path.parent / value).resolve()
+        resolved = (path.parent / Path(value).expanduser()).resolve()
         if not resolved.is_file():
-            raise ConfigError(path, key, f"{resolved} not found (test certificates: scripts/gen-test-certs "
-                                         f"{resolved.parent})")
+            make = "scripts/gen-test-certs" + ("" if resolved.parent == DEFAULT_CERT_DIR.expanduser().resolve()
+                                               else f" {resolved.parent}")
+            raise ConfigError(path, key, f"{resolved} not found (test certificates: {make})")
         overrides[key] = str(resolved)
     return overrides
 

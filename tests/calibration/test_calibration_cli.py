@@ -4,6 +4,7 @@
 from __future__ import annotations
 
 import json
+import os
 import signal
 import subprocess
 import sys
@@ -14,6 +15,7 @@ import pytest
 from calibration_helpers import client_config, ecu_config, free_port, write_json5
 
 from antishuffle.apps import calib as calib_cli
+from antishuffle.config.loader import ConfigError
 from antishuffle.resources import config_file
 from antishuffle.telemetry.session import load_config
 from ecu.calibration.service import tls_file_overrides
@@ -149,22 +151,27 @@ def test_a_value_that_is_not_json_is_one_line_before_any_connection(capsys, valu
     assert len(got.stderr) < 200
 
 
-def test_shipped_calibration_configs_load(certs, tmp_path, monkeypatch):
+def test_shipped_calibration_configs_load(tmp_path, monkeypatch):
     cfg = load_ecu_service_config(CALIBRATION / "ecu-udp.toml")
     assert cfg.calibration.enabled and cfg.calibration.writes
     assert cfg.calibration.writer_cert_common_names == ("calib-writer",)
     assert cfg.calibration.config_path(CALIBRATION) == CALIBRATION / "ecu-mtls.json5"
     assert load_ecu_service_config(config_file("services", "ecu-virtual.toml")).calibration.enabled is False
-    # The json5 files reference certs/ next to them: check them against a copy with test certificates.
+    # The json5 files name the certificates where gen-test-certs puts them by default, under
+    # the home directory: check them with a home holding test certificates.
+    home = tmp_path / "home"
+    monkeypatch.setenv("HOME", str(home))
     for name in ("ecu-mtls.json5", "writer-client.json5", "viewer-client.json5"):
-        copy = tmp_path / name
-        copy.write_text((CALIBRATION / name).read_text())
-        (tmp_path / "certs").mkdir(exist_ok=True)
-        for cert in certs.iterdir():
-            (tmp_path / "certs" / cert.name).write_bytes(cert.read_bytes())
-        overrides = tls_file_overrides(copy)
+        with pytest.raises(ConfigError, match=r"not found \(test certificates: scripts/gen-test-certs\)"):
+            tls_file_overrides(CALIBRATION / name)
+    made = subprocess.run([sys.executable, str(REPO / "scripts" / "gen-test-certs")], capture_output=True,
+                          text=True, env={**os.environ, "HOME": str(home)})
+    assert made.returncode == 0 and (home / ".config/antishuffle/certs/ecu-key.pem").is_file(), made.stderr
+    for name in ("ecu-mtls.json5", "writer-client.json5", "viewer-client.json5"):
+        overrides = tls_file_overrides(CALIBRATION / name)
+        assert all(Path(v).is_relative_to(home) for v in overrides.values()), overrides
         assert all(Path(v).is_file() and Path(v).is_absolute() for v in overrides.values())
-        config = load_config(copy, overrides=overrides)
+        config = load_config(CALIBRATION / name, overrides=overrides)
         assert json.loads(config.get_json("scouting/multicast/enabled")) is False
         assert json.loads(config.get_json("transport/link/tls/enable_mtls")) is True
 
