@@ -53,6 +53,7 @@ class InputStage:
         self._r = params.wheel_radius_m
         self.trigger_id = database.get_message_by_name(TRIGGER_MESSAGE).frame_id
         self._own_ids = {m.frame_id for m in messages_sent_by(database, ECU_NODE)}   # not the XCP frames
+        self._engine_fresh = False   # an EMS_EngineData accepted since the last cycle read them
         self._sent: collections.deque[tuple[int, bytes]] = collections.deque(maxlen=16)
         self._max_unknown = max_unknown_frames_per_cycle
         self._unknown = 0
@@ -81,6 +82,7 @@ class InputStage:
             elapsed_s = None if previous is None else ((result.counter - previous) % modulus) * cycle_s
             self._counters[result.message_name] = result.counter
             self._pending |= self.plausibility.on_frame(result.message_name, result.signals, elapsed_s)
+            self._engine_fresh |= result.message_name == ENGINE_MESSAGE
         elif result.message_name is None:
             self._unknown += 1
         return result.ok and frame_id == self.trigger_id and not is_extended_id
@@ -101,6 +103,7 @@ class InputStage:
 
     def read_inputs(self, invalid: tuple[str, ...], faults: FaultFlag) -> InputSnapshot:
         """Second half of ``snapshot``: cross-message plausibility and the SI inputs."""
+        engine_fresh, self._engine_fresh = self._engine_fresh, False
         if invalid:
             self.plausibility.forget()
             self._counters.clear()
@@ -118,6 +121,10 @@ class InputStage:
             wheel_speed_rad_s=0.5 * (front["WheelSpeedFL"] + front["WheelSpeedFR"]),
             vehicle_speed_m_s=0.5 * self._r * (rear["WheelSpeedRL"] + rear["WheelSpeedRR"]),
             demand_torque_nm=engine["DriverDemandTorque"],
+            # what the engine says it applied on top of the demand, over the period that ends
+            # with this frame; only from a frame of this cycle (one lost frame leaves the last
+            # values valid, but they describe the period before)
+            applied_compensation_nm=engine["ActualTorque"] - engine["DriverDemandTorque"] if engine_fresh else None,
         )
         return InputSnapshot(inputs, ())
 

@@ -71,6 +71,10 @@ class EcuInputs:
     wheel_speed_rad_s: float     # mean of the driven wheels
     vehicle_speed_m_s: float     # r times the mean of the non-driven wheels
     demand_torque_nm: float      # the driver's demand u0
+    # The compensation the engine applied over the last period, as the engine reports it
+    # (EMS_EngineData: ActualTorque - DriverDemandTorque); None: not reported this cycle, the
+    # estimator then assumes its own last command was applied.
+    applied_compensation_nm: float | None = None
 
 
 @dataclass(frozen=True)
@@ -91,6 +95,7 @@ class ControllerState:
     x_prior: np.ndarray | None      # copies: the fast backend updates the live arrays in place
     s_prior: np.ndarray | None
     mass: MassTracking | None = None   # the mass estimate (ecu/mass.py) and the mass the model uses
+    input_gain: np.ndarray | None = None   # Bd of the last prediction (corrects it to what was applied)
 
 
 @dataclass(frozen=True, slots=True)
@@ -103,6 +108,8 @@ class EcuOutput:
     estimated_state: tuple[float, float, float, float]   # x-hat: x1, x2, x3, x4
     operating_state: tuple[float, float, float, float]   # x0 from the rigid reference
     numeric_fault: bool          # a non-finite value was caught this cycle; estimator reset
+    applied_compensation_nm: float = math.nan   # what the estimator took as applied over the last period
+    torque_measured: bool = False               # ... as the engine reported it (else: the own command)
 
 
 class AntiShuffleController:
@@ -176,6 +183,7 @@ class AntiShuffleController:
         self._initialized = False
         self._x_prior: np.ndarray | None = None   # set by the first valid step (_initialize)
         self._s_prior: np.ndarray | None = None
+        self._input_gain: np.ndarray | None = None   # Bd of the prediction that made x_prior
         self._friction.reset()
         m = s.mass_estimator
         self._mass = MassTracking(initial_mass_state(s.params.mass_kg, m.initial_sigma_rel), s.params.mass_kg)
@@ -189,7 +197,8 @@ class AntiShuffleController:
             compensation_nm=self._compensation_nm, previous_demand_nm=self._previous_demand_nm,
             initialized=self._initialized, friction=self._friction.state, reference=self._reference.state,
             x_prior=None if self._x_prior is None else self._x_prior.copy(),
-            s_prior=None if self._s_prior is None else self._s_prior.copy(), mass=self._mass)
+            s_prior=None if self._s_prior is None else self._s_prior.copy(), mass=self._mass,
+            input_gain=None if self._input_gain is None else self._input_gain.copy())
 
     def with_state(self, state: ControllerState) -> AntiShuffleController:
         """Carry on from ``state`` (of this controller or another one of the same vehicle and
@@ -209,6 +218,7 @@ class AntiShuffleController:
         self._s_prior = None if state.s_prior is None else np.array(state.s_prior, dtype=np.float64, order="C")
         if state.mass is not None:
             self._mass = state.mass      # the model follows at the next step
+        self._input_gain = None if state.input_gain is None else np.array(state.input_gain, dtype=np.float64)
         return self
 
     def recalibrated(self, settings: EcuSettings) -> AntiShuffleController:
@@ -234,6 +244,7 @@ class AntiShuffleController:
         self._x_prior = np.array([inputs.engine_speed_rad_s, inputs.wheel_speed_rad_s,
                                   x0.shaft_twist_rad, inputs.vehicle_speed_m_s], dtype=np.float64)
         self._s_prior = np.array(self.settings.initial_cov, dtype=np.float64, order="C")
+        self._input_gain = None   # this prior comes from measurements, not from a prediction
         self._previous_demand_nm = inputs.demand_torque_nm
         self._friction.reset()
         # the friction filter starts from one noisy sample: let it settle (3 time constants)
@@ -256,7 +267,8 @@ class AntiShuffleController:
             return self._safe_output(numeric_fault=True)
 
     def _control_step(self, inputs: EcuInputs) -> EcuOutput:
-        road, regime_name, slope_estimate, model_slope = self._estimate_and_switch(inputs)
+        applied_nm, measured = self._applied_compensation(inputs)
+        road, regime_name, slope_estimate, model_slope = self._estimate_and_switch(inputs, applied_nm)
         controlling = self.mode != MODE_NONE and regime_name != NO_COMPENSATION
         if self.backend == "fast":
             x_hat, x0 = self._numerics_fast(inputs, road, regime_name, model_slope, controlling)
@@ -272,9 +284,25 @@ class AntiShuffleController:
             estimated_state=x_hat,
             operating_state=x0,
             numeric_fault=False,
+            applied_compensation_nm=applied_nm,
+            torque_measured=measured,
         )
 
-    def _estimate_and_switch(self, inputs: EcuInputs) -> tuple[MagicFormula, str, float, float]:
+    def _applied_compensation(self, inputs: EcuInputs) -> tuple[float, bool]:
+        """The compensation that acted over the last period, and whether it was measured:
+        the engine's report when there is one, else the own command (which the engine may not
+        have applied: listen-only, its demand-only fallback, a late or lost answer).  The
+        prediction made with the own command is corrected to it here (the model is linear in
+        the input: x_prior += Bd (applied - commanded))."""
+        measured = inputs.applied_compensation_nm
+        if measured is None or not math.isfinite(measured):
+            return self._compensation_nm, False
+        if self._initialized and self._input_gain is not None:
+            self._x_prior += self._input_gain * (measured - self._compensation_nm)
+        return measured, True
+
+    def _estimate_and_switch(self, inputs: EcuInputs, applied_compensation_nm: float
+                             ) -> tuple[MagicFormula, str, float, float]:
         """Road estimate and switch, the same for both backends: returns the road model in
         force, the regime, the tangent slope estimate and the slope the model A uses."""
         s = self.settings
@@ -287,7 +315,7 @@ class AntiShuffleController:
             self._initialize(inputs, road)
 
         # Road estimate: tyre force over the last period -> RLS on the secant (eq. 17-19).
-        applied_nm = self._previous_demand_nm + self._compensation_nm
+        applied_nm = self._previous_demand_nm + applied_compensation_nm
         sample = self._friction.update(inputs.engine_speed_rad_s, inputs.wheel_speed_rad_s,
                                        inputs.vehicle_speed_m_s, applied_nm)
         if (sample is not None and sample.slip > s.rls.min_slip
@@ -389,6 +417,7 @@ class AntiShuffleController:
         drift = np.asarray(derivative(x0_state, u0, road, p))
         self._x_prior, self._s_prior = time_update(
             x_hat, s_post, x0, ad, bd, gamma, drift, np.array([self._compensation_nm]), s.process_cov)
+        self._input_gain = bd[:, 0].copy()
         self._reference.advance(u0, road, self._dt_s, float(x_hat[3]))
         return tuple(float(v) for v in x_hat), tuple(float(v) for v in x0)
 
@@ -417,6 +446,9 @@ class AntiShuffleController:
                              else "innovation covariance not positive definite")
         out = ws.out.tolist()
         self._compensation_nm = out[kernels.OUT_COMPENSATION]
+        if self._input_gain is None:
+            self._input_gain = np.empty(ws.bd.size)
+        np.copyto(self._input_gain, ws.bd)   # the kernel's Bd of this prediction
         self._reference.state = RigidState._make(state[:2].tolist())
         return tuple(out[0:4]), tuple(out[4:8])
 

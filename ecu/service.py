@@ -492,6 +492,7 @@ class EcuService:
             "slope_estimate": out.slope_estimate,
             "road_class": out.regime, "regime": out.regime,
             "compensation_nm": torque_nm, "active": active, "mode": mode.name,
+            "applied_compensation_nm": out.applied_compensation_nm, "torque_measured": out.torque_measured,
             "compute_time_us": compute_us,
             "rx_tx_latency_us": nan if latency_us is None else latency_us,
             "fault_flags": int(faults), "faults": [f.name for f in FaultFlag if f in faults],

@@ -29,7 +29,7 @@ import math
 from dataclasses import dataclass
 from typing import Any
 
-SCHEMA_VERSION = 1
+SCHEMA_VERSION = 2
 DEFAULT_KEY_PREFIX = "antishuffle"
 
 # Field types, as they appear in the JSON payload.
@@ -97,6 +97,11 @@ ECU_TELEMETRY = Stream(
         Field("road_class", STRING, "", "road class the slope estimate selects (Table I)"),
         Field("regime", STRING, "", "weight regime in force this step (Table I, after hysteresis and dwell)"),
         Field("compensation_nm", NUMBER, "N m", "compensation torque sent this step, after limits; 0 when inactive"),
+        Field("applied_compensation_nm", NUMBER, "N m", "compensation the estimator took as applied over the last "
+              "period: ActualTorque - DriverDemandTorque of this cycle's EMS_EngineData, else the last command",
+              nullable=True),
+        Field("torque_measured", BOOLEAN, "", "true when that is the engine's report; false: EMS_EngineData gave "
+              "none this cycle and the estimator assumed its own command"),
         Field("active", BOOLEAN, "", "true when the compensation is being applied"),
         Field("mode", STRING, "", "ECU operating mode"),
         Field("compute_time_us", NUMBER, "us", "time spent in this step's numerics"),

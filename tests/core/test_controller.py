@@ -143,3 +143,32 @@ def test_an_exported_state_is_a_snapshot_that_another_controller_carries_on_from
     assert (state.x_prior == prior).all()          # the snapshot did not move with the controllers
     with pytest.raises(ValueError, match="road model"):
         AntiShuffleController(settings, "alqt").with_state(dataclasses.replace(state, road_model_id="snow"))
+
+
+def _wobbling(settings, k: int) -> EcuInputs:
+    """Cruise inputs whose engine runs a little ahead and behind: the controller commands."""
+    return _cruise_inputs(settings, engine_offset=6.0 * math.sin(0.7 * k))
+
+
+@pytest.mark.parametrize("backend", ["reference", "fast"])
+def test_the_estimate_follows_the_applied_torque_not_the_command(settings, backend):
+    """Estimates from the compensation the engine reports it applied (ActualTorque - demand):
+    reported as commanded, they are the estimates of a controller that was not told; reported
+    as 0 (never applied), they are those of a controller that commanded nothing (mode none)."""
+    told_as_commanded = AntiShuffleController(settings, "alqt", backend=backend)
+    not_told = AntiShuffleController(settings, "alqt", backend=backend)
+    told_zero = AntiShuffleController(settings, "alqt", backend=backend)
+    nothing = AntiShuffleController(settings, "none", backend=backend)
+    last = 0.0
+    for k in range(40):
+        inputs = _wobbling(settings, k)
+        a = told_as_commanded.step(dataclasses.replace(inputs, applied_compensation_nm=last))
+        b = not_told.step(inputs)
+        c = told_zero.step(dataclasses.replace(inputs, applied_compensation_nm=0.0))
+        d = nothing.step(inputs)
+        last = a.compensation_nm
+        assert a.torque_measured and c.torque_measured and not b.torque_measured
+        assert a.estimated_state == pytest.approx(b.estimated_state, rel=1e-12, abs=1e-12)
+        assert c.estimated_state == pytest.approx(d.estimated_state, rel=1e-9, abs=1e-12)
+        assert c.slope_estimate == pytest.approx(d.slope_estimate, rel=1e-9) or math.isnan(d.slope_estimate)
+    assert max(abs(told_zero.step(_wobbling(settings, 40)).compensation_nm), abs(last)) > 1.0   # it did command

@@ -50,7 +50,8 @@ def example_fields() -> dict[str, dict[str, object]]:
             "demand_torque_nm": 120.0, "est_engine_speed_rad_s": 209.8,
             "est_wheel_speed_rad_s": 24.05, "est_shaft_twist_rad": 0.012,
             "est_vehicle_speed_m_s": 7.58, "slope_estimate": 31.5, "road_class": "dry",
-            "regime": "high_grip", "compensation_nm": -4.2, "active": True, "mode": "run",
+            "regime": "high_grip", "compensation_nm": -4.2, "applied_compensation_nm": -3.9,
+            "torque_measured": True, "active": True, "mode": "run",
             "compute_time_us": 850.0, "rx_tx_latency_us": 1210.0, "fault_flags": 0, "faults": [], "invalid_inputs": [],
         },
         "ecu/status": {

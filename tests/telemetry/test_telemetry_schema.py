@@ -21,8 +21,8 @@ SPECIFIED_FIELDS = {
         "t_s", "seq", "engine_speed_rad_s", "wheel_speed_rad_s", "vehicle_speed_m_s",
         "demand_torque_nm", "est_engine_speed_rad_s", "est_wheel_speed_rad_s",
         "est_shaft_twist_rad", "est_vehicle_speed_m_s", "slope_estimate", "road_class",
-        "regime", "compensation_nm", "active", "mode", "compute_time_us", "rx_tx_latency_us",
-        "fault_flags", "faults", "invalid_inputs"),
+        "regime", "compensation_nm", "applied_compensation_nm", "torque_measured", "active", "mode",
+        "compute_time_us", "rx_tx_latency_us", "fault_flags", "faults", "invalid_inputs"),
     "ecu/status": ("t_s", "seq", "road_class", "slope_estimate", "fault_flags", "faults",
                    "overrun_count", "cycles", "calibration_changes"),
     "plant/truth": (
