@@ -47,12 +47,14 @@ class InputStage:
 
     def __init__(self, database: Database, params: VehicleParams, timeout_cycles: float,
                  plausibility: PlausibilityLimits = PlausibilityLimits(),
-                 max_unknown_frames_per_cycle: int = 100) -> None:
+                 max_unknown_frames_per_cycle: int = 100, shadow: bool = False) -> None:
         self.monitor = ReceiveMonitor(database, INPUT_MESSAGES, timeout_cycles=timeout_cycles)
         self.plausibility = PlausibilityMonitor(plausibility, params.gear_ratio, params.wheel_radius_m)
         self._r = params.wheel_radius_m
         self.trigger_id = database.get_message_by_name(TRIGGER_MESSAGE).frame_id
         self._own_ids = {m.frame_id for m in messages_sent_by(database, ECU_NODE)}   # not the XCP frames
+        # shadow (listen-only): frames with this ECU's ids are the live ECU's, not a forger's
+        self._shadow = shadow
         self._engine_fresh = False   # an EMS_EngineData accepted since the last cycle read them
         self._sent: collections.deque[tuple[int, bytes]] = collections.deque(maxlen=16)
         self._max_unknown = max_unknown_frames_per_cycle
@@ -70,7 +72,7 @@ class InputStage:
     def feed(self, frame_id: int, data: bytes, timestamp_ns: int, dlc: int, is_extended_id: bool) -> bool:
         """Take one frame; True when it is an accepted trigger frame."""
         if frame_id in self._own_ids and not is_extended_id:
-            if (frame_id, bytes(data)) not in self._sent:
+            if not self._shadow and (frame_id, bytes(data)) not in self._sent:
                 self._pending |= FaultFlag.FOREIGN_SENDER
             return False
         result = self.monitor.update(frame_id, data, timestamp_ns, dlc=dlc, is_extended_id=is_extended_id)

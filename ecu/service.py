@@ -125,7 +125,8 @@ class EcuService:
         # clock stretched by the scale; the receive monitor and telemetry see simulated time
         self._scale = task.time_scale if task.time_base == "monotonic" else 1.0
         self._wall_period_ns = round(self._period_ns * self._scale)
-        self.inputs = InputStage(database, settings.params, task.input_timeout_cycles, plausibility)
+        self.inputs = InputStage(database, settings.params, task.input_timeout_cycles, plausibility,
+                                 shadow=listen_only)
         self.outputs = OutputStage(database, settings.period_s)
         self.controller = AntiShuffleController(settings, mode)
         # the last stage before the bus: every ASC_TorqueComp, whatever produced it
