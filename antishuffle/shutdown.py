@@ -2,7 +2,7 @@
 
 The service pattern (the ECU service and ``antishuffle telemetry`` follow it)::
 
-    with stop_on_signals() as stop:                 # SIGTERM / SIGINT -> stop.set()
+    with stop_on_signals() as stop:                 # SIGTERM/INT/HUP/QUIT -> stop.set()
         session = open_session(config_path)
         try:
             with TelemetryPublisher(session) as telemetry:
@@ -26,7 +26,10 @@ from contextlib import contextmanager
 
 log = logging.getLogger(__name__)
 
-DEFAULT_STOP_SIGNALS = (signal.SIGTERM, signal.SIGINT)
+# SIGHUP (the terminal went away, or a supervisor's reload) and SIGQUIT (Ctrl-\) would end
+# the process at once by default: no ramp-out, no final frame, a log without its end.  Every
+# service ends on each of them as on SIGTERM.
+DEFAULT_STOP_SIGNALS = (signal.SIGTERM, signal.SIGINT, signal.SIGHUP, signal.SIGQUIT)
 
 
 class StopFlag(threading.Event):

@@ -9,9 +9,10 @@
 Time bases: ``monotonic`` (wall clock; realtime with a deadline) or ``frames`` (one period
 per trigger frame: lockstep with a simulator that runs faster or slower than real time).
 Every ASC_TorqueComp passes the output envelope last (ecu/envelope.py): normal, deadline,
-safe-state and the frames of the stop.  On stop (SIGINT/SIGTERM set the stop flag) the cycle
-in progress finishes, the compensation ramps out at the safe state's rate, one frame per
-period, and one last ASC_TorqueComp with compensation 0 and Mode OFF is sent.
+safe-state and the frames of the stop.  On stop (SIGTERM, SIGINT, SIGHUP or SIGQUIT set the
+stop flag) the cycle in progress finishes, the compensation ramps out at the safe state's
+rate, one frame per period, and one last ASC_TorqueComp with compensation 0 and Mode OFF is
+sent.
 """
 
 from __future__ import annotations

@@ -21,7 +21,7 @@ from logs_helpers import GOLDEN_LOG, PYTHON, REPO, child_env
 from netns_probe import NETNS_COMMAND, private_netns_problem
 
 import antishuffle.apps.record as record_module
-from antishuffle.bus import load_database, open_bus
+from antishuffle.bus import AscMode, load_database, open_bus
 from antishuffle.apps.cli import main as cli_main
 from antishuffle.timing import load_log
 
@@ -42,7 +42,10 @@ def _run_in_netns(cases: list[dict]) -> dict:
 
 # -- the ECU, as its own process on udp_multicast ----------------------------------------------
 
-ECU_CASES = [(".blf", "SIGTERM"), (".asc", "SIGINT"), (".log", "SIGTERM"), (".trc", "SIGINT")]
+# SIGHUP and SIGQUIT end the ECU as SIGTERM does (by default they would kill it: no final frame,
+# an unclosed log)
+ECU_CASES = [(".blf", "SIGTERM"), (".asc", "SIGINT"), (".log", "SIGTERM"), (".trc", "SIGINT"),
+             (".blf", "SIGHUP"), (".asc", "SIGQUIT")]
 
 
 def _ecu_config(directory, port: int):
@@ -89,11 +92,13 @@ def test_the_ecu_log_is_complete_after_a_signal(ecu_runs, index):
     own = [m for m in log if m.arbitration_id == 0x120]
     assert len(own) == stats["cycles"] + stats["stop_ramp_frames"] + 1
     assert ids.count(0x300) == stats["cycles"] // 5
-    assert bytes(own[-1].data)[1] >> 4 == 0
+    final = load_database().decode_message(0x120, bytes(own[-1].data), decode_choices=False)
+    assert (final["TorqueComp"], final["Mode"], final["Active"]) == (0.0, AscMode.OFF, 0)
     assert run["ecu_frames_seen"] > 0
 
 
-def test_the_ecu_log_is_complete_after_sigterm_without_any_input(tmp_path):
+@pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGHUP, signal.SIGQUIT], ids=lambda s: s.name)
+def test_the_ecu_log_is_complete_after_a_signal_without_any_input(tmp_path, sig):
     """No network namespace needed: on the virtual bus the ECU sees nothing and sends only
     its final frame, which its log must hold."""
     log = tmp_path / "ecu.blf"
@@ -103,7 +108,7 @@ def test_the_ecu_log_is_complete_after_sigterm_without_any_input(tmp_path):
         for line in proc.stdout:
             if "ready" in line:
                 break
-        proc.send_signal(signal.SIGTERM)
+        proc.send_signal(sig)
         _, err = proc.communicate(timeout=30)
     finally:
         if proc.poll() is None:
