@@ -47,7 +47,8 @@ class InputStage:
 
     def __init__(self, database: Database, params: VehicleParams, timeout_cycles: float,
                  plausibility: PlausibilityLimits = PlausibilityLimits(),
-                 max_unknown_frames_per_cycle: int = 100, shadow: bool = False) -> None:
+                 max_unknown_frames_per_cycle: int = 100, shadow: bool = False,
+                 rejected_trigger_starts_cycle: bool = False) -> None:
         self.monitor = ReceiveMonitor(database, INPUT_MESSAGES, timeout_cycles=timeout_cycles)
         self.plausibility = PlausibilityMonitor(plausibility, params.gear_ratio, params.wheel_radius_m)
         self._r = params.wheel_radius_m
@@ -55,6 +56,10 @@ class InputStage:
         self._own_ids = {m.frame_id for m in messages_sent_by(database, ECU_NODE)}   # not the XCP frames
         # shadow (listen-only): frames with this ECU's ids are the live ECU's, not a forger's
         self._shadow = shadow
+        # lockstep (frames are the clock): a trigger frame that fails its checks still starts
+        # the cycle, which answers in the safe state and flags the fault, as the deadline does
+        # in realtime; otherwise the ECU would fall silent for the whole fault
+        self._rejected_trigger_starts_cycle = rejected_trigger_starts_cycle
         self._engine_fresh = False   # an EMS_EngineData accepted since the last cycle read them
         self._sent: collections.deque[tuple[int, bytes]] = collections.deque(maxlen=16)
         self._max_unknown = max_unknown_frames_per_cycle
@@ -70,7 +75,8 @@ class InputStage:
         self._sent.append((frame_id, bytes(data)))
 
     def feed(self, frame_id: int, data: bytes, timestamp_ns: int, dlc: int, is_extended_id: bool) -> bool:
-        """Take one frame; True when it is an accepted trigger frame."""
+        """Take one frame; True when it starts a cycle: an accepted trigger frame (lockstep:
+        any frame with the trigger's id)."""
         if frame_id in self._own_ids and not is_extended_id:
             if not self._shadow and (frame_id, bytes(data)) not in self._sent:
                 self._pending |= FaultFlag.FOREIGN_SENDER
@@ -87,7 +93,8 @@ class InputStage:
             self._engine_fresh |= result.message_name == ENGINE_MESSAGE
         elif result.message_name is None:
             self._unknown += 1
-        return result.ok and frame_id == self.trigger_id and not is_extended_id
+        is_trigger = frame_id == self.trigger_id and not is_extended_id
+        return is_trigger and (result.ok or self._rejected_trigger_starts_cycle)
 
     def snapshot(self, now_ns: int) -> InputSnapshot:
         """This cycle's inputs; None (with the reasons) unless all are valid and plausible."""

@@ -127,7 +127,8 @@ class EcuService:
         self._scale = task.time_scale if task.time_base == "monotonic" else 1.0
         self._wall_period_ns = round(self._period_ns * self._scale)
         self.inputs = InputStage(database, settings.params, task.input_timeout_cycles, plausibility,
-                                 shadow=listen_only)
+                                 shadow=listen_only,
+                                 rejected_trigger_starts_cycle=task.time_base == "frames" and task.trigger == "frame")
         self.outputs = OutputStage(database, settings.period_s)
         self.controller = AntiShuffleController(settings, mode)
         # the last stage before the bus: every ASC_TorqueComp, whatever produced it
@@ -367,7 +368,11 @@ class EcuService:
             faults |= FaultFlag.OVERRUN
         self._pending_faults |= faults
         stats.cycles += 1
-        if stats.cycles % self.outputs.status_every == 0:
+        # ASC_Status at its cycle time, and at once when a fault appears that the previous one
+        # did not carry: the fault is on the bus within the cycle that saw it, not up to a
+        # status period later (an overrun only counts: a frame more would add to the lateness)
+        appeared = self._pending_faults & ~self._last_status_faults & ~FaultFlag.OVERRUN
+        if stats.cycles % self.outputs.status_every == 0 or appeared:
             self._last_status_faults = self._pending_faults
             status = self.outputs.status(out.regime, out.slope_estimate, self._pending_faults, stats.overruns)
             if not self.listen_only:

@@ -26,6 +26,12 @@ CASES = {
     "corrupt:ESC_WheelSpeedFront:30": (FaultFlag.IMPLAUSIBLE_INPUT, CYCLE_S),
     "corrupt:EMS_EngineData:2000": (FaultFlag.IMPLAUSIBLE_INPUT, CYCLE_S),
     "corrupt_crc:EMS_EngineData": (FaultFlag.CRC_ERROR, CYCLE_S),
+    # the trigger frame itself rejected: lockstep still runs the cycle (before: the ECU sent
+    # nothing for the whole fault and flagged it after its end)
+    "corrupt_crc:ESC_WheelSpeedFront": (FaultFlag.CRC_ERROR, CYCLE_S),
+    "wrong_dlc:ESC_WheelSpeedFront": (FaultFlag.DLC_ERROR, CYCLE_S),
+    "counter_repeat:ESC_WheelSpeedFront": (FaultFlag.COUNTER_ERROR, CYCLE_S),
+    "out_of_range:ESC_WheelSpeedFront": (FaultFlag.OUT_OF_RANGE, CYCLE_S),
     "counter_repeat:ESC_WheelSpeedRear": (FaultFlag.COUNTER_ERROR, CYCLE_S),
     "counter_skip:ESC_WheelSpeedRear": (FaultFlag.COUNTER_ERROR, CYCLE_S),
     "duplicate:ESC_WheelSpeedRear": (FaultFlag.COUNTER_ERROR, CYCLE_S),
