@@ -42,7 +42,7 @@ from dataclasses import dataclass
 import can
 
 from antishuffle.bus import e2e, load_database
-from antishuffle.bus.contract import ECU_NODE
+from antishuffle.bus.contract import COMPENSATION_MESSAGE, ECU_NODE, TRIGGER_MESSAGE
 from antishuffle.errors import FaultSpecError
 
 DEFAULT_PARAM = {"drop": 1.0, "drop_nth": 3.0, "delay": 30.0, "jitter": 10.0, "corrupt": 30.0, "counter_skip": 3.0,
@@ -103,6 +103,14 @@ def parse_fault(text: str) -> FaultSpec:
     if end <= start:
         raise FaultSpecError(f"fault '{text}': the window must end after it starts")
     return FaultSpec(kind=kind, message=message, param=param, start_s=start, end_s=end)
+
+
+def explains_missing_answer(fault: FaultSpec, t_s: float, period_s: float) -> bool:
+    """Whether ``fault`` can have cost the answer of the period starting at ``t_s``: it acts
+    then (or up to two periods before: a delayed frame, the plant's wait) on the answer's path,
+    the trigger frame that starts the ECU's cycle, the ECU's ASC_TorqueComp, or every frame."""
+    on_path = fault.message in ("*", TRIGGER_MESSAGE, COMPENSATION_MESSAGE) and fault.kind != "babble"
+    return on_path and fault.start_s - 1e-9 <= t_s < fault.end_s + 2 * period_s
 
 
 def faults_for_node(faults: list[FaultSpec], node: str) -> list[FaultSpec]:

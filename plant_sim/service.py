@@ -60,10 +60,16 @@ class PlantRunStats:
     answer_latency_us: LogHistogram = field(default_factory=LogHistogram)
     late_cycles: int = 0           # realtime: the plant's own work overran its period
     faults_injected: dict = field(default_factory=dict)   # per --fault: how many frames it acted on
+    # simulated start times of the unanswered periods (the first MAX_UNANSWERED_RECORDED): which
+    # of them an injected fault explains (antishuffle.faults.explains_missing_answer)
+    unanswered_at_s: list = field(default_factory=list)
 
     def summary(self) -> dict:
-        return {**{k: v for k, v in self.__dict__.items() if k != "answer_latency_us"},
+        return {**{k: v for k, v in self.__dict__.items() if k not in ("answer_latency_us", "unanswered_at_s")},
                 "answer_latency_us": self.answer_latency_us.summary()}
+
+
+MAX_UNANSWERED_RECORDED = 10_000   # fixed memory on a soak run that loses its ECU
 
 
 class PlantService:
@@ -134,6 +140,7 @@ class PlantService:
             if self._log_clock is not None:
                 self._log_clock.at(sim_ns / 1e9)
             sent_ns = self._send_cycle()
+            unanswered = self.stats.unanswered
             if lockstep:
                 first = self._periods_run == 1
                 timeout = self.pacing.start_timeout_s if first else self.pacing.answer_timeout_s
@@ -159,6 +166,8 @@ class PlantService:
                 self._frame_log.flush()   # a deferred log: written now, not between two frames
             if rate is not None:
                 self._drain_realtime(rate, answered=arrival_s is not None)
+            if self.stats.unanswered > unanswered and len(self.stats.unanswered_at_s) < MAX_UNANSWERED_RECORDED:
+                self.stats.unanswered_at_s.append(sim_ns / 1e9)
             self.stats.cycles += 1
             if progress is not None:
                 progress(self.plant.time_s)

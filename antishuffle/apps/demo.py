@@ -13,7 +13,7 @@ from pathlib import Path
 from tqdm import tqdm
 
 from antishuffle.apps.bus_loop import run_over_bus
-from antishuffle.faults import parse_fault
+from antishuffle.faults import FaultSpec, explains_missing_answer, parse_fault
 from antishuffle.apps.metrics import compute_metrics, coverage_notes
 from antishuffle.apps.report import bus_run_note, coverage_lines, format_table, run_result, write_json
 from antishuffle.resources import config_file
@@ -22,6 +22,7 @@ from antishuffle.apps.simulate import write_figures
 from ecu.config import load_ecu_settings
 from ecu.controller import available_modes
 from plant_sim.scenario import load_scenario
+from plant_sim.service import PlantRunStats
 
 DEFAULT_CHANNELS = {"virtual": "antishuffle-demo", "udp_multicast": "239.74.163.2", "socketcan": "vcan0"}
 
@@ -50,6 +51,18 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                              "reproducible log (default: when the run starts)")
 
 
+def _answers_ok(plant: PlantRunStats, faults: list[FaultSpec], period_s: float) -> bool:
+    """Every period answered, or each unanswered one explained by an injected fault on the
+    answer's path (said on stdout); an unexplained one fails the run."""
+    if plant.unanswered == 0:
+        return True
+    explained = [t for t in plant.unanswered_at_s if any(explains_missing_answer(f, t, period_s) for f in faults)]
+    unexplained = plant.unanswered - len(explained)
+    print(f"  {plant.unanswered} periods unanswered: {len(explained)} while an injected fault took the trigger or "
+          f"the answer, {unexplained} without one", flush=True)
+    return unexplained == 0
+
+
 def run(args: argparse.Namespace) -> int:
     settings = load_ecu_settings(args.ecu_config or config_file("ecu.toml"))
     scenario = load_scenario(args.scenario)
@@ -64,14 +77,14 @@ def run(args: argparse.Namespace) -> int:
     bus_cfg = {"interface": args.interface, "channel": args.channel or DEFAULT_CHANNELS[args.interface]}
     args.out.mkdir(parents=True, exist_ok=True)
     runs, results, ok = [], [], True
+    faults = [parse_fault(text) for text in args.fault]
     for controller in controllers:
         log_path = args.out / f"bus-{controller}.blf"
         with tqdm(total=scenario.duration_s, desc=f"{controller} over {args.interface}", unit="sim-s",
                   file=sys.stderr, leave=False, bar_format="{desc}: {percentage:3.0f}% |{bar}| {n:.1f}/{total:.1f} sim-s",
                   disable=None) as bar:
             run = run_over_bus(scenario, settings, controller, bus_cfg, pacing=args.pacing, log_path=log_path,
-                               seed=args.seed, noise=False if args.no_noise else None,
-                               faults=[parse_fault(text) for text in args.fault],
+                               seed=args.seed, noise=False if args.no_noise else None, faults=faults,
                                progress=lambda t: bar.update(t - bar.n), start_time_s=args.start_time)
         result = run_result(controller, scenario.name, compute_metrics(run.trace, settings.regimes))
         write_json(args.out / f"metrics-{controller}.json", result)
@@ -79,7 +92,7 @@ def run(args: argparse.Namespace) -> int:
         print(f"{controller}: {run.plant.cycles} cycles, {run.plant.answered} answered, "
               f"{run.plant.fallback_cycles} on demand alone; ECU RX->TX p50 {lat['p50']:.0f} us, "
               f"p99 {lat['p99']:.0f} us; log {log_path}", flush=True)
-        ok &= run.plant.unanswered == 0
+        ok &= _answers_ok(run.plant, faults, settings.period_s)
         runs.append((run.trace, result))
         results.append(result)
     print(f"scenario {scenario.name} over the bus ({args.interface}, {args.pacing}): {scenario.description}")
