@@ -20,7 +20,8 @@ from docker.utils.build import exclude_paths
 
 REPO = Path(__file__).resolve().parents[1]
 SECRET_NAMES = ("*.pem", "*.key", "*.p12", "*.pfx", "*.crt")
-PEM_PRIVATE_KEY = b"PRIVATE KEY-----"
+# built, not written out: this file ships in the sdist and must not itself match
+PEM_PRIVATE_KEY = "PRIVATE KEY".encode() + b"-----"
 
 
 def _load(name: str, path: Path):
