@@ -73,6 +73,7 @@ class EcuRunStats:
     triggers_polled: int = 0        # wake_early_us: triggers that found the task awake, polling
     prewarm_skips: int = 0          # prewarm: cycles without the twin (it took too long)
     stop_ramp_frames: int = 0       # ramp-out frames sent on stop, before the final frame
+    status_on_fault: int = 0        # ASC_Status sent out of its cycle: a fault had appeared
     frames_received: int = 0
     frames_sent: int = 0
     compute_us: LogHistogram = field(default_factory=LogHistogram)
@@ -94,7 +95,7 @@ class EcuRunStats:
                 "deadline_holds": self.deadline_holds, "overruns": self.overruns,
                 "tx_errors": self.tx_errors, "safe_cycles": self.safe_cycles, "gc_runs": self.gc_runs,
                 "triggers_polled": self.triggers_polled, "prewarm_skips": self.prewarm_skips,
-                "stop_ramp_frames": self.stop_ramp_frames,
+                "stop_ramp_frames": self.stop_ramp_frames, "status_on_fault": self.status_on_fault,
                 "frames_received": self.frames_received, "frames_sent": self.frames_sent,
                 "compute_us": self.compute_us.summary(), "rx_tx_latency_us": self.rx_tx_latency_us.summary(),
                 "period_ms": self.period_ms.summary(), "period_jitter_ms": self.period_jitter_ms.summary(),
@@ -365,14 +366,19 @@ class EcuService:
         compute_ns = tx_ns - start_ns
         if compute_ns > self._wall_period_ns:
             stats.overruns += 1
-            faults |= FaultFlag.OVERRUN
+            if self.task.time_base != "frames":
+                # lockstep: the simulator waits for the answer, no deadline was missed (the
+                # count still shows the host's slowness)
+                faults |= FaultFlag.OVERRUN
         self._pending_faults |= faults
         stats.cycles += 1
         # ASC_Status at its cycle time, and at once when a fault appears that the previous one
         # did not carry: the fault is on the bus within the cycle that saw it, not up to a
         # status period later (an overrun only counts: a frame more would add to the lateness)
         appeared = self._pending_faults & ~self._last_status_faults & ~FaultFlag.OVERRUN
-        if stats.cycles % self.outputs.status_every == 0 or appeared:
+        periodic = stats.cycles % self.outputs.status_every == 0
+        if periodic or appeared:
+            stats.status_on_fault += not periodic
             self._last_status_faults = self._pending_faults
             status = self.outputs.status(out.regime, out.slope_estimate, self._pending_faults, stats.overruns)
             if not self.listen_only:

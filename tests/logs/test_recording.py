@@ -44,8 +44,7 @@ def _run_in_netns(cases: list[dict]) -> dict:
 
 # SIGHUP and SIGQUIT end the ECU as SIGTERM does (by default they would kill it: no final frame,
 # an unclosed log)
-ECU_CASES = [(".blf", "SIGTERM"), (".asc", "SIGINT"), (".log", "SIGTERM"), (".trc", "SIGINT"),
-             (".blf", "SIGHUP"), (".asc", "SIGQUIT")]
+ECU_CASES = [(".blf", "SIGTERM"), (".asc", "SIGINT"), (".log", "SIGHUP"), (".trc", "SIGQUIT")]
 
 
 def _ecu_config(directory, port: int):
@@ -91,7 +90,7 @@ def test_the_ecu_log_is_complete_after_a_signal(ecu_runs, index):
     # frames of the stop and the final frame (Mode OFF, Active 0)
     own = [m for m in log if m.arbitration_id == 0x120]
     assert len(own) == stats["cycles"] + stats["stop_ramp_frames"] + 1
-    assert ids.count(0x300) == stats["cycles"] // 5
+    assert ids.count(0x300) == stats["cycles"] // 5 + stats["status_on_fault"]   # every 100 ms, and on a new fault
     final = load_database().decode_message(0x120, bytes(own[-1].data), decode_choices=False)
     assert (final["TorqueComp"], final["Mode"], final["Active"]) == (0.0, AscMode.OFF, 0)
     assert run["ecu_frames_seen"] > 0
