@@ -23,6 +23,7 @@ from __future__ import annotations
 import ipaddress
 import json
 import logging
+import re
 import warnings
 from collections.abc import Mapping
 from pathlib import Path
@@ -44,6 +45,16 @@ ENDPOINT_KEYS = ("listen/endpoints", "connect/endpoints")
 _IP_PROTOCOLS = frozenset({"tcp", "udp", "tls", "quic", "ws"})
 # Protocols that never leave the machine.
 _LOCAL_PROTOCOLS = frozenset({"unixsock-stream", "unixpipe"})
+
+# Zenoh's errors end with the place in its Rust source that raised them ("... Timeout! at
+# /root/.cargo/git/checkouts/zenoh-.../orchestrator.rs:388."): of no use to a user, left out
+_RUST_SOURCE = re.compile(r"\s*\(?\bat\s+\S+\.rs:\d+(?::\d+)?\)?\.?(?=\s|$)")
+
+
+def zenoh_message(exc: BaseException) -> str:
+    """A Zenoh error's text as a user should see it: without Rust source paths."""
+    return _RUST_SOURCE.sub("", str(exc)).strip()
+
 
 SHIPPED_CONFIG_NAMES = ("peer-listen.json5", "peer-connect.json5", "client-connect.json5", "router.json5")
 
@@ -175,7 +186,7 @@ def load_config(path: str | Path | None = None, *,
         try:
             config = zenoh.Config.from_file(str(path))
         except zenoh.ZError as exc:
-            raise TelemetryConfigError(f"{source}: {exc}") from None
+            raise TelemetryConfigError(f"{source}: {zenoh_message(exc)}") from None
     else:
         config = zenoh.Config()
     overrides = dict(overrides or {})
@@ -183,7 +194,7 @@ def load_config(path: str | Path | None = None, *,
         try:
             config.insert_json5(key, json.dumps(value))
         except (zenoh.ZError, TypeError, ValueError) as exc:
-            raise TelemetryConfigError(f"overrides: {key}: {exc}") from None
+            raise TelemetryConfigError(f"overrides: {key}: {zenoh_message(exc)}") from None
     for key, value in FORCED_SETTINGS.items():
         config.insert_json5(key, json.dumps(value))
     validate_config(config, source=source, overridden_keys=tuple(overrides))
@@ -248,6 +259,6 @@ def open_session(path: str | Path | None = None, *,
     except zenoh.ZError as exc:
         endpoints = _get(config, "connect/endpoints")
         raise TelemetryConnectError(
-            f"{source}: Zenoh could not open the session (connect/endpoints {endpoints}): {exc}") from None
+            f"{source}: Zenoh could not open the session (connect/endpoints {endpoints}): {zenoh_message(exc)}") from None
     log.debug("opened Zenoh session %s from %s", session.zid(), source)
     return TelemetrySession(session, source=source)

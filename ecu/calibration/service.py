@@ -57,6 +57,7 @@ from antishuffle.telemetry.session import (
     TelemetrySession,
     load_config,
     open_session,
+    zenoh_message,
 )
 from ecu.calibration.checks import CalibrationError
 from ecu.calibration.exchange import Applied, CalibrationExchange
@@ -107,7 +108,7 @@ def tls_file_overrides(path: Path | str) -> dict[str, str]:
     try:
         config = zenoh.Config.from_file(str(path))
     except zenoh.ZError as exc:
-        raise ConfigError(path, "", str(exc)) from None
+        raise ConfigError(path, "", zenoh_message(exc)) from None
     overrides = {}
     for key in TLS_FILE_KEYS:
         value = json.loads(config.get_json(key))

@@ -17,6 +17,7 @@ from antishuffle.telemetry.session import (
     load_config,
     open_session,
     shipped_config,
+    zenoh_message,
 )
 
 
@@ -176,6 +177,16 @@ def test_a_python_router_session_opens_from_router_config(port):
 
 
 def test_a_client_with_nobody_to_connect_to_raises_a_connect_error(port):
-    with pytest.raises(TelemetryConnectError, match=f"tcp/127.0.0.1:{port}"):
+    with pytest.raises(TelemetryConnectError, match=f"tcp/127.0.0.1:{port}") as info:
         open_session(shipped_config("client-connect.json5"),
                      overrides={"connect/endpoints": [f"tcp/127.0.0.1:{port}"], "connect/timeout_ms": 100})
+    # no path into Zenoh's Rust sources (before: "... Timeout! at /root/.cargo/.../orchestrator.rs:388.")
+    assert ".rs:" not in str(info.value) and ".cargo" not in str(info.value), str(info.value)
+
+
+def test_zenoh_messages_lose_their_rust_source_paths():
+    raw = ("Unable to connect to any of [Single(tcp/127.0.0.1:1)]. Timeout! at "
+           "/root/.cargo/git/checkouts/zenoh-9c599d5ef3e0480e/cc83980/zenoh/src/net/runtime/orchestrator.rs:388.")
+    assert zenoh_message(Exception(raw)) == "Unable to connect to any of [Single(tcp/127.0.0.1:1)]. Timeout!"
+    assert zenoh_message(Exception("Invalid key (at src/config.rs:12:5) in listen")) == "Invalid key in listen"
+    assert zenoh_message(Exception("nothing to strip: a.rs is a file")) == "nothing to strip: a.rs is a file"
