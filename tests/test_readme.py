@@ -60,8 +60,10 @@ def test_a_registered_text_that_left_the_readme_is_reported(tmp_path):
 
 def test_the_deterministic_sources_reproduce():
     """simulate, demo, the gain study: re-run now, every README value within its tolerance."""
+    # a harness limit, not a figure: the re-runs took 3.5 min on 2 cores at load 2 and 9.5 min
+    # beside the VM test (measured); 600 s left no margin
     proc = subprocess.run([sys.executable, str(SCRIPT), "--run-deterministic"], capture_output=True, text=True,
-                          timeout=600)
+                          timeout=1800)
     assert proc.returncode == 0, proc.stdout + proc.stderr
     assert re.search(r"[1-9]\d* values compared, 0 drifted", proc.stdout), proc.stdout
 
