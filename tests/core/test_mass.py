@@ -61,23 +61,29 @@ def _estimating(settings):
     return dataclasses.replace(settings, mass_estimator=MassEstimatorSection(enabled=True))
 
 
+def _model_masses(scenario, settings):
+    """The model's mass after every ALQT step of a closed loop over ``scenario`` (seed 1)."""
+    controller = AntiShuffleController(settings, "alqt")
+    plant = Plant(scenario)
+    sensors = SensorModel(scenario.params, 0.1, 0.02, seed=1)
+    r = scenario.params.wheel_radius_m
+    masses = []
+    for _ in range(round(scenario.duration_s / settings.period_s)):
+        reading = sensors.read(plant.state)
+        out = controller.step(EcuInputs(reading.engine_speed_rad_s, reading.driven_wheel_speed_rad_s,
+                                        reading.vehicle_speed_m_s(r), scenario.demand.torque_nm(plant.time_s)))
+        masses.append(controller.model_mass_kg)
+        plant.advance(40, out.compensation_nm)
+    return masses
+
+
 @pytest.mark.slow
 @pytest.mark.parametrize("car_mass", [1150.0, 1700.0])
 def test_the_model_follows_the_car_and_tracking_comes_back(settings, scenario, car_mass):
     car = _with_mass(scenario, car_mass)
     fixed = compute_metrics(run_closed_loop(car, settings, "alqt", seed=1), settings.regimes)
     est_settings = _estimating(settings)
-    controller = AntiShuffleController(est_settings, "alqt")
-    plant = Plant(car)
-    sensors = SensorModel(car.params, 0.1, 0.02, seed=1)
-    r = car.params.wheel_radius_m
-    masses = []
-    for _ in range(round(car.duration_s / settings.period_s)):
-        reading = sensors.read(plant.state)
-        out = controller.step(EcuInputs(reading.engine_speed_rad_s, reading.driven_wheel_speed_rad_s,
-                                        reading.vehicle_speed_m_s(r), car.demand.torque_nm(plant.time_s)))
-        masses.append(controller.model_mass_kg)
-        plant.advance(40, out.compensation_nm)
+    masses = _model_masses(car, est_settings)
     # one second after the first tip-in (0.3 s) the model's mass is the car's within 3 %
     assert masses[65] == pytest.approx(car_mass, rel=0.03)
     assert masses[-1] == pytest.approx(car_mass, rel=0.03)
@@ -90,17 +96,7 @@ def test_the_model_follows_the_car_and_tracking_comes_back(settings, scenario, c
 
 def test_off_by_default_and_exact_when_the_car_is_the_model(settings, scenario):
     assert not settings.mass_estimator.enabled
-    controller = AntiShuffleController(_estimating(settings), "alqt")
-    plant = Plant(scenario)
-    sensors = SensorModel(scenario.params, 0.1, 0.02, seed=1)
-    r = scenario.params.wheel_radius_m
-    masses = []
-    for _ in range(round(scenario.duration_s / settings.period_s)):
-        reading = sensors.read(plant.state)
-        out = controller.step(EcuInputs(reading.engine_speed_rad_s, reading.driven_wheel_speed_rad_s,
-                                        reading.vehicle_speed_m_s(r), scenario.demand.torque_nm(plant.time_s)))
-        masses.append(controller.model_mass_kg)
-        plant.advance(40, out.compensation_nm)
+    masses = _model_masses(scenario, _estimating(settings))
     # the same car as the model: the estimate stays within 5 % (within 2 % once a tip-in has
     # excited it), the tracking as good as without
     error = np.abs(np.array(masses) / settings.params.mass_kg - 1.0)
