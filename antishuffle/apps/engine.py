@@ -236,21 +236,25 @@ class Engine:
 
     # -- jobs ----------------------------------------------------------------------------------
     def submit(self, jobs: Sequence[Job]) -> list:
-        """Submit ``jobs`` in tasks of up to ``chunk`` jobs of one ECU configuration; returns the
-        futures (each a list of results), in job order (use ``gather``)."""
+        """Submit ``jobs`` in tasks of up to ``chunk`` jobs of one ECU configuration, sized by
+        ``task_sizes`` so that the workers finish together; returns the futures (each a list of
+        results), in job order (use ``gather``)."""
         unknown = {j.settings_key for j in jobs} - set(self._settings)
         if unknown:
             raise KeyError(f"settings {sorted(unknown)} not put")
+        workers = max(1, self.worker_count())
         futures = []
         i = 0
-        while i < len(jobs):
+        while i < len(jobs):      # one run of consecutive jobs with the same configuration
             key = jobs[i].settings_key
-            j = i + 1
-            while j < len(jobs) and j - i < self.chunk and jobs[j].settings_key == key:
-                j += 1
-            futures.append(self.client.submit(_evaluate_chunk, list(jobs[i:j]), self._settings[key], pure=False))
-            futures[-1].antishuffle_first_job = jobs[i]
-            i = j
+            end = i + 1
+            while end < len(jobs) and jobs[end].settings_key == key:
+                end += 1
+            for size in task_sizes(end - i, self.chunk, workers):
+                futures.append(self.client.submit(_evaluate_chunk, list(jobs[i:i + size]), self._settings[key],
+                                                  pure=False))
+                futures[-1].antishuffle_first_job = jobs[i]
+                i += size
         return futures
 
     def gather(self, futures: Sequence,
@@ -278,6 +282,20 @@ class Engine:
         wall = time.perf_counter() - t0
         return results, RunStats(len(results), float(sum(r.simulated_s for r in results)), wall,
                                  [r.compute_s for r in results])
+
+
+def task_sizes(jobs: int, chunk: int, workers: int) -> list[int]:
+    """Jobs per task for ``jobs`` jobs: at most ``chunk`` each, and a task count that is a
+    multiple of ``workers`` where there are enough jobs, with sizes differing by at most one.
+    (12 jobs in chunks of 4 on 2 workers as 4+4+4 leave one worker idle for a third of the
+    batch; 3+3+3+3 do not.)"""
+    if jobs <= 0:
+        return []
+    tasks = math.ceil(jobs / max(1, chunk))
+    if jobs >= workers > 1:
+        tasks = min(jobs, workers * math.ceil(tasks / workers))
+    base, extra = divmod(jobs, tasks)
+    return [base + 1] * extra + [base] * (tasks - extra)
 
 
 def run_local(jobs: Iterable[Job], settings_by_key: dict) -> list[JobResult]:

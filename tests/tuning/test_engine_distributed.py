@@ -11,7 +11,7 @@ import time
 import pytest
 
 from antishuffle.apps.cli import main as cli_main
-from antishuffle.apps.engine import Engine, Job, run_local
+from antishuffle.apps.engine import Engine, Job, run_local, task_sizes
 from antishuffle.apps.suites import load_suite
 from plant_sim.scenario import load_scenario
 
@@ -30,6 +30,21 @@ def _same(remote, local):
         assert a.changes == b.changes and a.switch_ok == b.switch_ok
         assert a.compensation_rms_nm == b.compensation_rms_nm
         assert (a.command_abs_counts == b.command_abs_counts).all()
+
+
+@pytest.mark.parametrize("jobs, chunk, workers, sizes", [
+    (12, 4, 2, [3, 3, 3, 3]),      # 4+4+4 would leave one worker a third of the batch alone
+    (400, 4, 2, [4] * 100),
+    (13, 4, 2, [4, 3, 3, 3]),
+    (3, 4, 2, [2, 1]),
+    (1, 4, 2, [1]),
+    (7, 1, 2, [1] * 7),
+    (5, 4, 1, [3, 2]),
+    (0, 4, 2, []),
+])
+def test_tasks_are_balanced_over_the_workers(jobs, chunk, workers, sizes):
+    assert task_sizes(jobs, chunk, workers) == sizes
+    assert sum(sizes) == jobs and all(s <= chunk for s in sizes)
 
 
 def test_runs_on_the_cluster_equal_a_local_run(dask_cluster, settings, tiny_suite):
