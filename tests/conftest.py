@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import os
+
 import pytest
 
 from antishuffle.resources import config_file
@@ -12,6 +14,22 @@ from ecu.config import load_ecu_settings
 @pytest.fixture(scope="session", autouse=True)
 def _one_blas_thread():
     limit_blas_threads()
+
+
+@pytest.fixture(autouse=True)
+def _environment_unchanged():
+    """A test that changes this process's environment behind monkeypatch's back changes every
+    test after it (an ANTISHUFFLE_BACKEND=reference left behind once ran the rest of the suite,
+    and every command the tests start, on the slow reference backend): put it back and fail."""
+    before = dict(os.environ)
+    yield
+    changed = sorted(k for k in before.keys() | os.environ.keys()
+                     if before.get(k) != os.environ.get(k) and k != "PYTEST_CURRENT_TEST")   # pytest's own
+    if changed:
+        os.environ.clear()
+        os.environ.update(before)
+        pytest.fail(f"the test changed the environment of the test process: {', '.join(changed)} "
+                    f"(use monkeypatch.setenv/delenv)", pytrace=False)
 
 
 @pytest.fixture(scope="session")

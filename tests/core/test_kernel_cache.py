@@ -26,7 +26,9 @@ def kernels(tmp_path, monkeypatch):
     module = types.ModuleType("fake_kernels")
     module.__file__ = str(source)
     monkeypatch.setenv("NUMBA_CACHE_DIR", str(tmp_path / "cache"))
-    monkeypatch.delenv(phys.BACKEND_ENV, raising=False)
+    # set first, so that monkeypatch restores the variable also after use_cached_kernels sets it
+    monkeypatch.setenv(phys.BACKEND_ENV, "")
+    monkeypatch.delenv(phys.BACKEND_ENV)
     return module
 
 
