@@ -60,7 +60,9 @@ class InputStage:
         # the cycle, which answers in the safe state and flags the fault, as the deadline does
         # in realtime; otherwise the ECU would fall silent for the whole fault
         self._rejected_trigger_starts_cycle = rejected_trigger_starts_cycle
-        self._engine_fresh = False   # an EMS_EngineData accepted since the last cycle read them
+        # an EMS_EngineData accepted since the last cycle read them; its start value is never
+        # read: no cycle has valid inputs before an engine frame was accepted
+        self._engine_fresh = False   # pragma: no mutate
         self._sent: collections.deque[tuple[int, bytes]] = collections.deque(maxlen=16)
         self._max_unknown = max_unknown_frames_per_cycle
         self._unknown = 0

@@ -100,6 +100,31 @@ def test_a_frame_with_an_ecu_id_nobody_here_sent_is_a_foreign_sender(stage, feed
     assert stage.check_inputs(0)[1] & FaultFlag.FOREIGN_SENDER == FaultFlag(0)
 
 
+def test_in_shadow_mode_the_live_ecus_frames_are_not_foreign(database, feeder):
+    shadow = InputStage(database, PARAMS, timeout_cycles=3.0, plausibility=LIMITS, shadow=True)
+    assert shadow.feed(TORQUE_ID, bytes([0x22] * 8), 0, 8, False) is False   # the live ECU's, not sent here
+    assert shadow.check_inputs(0)[1] & FaultFlag.FOREIGN_SENDER == FaultFlag(0)
+
+
+def test_the_applied_compensation_comes_from_this_cycles_engine_frame(stage, feeder):
+    """ActualTorque - DriverDemandTorque of an EMS_EngineData received since the last cycle;
+    None when none came (the last one describes the period before)."""
+    rpm = plausible_rpm(20.0)
+    engine = {"EngineSpeed": rpm, "DriverDemandTorque": 80.0, "ActualTorque": 92.5}
+    stage.feed(ENGINE_ID, feeder.frame(ENGINE_ID, engine), 0, 8, False)
+    stage.feed(REAR_ID, feeder.frame(REAR_ID, {"WheelSpeedRL": 19.5, "WheelSpeedRR": 19.5}), 0, 8, False)
+    stage.feed(FRONT_ID, feeder.frame(FRONT_ID, {"WheelSpeedFL": 20.0, "WheelSpeedFR": 20.0}), 0, 8, False)
+    inputs = stage.snapshot(1 * MS).inputs
+    assert inputs.applied_compensation_nm == pytest.approx(12.5, abs=1e-9)
+    assert inputs.demand_torque_nm == pytest.approx(80.0, abs=1e-9)
+    # the next cycle's wheel frames only: the engine values stay valid, but describe the period before
+    stage.feed(REAR_ID, feeder.frame(REAR_ID, {"WheelSpeedRL": 19.5, "WheelSpeedRR": 19.5}), 20 * MS, 8, False)
+    stage.feed(FRONT_ID, feeder.frame(FRONT_ID, {"WheelSpeedFL": 20.0, "WheelSpeedFR": 20.0}), 20 * MS, 8, False)
+    inputs = stage.snapshot(21 * MS).inputs
+    assert inputs is not None and inputs.applied_compensation_nm is None
+    assert inputs.demand_torque_nm == pytest.approx(80.0, abs=1e-9)
+
+
 def test_a_foreign_sender_rejects_the_cycle(stage, feeder):
     feeder.cycle(stage, 0, rpm=plausible_rpm(20.0))
     stage.feed(TORQUE_ID, bytes(8), 0, 8, False)
