@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import os
 
+import dask.config
 import pytest
 
 from antishuffle.resources import config_file
@@ -16,6 +17,15 @@ def _one_blas_thread():
     limit_blas_threads()
 
 
+# What libraries set in this process by design (put back after the test, not a failure):
+# pytest its current test; a Dask LocalCluster's nanny its workers' variables before it
+# spawns them (distributed/nanny.py: pre-spawn-environ, PYTHONHASHSEED) and its process titles.
+def _set_by_libraries() -> set[str]:
+    # read when needed: distributed's defaults join dask's config only once distributed is imported
+    return {"PYTEST_CURRENT_TEST", "PYTHONHASHSEED", "__DASK_PARENT_PID",
+            *dask.config.get("distributed.nanny.pre-spawn-environ", {})}
+
+
 @pytest.fixture(autouse=True)
 def _environment_unchanged():
     """A test that changes this process's environment behind monkeypatch's back changes every
@@ -23,12 +33,13 @@ def _environment_unchanged():
     and every command the tests start, on the slow reference backend): put it back and fail."""
     before = dict(os.environ)
     yield
-    changed = sorted(k for k in before.keys() | os.environ.keys()
-                     if before.get(k) != os.environ.get(k) and k != "PYTEST_CURRENT_TEST")   # pytest's own
+    changed = {k for k in before.keys() | os.environ.keys() if before.get(k) != os.environ.get(k)}
     if changed:
         os.environ.clear()
         os.environ.update(before)
-        pytest.fail(f"the test changed the environment of the test process: {', '.join(changed)} "
+    changed -= _set_by_libraries()
+    if changed:
+        pytest.fail(f"the test changed the environment of the test process: {', '.join(sorted(changed))} "
                     f"(use monkeypatch.setenv/delenv)", pytrace=False)
 
 
