@@ -130,6 +130,14 @@ def test_a_timing_drift_is_excused_only_by_a_measured_load_or_another_machine(tm
     assert rf.compare_fresh(registry, {"s": fresh})[0] == []
 
 
+def test_a_run_recorded_without_its_load_is_compared_but_never_excused_by_load(tmp_path):
+    registry = _registry(tmp_path, "timing")
+    fresh = tmp_path / "fresh.json"
+    fresh.write_text(json.dumps({"cpu": "A", "x": 25.0}))                    # no load in this run
+    drifts, compared = rf.compare_fresh(registry, {"s": fresh})
+    assert compared == 1 and len(drifts) == 1 and drifts[0].excuse is None
+
+
 def test_a_deterministic_drift_is_never_excused(tmp_path):
     registry = _registry(tmp_path, "deterministic")
     fresh = tmp_path / "fresh.json"

@@ -944,6 +944,14 @@ def _compare_blocks(registry: Registry, committed: Resolver, now: Resolver,
     return drifts, compared
 
 
+def _optional(document, path: str, where: str):
+    """A run's load, or None when it was recorded before its source measured one."""
+    try:
+        return lookup(document, path, where)
+    except FigureError:
+        return None
+
+
 def _excuse(registry: Registry, value: Value, committed: Resolver, now: Resolver, names: set[str]) -> str | None:
     """A timing value may drift when the re-run was measured at another load or on another
     machine; the reason is printed with the figure."""
@@ -955,8 +963,8 @@ def _excuse(registry: Registry, value: Value, committed: Resolver, now: Resolver
             return None
         reasons = []
         if source.load:
-            load_then = lookup(committed.document(name), source.load, name)
-            load_now = lookup(now.document(name), source.load, name)
+            load_then = _optional(committed.document(name), source.load, name)
+            load_now = _optional(now.document(name), source.load, name)
             if load_now is not None and load_then is not None and abs(load_now - load_then) >= LOAD_EXCUSE:
                 reasons.append(f"1-min load {load_now:.1f} now vs {load_then:.1f} in the quoted run")
         if source.machine:
