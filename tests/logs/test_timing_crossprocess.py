@@ -147,6 +147,8 @@ def run(tmp_path_factory):
         shutil.copytree(out, os.path.join(artifacts, "timing-crossprocess-realtime"), dirs_exist_ok=True)
     return {"timing": timing, "plant": timing["logs"]["plant"], "ecu": timing["logs"]["ecu"], "sleeper": sleeper,
             "stalls_wall_s": merged([st for w in watchers for st in w.stalls_wall_s(DEADLINE_MARGIN_MS)]),
+            # stalls that lengthen a period beyond 1.5 cycles, seen by any of the sleepers
+            "long_stalls": len(merged([st for w in (sleeper, *watchers) for st in w.stalls_wall_s(PERIOD_MS / 2)])),
             "plant_log": out / "plant.blf"}
 
 
@@ -192,6 +194,11 @@ def test_time_stamps_tell_the_truth_in_both_logs(run):
 
 # -- timing figures: requirement, or a bound derived from the same run's baseline ----------------
 
+def _long_stalls(run) -> Baseline:
+    return Baseline("stalls of the machine that lengthen a period beyond 1.5 cycles (bare sleepers, "
+                    "one free, one pinned to each CPU), same run", run["long_stalls"], "")
+
+
 def _p99_bound(requirement: float, run) -> float:
     return requirement + 2.0 * run["sleeper"].p99_ms
 
@@ -207,9 +214,8 @@ def test_the_plant_sends_on_its_20_ms_cycle(run, message):
     check_timing(f"plant {message} |mean period - 20 ms|", abs(m["mean_period_ms"] - PERIOD_MS), unit="ms",
                  requirement=MEAN_PERIOD_TOL_MS, baseline=excess,
                  derived=MEAN_PERIOD_TOL_MS + 2.0 * abs(sleeper.mean_period_excess_ms))
-    stalls = Baseline("periods the bare sleeper stalled beyond 1.5 cycles, same run", sleeper.gaps, "")
     check_timing(f"plant {message} gaps over 1.5 cycles", m["gaps"], unit="", requirement=0,
-                 baseline=stalls, derived=2 * sleeper.gaps)
+                 baseline=_long_stalls(run), derived=2 * run["long_stalls"])
 
 
 def _answer_stamps_s(run) -> np.ndarray:
@@ -249,12 +255,11 @@ def test_periods_touched_by_a_stall():
 
 
 def test_every_trigger_is_answered_before_the_next(run):
-    sleeper = run["sleeper"]
-    stalls = Baseline("periods the bare sleeper stalled beyond 1.5 cycles, same run", sleeper.gaps, "")
+    stalls = _long_stalls(run)
     check_timing("triggers not answered before the next one, ECU's log", run["ecu"]["latency"]["unanswered"],
-                 unit="", requirement=0, baseline=stalls, derived=2 * sleeper.gaps)
+                 unit="", requirement=0, baseline=stalls, derived=2 * run["long_stalls"])
     check_timing("plant periods without the answer in time", run["timing"]["plant_unanswered"], unit="",
-                 requirement=0, baseline=stalls, derived=2 * sleeper.gaps)
+                 requirement=0, baseline=stalls, derived=2 * run["long_stalls"])
 
 
 @pytest.mark.parametrize("side", ["plant", "ecu"])
