@@ -63,6 +63,9 @@ class PlantRunStats:
     # simulated start times of the unanswered periods (the first MAX_UNANSWERED_RECORDED): which
     # of them an injected fault explains (antishuffle.faults.explains_missing_answer)
     unanswered_at_s: list = field(default_factory=list)
+    # their twin on the monotonic wall clock: when each such period's frames were sent (the same
+    # cap), to set beside what else ran on the machine then (the soak's stall probe)
+    unanswered_at_monotonic_s: list = field(default_factory=list)
 
     def summary(self) -> dict:
         return {**{k: v for k, v in self.__dict__.items() if k not in ("answer_latency_us", "unanswered_at_s")},
@@ -168,6 +171,7 @@ class PlantService:
                 self._drain_realtime(rate, answered=arrival_s is not None)
             if self.stats.unanswered > unanswered and len(self.stats.unanswered_at_s) < MAX_UNANSWERED_RECORDED:
                 self.stats.unanswered_at_s.append(sim_ns / 1e9)
+                self.stats.unanswered_at_monotonic_s.append(sent_ns / 1e9)
             self.stats.cycles += 1
             if progress is not None:
                 progress(self.plant.time_s)

@@ -3,6 +3,8 @@ from a foreign sender: it applies the demand torque alone and counts it."""
 
 from __future__ import annotations
 
+import time
+
 import numpy as np
 import pytest
 
@@ -42,3 +44,20 @@ def test_foreign_sender_is_rejected(dry_tip_in, settings, tmp_path):
     assert fr.run.plant.rejected_frames.get("CRC_ERROR", 0) >= 25
     assert np.abs(applied).max() <= settings.envelope.max_abs_nm   # 150 Nm never applied
     assert_envelope(fr, settings)
+
+
+def test_each_unanswered_period_is_recorded_with_its_monotonic_send_time(dry_tip_in, settings, tmp_path):
+    """The plant keeps, beside the simulated start of each unanswered period, when on the
+    monotonic clock it sent that period's frames (the soak sets these beside the machine's
+    stalls), and writes them in its statistics."""
+    before_s = time.monotonic()
+    fr = fault_run(dry_tip_in, settings, tmp_path, ["drop:ESC_WheelSpeedFront@1.0-1.1"])
+    after_s = time.monotonic()
+    plant = fr.run.plant
+    assert plant.unanswered == 5
+    assert plant.unanswered_at_s == pytest.approx([1.0, 1.02, 1.04, 1.06, 1.08])
+    sent = plant.unanswered_at_monotonic_s
+    assert len(sent) == 5 and before_s < sent[0] and sent[-1] < after_s
+    # lockstep waits answer_timeout_s (0.2 s here) for each missing answer before the next period
+    assert all(b - a >= 0.2 for a, b in zip(sent, sent[1:]))
+    assert plant.summary()["unanswered_at_monotonic_s"] == sent

@@ -6,17 +6,28 @@ Runs the loopable ``soak`` scenario (12 s, the car returns to its initial speed)
 udp_multicast in a private network namespace, as many loops as fit in ``--duration``,
 and reports: deadline misses (ECU overruns, plant periods that overran), RX->TX latency
 p50/p99/max, ECU period jitter, the resident memory of both processes near the start and at
-the end, frames sent/received/lost in both directions, the faults counted, and the machine
-with the load other jobs put on it (load average, CPU pressure during the run).
-Exits 1 if memory grew by more than ``--max-rss-growth-mb``, a frame was lost, or a
-deadline was missed.  A benchmark, not a unit test: CI runs it for 2 minutes.
+the end, frames sent/received in both directions, the answers that missed their period and
+what the machine did meanwhile, the faults counted, and the machine with the load other
+jobs put on it (load average, CPU pressure during the run).  A benchmark, not a unit test:
+CI runs it for 2 minutes.
+
+Verdict (``verdict``).  Functional, whatever the machine did: it exits 1 on an input frame
+lost (the plant's count sent against the ECU's received), an ECU frame not sent, a plant
+period whose trigger ran no ECU cycle, memory growth beyond ``--max-rss-growth-mb``, or an
+exit code.  Timing: a deadline missed (an ECU overrun, a plant period that overran) fails;
+an answer that missed its period (the plant's ``unanswered``: no ASC_TorqueComp within the
+period its trigger began) fails unless a machine stall overlaps that period, and then the
+soak passes with ``EXCUSED``, the count and the stalls, also in soak.json (``excused``).
+
+The machine: a probe per CPU (pinned, SCHED_FIFO, one priority below the plant) wakes
+every 20 ms, polls the clock for 1 ms and notes every stretch it did not run for more than
+1 ms: the machine's own stalls (the hypervisor freezing that vCPU, other jobs' real-time
+tasks), and the ECU's and the plant's own work on its CPU, told apart by the CPU time the
+two used around the stall (``machine_stall``).  A stopped or busy ECU is not a machine stall.
 
 Outliers: the ECU counts its cycles and control steps beyond 2 ms and keeps its slowest
-cycles with their thread CPU time.  Meanwhile a probe (SCHED_FIFO, one priority below the
-plant) wakes every 20 ms, polls the clock for 1 ms and notes every stretch it did not run
-for more than 1 ms: the machine's own stalls (the hypervisor, other jobs' real-time tasks).
-A slow cycle whose CPU time is far below its wall time, at a moment the probe stalled too,
-waited for the machine; ``outliers`` says which is which.
+cycles with their thread CPU time.  A slow cycle whose CPU time is far below its wall time,
+at a moment a probe stalled too, waited for the machine; ``outliers`` says which is which.
 """
 
 from __future__ import annotations
@@ -25,6 +36,7 @@ import argparse
 import datetime
 import json
 import math
+import os
 import shutil
 import signal
 import subprocess
@@ -34,7 +46,8 @@ import threading
 import time
 from pathlib import Path
 
-from antishuffle.bus import require_loopback_only_namespace
+from antishuffle.bus import load_database, require_loopback_only_namespace
+from antishuffle.bus.contract import control_period_s
 from antishuffle.apps.bench.common import CpuPressure, load_average, machine
 from antishuffle.apps.crossprocess import _wait_ready, realtime_service_config
 from antishuffle.command import run_cli
@@ -44,26 +57,90 @@ from plant_sim.scenario import load_scenario
 
 SETTLE_S = 10.0   # the "start" memory is read after this much running (imports, JIT, caches)
 OUTLIER_MS = 2.0
-PROBE_STALL_MS = 1.0
-PROBE_SCRIPT = """
-import json, sys, time
-end, out = time.monotonic() + float(sys.argv[1]), sys.argv[2]
+PROBE_STALL_MS = 1.0     # a stretch the probe did not run, longer than this, is a stall
+PROBE_PERIOD_S = 0.02    # it wakes this often and polls the clock for PROBE_STALL_MS
+PROBE_SLACK_S = 120.0    # the probes stop with the plant; this bounds them if it hangs (its start-up)
+# One per CPU, pinned to it: a hypervisor stall freezes one vCPU, and only a probe on that CPU
+# sees it.  Each wakes every 20 ms and polls the clock for 1 ms; a stall is a stretch of more
+# than 1 ms it did not run: between two clock reads ("poll": exact), or a wake-up that late
+# ("wake": it began at most a probe period before the deadline it was due at).  The probe runs
+# below the ECU and the plant, so their own work stalls it too: with each stall goes the CPU
+# time the two used (all their threads, /proc/<pid>/task/*/schedstat) from the probe's last
+# look before the stall to its first after it (a thread that ended meanwhile: all of it), and
+# the time the hypervisor took from the probe's CPU meanwhile (/proc/stat steal, 10 ms ticks).
+PROBE_SCRIPT = f"PERIOD, WINDOW = {round(PROBE_PERIOD_S * 1e9)}, {round(PROBE_STALL_MS * 1e6)}\nLIMIT = WINDOW" + """
+import json, os, sys, time
+duration_s, out, cpu = float(sys.argv[1]), sys.argv[2], int(sys.argv[3])
+pids = {int(pid): name for name, pid in (item.split("=") for item in sys.argv[4].split(","))}
+watched = f"/proc/{list(pids)[-1]}"     # the plant: the probe runs as long as it does (at most duration_s)
+os.sched_setaffinity(0, {cpu})
 clock = time.monotonic_ns
-stalls, periods, deadline = [], 0, clock() + 20_000_000
-while clock() < end * 1e9:
+
+def services_cpu():     # {thread: (process, CPU time ns)} of the watched processes; {} without schedstat
+    times = {}
+    for pid in pids:
+        try:
+            tids = os.listdir(f"/proc/{pid}/task")
+        except OSError:
+            continue
+        for tid in tids:
+            try:
+                with open(f"/proc/{pid}/task/{tid}/schedstat") as f:
+                    times[tid] = (pids[pid], int(f.read().split()[0]))
+            except (OSError, ValueError, IndexError):
+                pass
+    return times
+
+def used_ms(before, after, over_ns):
+    # CPU time of the threads between two looks: a new one counts whole, one that ended
+    # meanwhile (its share unseen) as if it ran all along; None if nothing could be read
+    if not before and not after:
+        return None
+    used = dict.fromkeys(pids.values(), 0)
+    for tid, (name, t) in after.items():
+        used[name] += t - before.get(tid, (name, 0))[1]
+    for tid, (name, _) in before.items():
+        used[name] += over_ns if tid not in after else 0
+    return {name: ns / 1e6 for name, ns in used.items()}
+
+TICK_MS, ROW = 1000 / os.sysconf("SC_CLK_TCK"), f"cpu{cpu} "
+
+def steal_ms():     # the time the hypervisor took from this vCPU since boot (/proc/stat)
+    try:
+        with open("/proc/stat") as f:
+            for line in f:
+                if line.startswith(ROW):
+                    return int(line.split()[8]) * TICK_MS
+    except (OSError, ValueError, IndexError):
+        pass
+    return None
+
+end = clock() + int(duration_s * 1e9)
+stalls, periods, deadline = [], 0, clock() + PERIOD
+looked_ns, looked, stolen = clock(), services_cpu(), steal_ms()
+while clock() < end and os.path.exists(watched):
     time.sleep(max(0.0, (deadline - clock()) / 1e9))
-    last = clock()
-    stop = last + 1_000_000
+    woke = last = clock()
+    found = [("wake", deadline, woke - deadline)] if woke - deadline > LIMIT else []
+    stop = woke + WINDOW
     while (now := clock()) < stop:
-        if now - last > 1_000_000:
-            stalls.append([last / 1e9, (now - last) / 1e6])
+        if now - last > LIMIT:
+            found.append(("poll", last, now - last))
         last = now
     periods += 1
-    deadline += 20_000_000
-    if deadline < clock():
-        stalls.append([deadline / 1e9, (clock() - deadline) / 1e6])   # woken this late
-        deadline = clock() + 20_000_000
-json.dump({"periods": periods, "stalls": stalls}, open(out, "w"))
+    deadline += PERIOD
+    if deadline < clock():       # a stall in the window ran past the next deadline: seen already
+        deadline = clock() + PERIOD
+    if found:
+        now_ns = clock()
+        used, steal = used_ms(looked, services_cpu(), now_ns - looked_ns), steal_ms()
+        for kind, start, length in found:
+            stalls.append({"cpu": cpu, "kind": kind, "start_s": start / 1e9, "length_ms": length / 1e6,
+                           "services_cpu_ms": None if used is None else sum(used.values()),
+                           "cpu_ms_by_service": used, "services_cpu_over_ms": (now_ns - looked_ns) / 1e6,
+                           "steal_ms": None if steal is None or stolen is None else steal - stolen})
+    looked_ns, looked, stolen = clock(), services_cpu(), steal_ms()
+json.dump({"cpu": cpu, "periods": periods, "stalls": stalls}, open(out, "w"))
 """
 
 
@@ -107,31 +184,91 @@ def _probe_chrt(ecu_priority: int) -> list[str]:
     return [chrt, "-f", str(max(1, ecu_priority - 2))] if chrt and ecu_priority > 2 else []
 
 
-def outlier_verdict(ecu_stats: dict, probe_path: Path) -> dict:
+def load_probes(paths: list[Path]) -> dict:
+    """The per-CPU probes' files merged: the stalls of all CPUs in time order, the periods
+    each probe ran (a probe that wrote nothing counts 0: its CPU was not watched)."""
+    periods, stalls = {}, []
+    for path in paths:
+        try:
+            probe = json.loads(path.read_text())
+        except (OSError, ValueError):
+            continue
+        periods[str(probe["cpu"])] = probe["periods"]
+        stalls.extend(probe["stalls"])
+    return {"periods_by_cpu": periods, "stalls": sorted(stalls, key=lambda s: s["start_s"])}
+
+
+def machine_stall(stall: dict) -> bool:
+    """A probe stall the machine made: the ECU and the plant (which the probe runs below)
+    used less CPU time around it than it lasted, so something else held the CPU, or nothing
+    did (the hypervisor).  The time the hypervisor took from that CPU meanwhile (steal) is
+    not theirs, whether or not the kernel charged it to the task it froze.  Unknown CPU time
+    (no schedstat) does not make it theirs."""
+    used = stall.get("services_cpu_ms")
+    return used is None or used - (stall.get("steal_ms") or 0.0) < stall["length_ms"]
+
+
+def stall_interval_s(stall: dict) -> tuple[float, float]:
+    """When the CPU was taken from the probe: a late wake-up began at most one probe period
+    before the deadline it was due at; a stall between two clock reads is exact."""
+    start = stall["start_s"] - (PROBE_PERIOD_S if stall["kind"] == "wake" else 0.0)
+    return start, stall["start_s"] + stall["length_ms"] / 1e3
+
+
+def attribute_missed_answers(missed_at_s: list[float], period_s: float, stalls: list[dict]) -> list[dict]:
+    """Each period whose answer missed it (its start, monotonic s) with the machine stalls
+    that overlap the window [start, start + period_s]: the answer counts until the period's
+    end (late but in it), so a stall anywhere in it can have held the ECU past that end.  The
+    longest such stall explains the miss; a period with none is unexplained (the longest stall
+    of the services' own work overlapping it, if any, is named beside it: it explains nothing)."""
+    intervals = [(stall_interval_s(s), s) for s in stalls]
+    attributed = []
+    for at_s in missed_at_s:
+        overlapping = [s for (a, b), s in intervals if a <= at_s + period_s and b >= at_s]
+        longest = {kind: max((s for s in overlapping if machine_stall(s) is kind), key=lambda s: s["length_ms"],
+                             default=None) for kind in (True, False)}
+        attributed.append({"at_s": at_s, "stall": longest[True], "own_work_stall": longest[False]})
+    return attributed
+
+
+def missed_answer_verdict(missed: int, attributed: list[dict]) -> tuple[list[str], list[str]]:
+    """(problems, excuses) of the answers that missed their period: all explained by a
+    machine stall, an excuse that names the count and the stalls; any one not (or not
+    recorded: beyond the plant's cap), a problem."""
+    unexplained = missed - sum(a["stall"] is not None for a in attributed)
+    if missed == 0:
+        return [], []
+    if unexplained:
+        return [f"{unexplained} of {missed} answers missed their period, not explained by a machine stall"], []
+    stalls = {(s["cpu"], s["start_s"]): s for s in (a["stall"] for a in attributed)}
+    named = ", ".join(f"cpu {s['cpu']} {s['length_ms']:.1f} ms" for s in stalls.values())
+    return [], [f"{missed} answers missed their period, each during a machine stall ({len(stalls)}: {named})"]
+
+
+def outlier_verdict(ecu_stats: dict, probe: dict) -> dict:
     """Cycles and steps beyond OUTLIER_MS, and for each of the slowest cycles beyond it
     whether the ECU worked that long (its CPU time) or waited for the machine (a probe stall
     at the same moment, or CPU time below the limit)."""
     counts = ecu_stats.get("outliers", {})
     cycle = ecu_stats["service_cycle"]
-    try:
-        probe = json.loads(probe_path.read_text())
-    except (OSError, ValueError):
-        probe = {"periods": 0, "stalls": []}
-    stalls = probe["stalls"]
+    stalls = [s for s in probe["stalls"] if machine_stall(s)]
     slow = []
     for w in cycle.get("worst_cycles", []):
         if w["cycle_us"] <= OUTLIER_MS * 1e3:
             continue
-        near = [s for s in stalls if s[0] - 0.05 <= w["t_s"] <= s[0] + s[1] / 1e3 + 0.05]
+        near = [s for s in stalls if s["start_s"] - 0.05 <= w["t_s"] <= s["start_s"] + s["length_ms"] / 1e3 + 0.05]
         own = w["cpu_us"] > OUTLIER_MS * 1e3
-        slow.append({**w, "probe_stall_ms": max((s[1] for s in near), default=None),
+        slow.append({**w, "probe_stall_ms": max((s["length_ms"] for s in near), default=None),
                      "cause": "the ECU's own work" if own else "the machine (CPU time below the limit"
                      + (", the probe stalled too)" if near else ")")})
     own_work = [w for w in slow if w["cause"] == "the ECU's own work"]
     return {"limit_ms": OUTLIER_MS, "cycles_over": counts.get("cycles"), "steps_over": counts.get("steps"),
             "cycle_max_us": cycle["cycle_us"]["max"], "step_max_us": cycle["stages_us"]["step"]["max"],
-            "slowest_over_limit": slow, "probe_periods": probe["periods"],
-            "probe_stalls": {"count": len(stalls), "max_ms": max((s[1] for s in stalls), default=0.0)},
+            "slowest_over_limit": slow, "probe_periods": sum(probe["periods_by_cpu"].values()),
+            # the machine's stalls; the ECU's and the plant's own work stalls the probe too
+            "probe_stalls": {"count": len(stalls), "max_ms": max((s["length_ms"] for s in stalls), default=0.0),
+                             "by_cpu": {cpu: sum(s["cpu"] == int(cpu) for s in stalls) for cpu in probe["periods_by_cpu"]},
+                             "services_own_work": len(probe["stalls"]) - len(stalls)},
             "met": counts.get("cycles") == 0 and counts.get("steps") == 0,
             "own_work_over_limit": len(own_work)}
 
@@ -172,8 +309,13 @@ def main(argv: list[str] | None = None) -> int:
                                  stdout=subprocess.DEVNULL)
         started = time.monotonic()
         pressure.start()
-        probe = subprocess.Popen([*_probe_chrt(args.realtime_priority), py, "-c", PROBE_SCRIPT,
-                                  str(loops * scenario.duration_s), str(out / "probe.json")])
+        cpus = sorted(os.sched_getaffinity(0))
+        probe_chrt = _probe_chrt(args.realtime_priority)
+        probe_paths = [out / f"probe-cpu{cpu}.json" for cpu in cpus]
+        probes = [subprocess.Popen([*probe_chrt, py, "-c", PROBE_SCRIPT,
+                                    str(loops * scenario.duration_s + PROBE_SLACK_S), str(path), str(cpu),
+                                    f"ecu={ecu.pid},plant={plant.pid}"])
+                  for cpu, path in zip(cpus, probe_paths)]
         rss_start, rss_end = None, {}
         foreign_seconds, foreign_seen = 0, set()
         while plant.poll() is None:
@@ -184,7 +326,7 @@ def main(argv: list[str] | None = None) -> int:
             if int(elapsed) % 10 == 0:
                 print(f"soak: {elapsed:5.0f} / {loops * scenario.duration_s:.0f} s, ECU RSS {rss_mb(ecu.pid):.1f} MB",
                       file=sys.stderr, flush=True)
-            others = foreign_real_time({ecu.pid, plant.pid, probe.pid, *_children(plant.pid)})
+            others = foreign_real_time({ecu.pid, plant.pid, *(p.pid for p in probes), *_children(plant.pid)})
             if others:
                 foreign_seconds += 1
                 foreign_seen.update((o["command"], o["priority"]) for o in others)
@@ -193,7 +335,8 @@ def main(argv: list[str] | None = None) -> int:
                 rss_end = {k: v if v is not None else rss_end.get(k) for k, v in now.items()}
         plant_code = plant.wait()
         pressure.stop()
-        probe.wait(timeout=60)
+        for probe in probes:
+            probe.wait(timeout=60)
     finally:
         ecu.send_signal(signal.SIGTERM)
         try:
@@ -203,7 +346,13 @@ def main(argv: list[str] | None = None) -> int:
     ecu_stats = json.loads((out / "ecu-stats.json").read_text())
     plant_stats = json.loads((out / "plant-stats.json").read_text())
     cycles = plant_stats["cycles"]
-    answered = plant_stats["answered"] + plant_stats["answered_late"]
+    trigger_cycles = ecu_stats["cycles"] - ecu_stats["timer_cycles"]
+    probe = load_probes(probe_paths)
+    missed = cycles - (plant_stats["answered"] + plant_stats["answered_late"])
+    period_s = control_period_s(load_database())   # the plant's, on the wall clock (time scale 1)
+    attributed = attribute_missed_answers(plant_stats.get("unanswered_at_monotonic_s", []), period_s, probe["stalls"])
+    for a in attributed:
+        a["after_start_s"] = a["at_s"] - started
     report = {
         "measured_at": started_at, "command": command,
         "duration_s": loops * scenario.duration_s, "loops": loops, "cycles": cycles,
@@ -212,17 +361,32 @@ def main(argv: list[str] | None = None) -> int:
         "rx_tx_latency_us": ecu_stats["rx_tx_latency_us"],
         "period_jitter_ms": ecu_stats["period_jitter_ms"],
         "rss_mb": {"start": rss_start, "end": rss_end},
+        # counts sent against counts received: a difference is a frame lost
         "frames": {"plant_sent": plant_stats["frames_sent"], "ecu_received": ecu_stats["frames_received"],
                    "ecu_sent": ecu_stats["frames_sent"], "plant_received": plant_stats["frames_received"],
                    "inputs_lost": plant_stats["frames_sent"] - ecu_stats["frames_received"],
-                   "answers_missing": cycles - answered, "answers_late": plant_stats["answered_late"]},
+                   "ecu_transmit_errors": ecu_stats["tx_errors"]},
+        # every plant period's trigger ran one ECU cycle (the ECU's timer cycles, before the
+        # plant starts and after it stops, are not triggers)
+        "triggers": {"plant_cycles": cycles, "ecu_trigger_cycles": trigger_cycles,
+                     "not_run": cycles - trigger_cycles},
+        # timing: when the answers came, against the plant's period (`answered`: in its first
+        # half, `late`: after that but within it, `missed_period`: not within it)
+        "answers": {"in_time": plant_stats["answered"], "late": plant_stats["answered_late"],
+                    "missed_period": missed, "period_s": period_s,
+                    "window": "the missed period itself, [sent, sent + period]: an answer counts until the period's end",
+                    "explained_by_machine_stall": sum(a["stall"] is not None for a in attributed),
+                    "recorded": len(attributed), "missed": attributed},
+        "probe": {"cpus": sorted(int(c) for c in probe["periods_by_cpu"]), "periods_by_cpu": probe["periods_by_cpu"],
+                  "priority": int(probe_chrt[2]) if probe_chrt else 0,
+                  "stalls": probe["stalls"]},
         "faults": {"ecu_safe_cycles": ecu_stats["safe_cycles"], "ecu_timer_cycles": ecu_stats["timer_cycles"],
                    "plant_fallback_cycles": plant_stats["fallback_cycles"],
                    "plant_rejected_frames": plant_stats["rejected_frames"]},
         "exit_codes": {"ecu": ecu.returncode, "plant": plant_code},
         "machine": host, "load_average_end": load_average(), "cpu_pressure": pressure.share,
     }
-    report["outliers"] = outlier_verdict(ecu_stats, out / "probe.json")
+    report["outliers"] = outlier_verdict(ecu_stats, probe)
     report["outliers"]["foreign_real_time"] = {
         "seconds_seen": foreign_seconds,
         "processes": sorted({f"{cmd} (priority {prio})" for cmd, prio in foreign_seen})}
@@ -231,20 +395,78 @@ def main(argv: list[str] | None = None) -> int:
     growth = {k: (rss_end[k] - rss_start[k]) for k in ("ecu", "plant")
               if rss_start and rss_start.get(k) and rss_end.get(k)}
     report["rss_growth_mb"] = growth
-    problems = []
-    if any(g > args.max_rss_growth_mb for g in growth.values()):
-        problems.append(f"memory grew by {growth} MB (bound {args.max_rss_growth_mb} MB)")
-    if report["frames"]["inputs_lost"] or report["frames"]["answers_missing"]:
-        problems.append("frames lost")
-    if ecu_stats["overruns"] or plant_stats["late_cycles"]:
-        problems.append("deadlines missed")
-    if ecu.returncode != 0 or plant_code != 0:
-        problems.append(f"exit codes {report['exit_codes']}")
-    report["problems"] = problems
+    problems, excused = verdict(report, args.max_rss_growth_mb)
+    report["problems"], report["excused"] = problems, excused
     (out / "soak.json").write_text(json.dumps(report, indent=2) + "\n")
-    print(json.dumps({k: v for k, v in report.items() if k != "machine"}, indent=2))
+    shown = {**report, "answers": {k: v for k, v in report["answers"].items() if k != "missed"},
+             "probe": {**report["probe"], "stalls": len(report["probe"]["stalls"])}}
+    print(json.dumps({k: v for k, v in shown.items() if k != "machine"}, indent=2))
+    print("\n".join(missed_answer_lines(report)))
+    for line in excused:
+        print("soak: EXCUSED: " + line)
     print("soak: " + ("PASS" if not problems else "FAIL: " + "; ".join(problems)))
     return 0 if not problems else 1
+
+
+def verdict(report: dict, max_rss_growth_mb: float) -> tuple[list[str], list[str]]:
+    """(problems, excuses).  Functional checks fail the soak whatever the machine did: a
+    frame lost or not sent, a trigger the ECU ran no cycle for, memory growth, an exit code.
+    Timing: a deadline missed (ECU overrun, plant period overran) fails as before; an answer
+    that missed its period fails unless a machine stall explains it (then it is excused,
+    visibly, with the count and the stalls)."""
+    problems = []
+    growth = report["rss_growth_mb"]
+    if any(g > max_rss_growth_mb for g in growth.values()):
+        problems.append(f"memory grew by {growth} MB (bound {max_rss_growth_mb} MB)")
+    frames = report["frames"]
+    if frames["inputs_lost"]:
+        problems.append(f"{frames['inputs_lost']} input frames lost (plant sent {frames['plant_sent']}, "
+                        f"ECU received {frames['ecu_received']})")
+    if frames["ecu_transmit_errors"]:
+        problems.append(f"{frames['ecu_transmit_errors']} ECU frames not sent (transmit errors)")
+    triggers = report["triggers"]
+    if triggers["not_run"]:
+        problems.append(f"the ECU ran {triggers['ecu_trigger_cycles']} trigger cycles for the plant's "
+                        f"{triggers['plant_cycles']} periods")
+    misses = report["deadline_misses"]
+    if misses["ecu_overruns"] or misses["plant_overran_periods"]:
+        problems.append("deadlines missed")
+    answers = report["answers"]
+    missed_problems, excused = missed_answer_verdict(answers["missed_period"], answers["missed"])
+    problems += missed_problems
+    if any(code != 0 for code in report["exit_codes"].values()):
+        problems.append(f"exit codes {report['exit_codes']}")
+    return problems, excused
+
+
+def _ms(value: float | None) -> str:
+    return "not measured" if value is None else f"{value:.1f} ms"
+
+
+def _services_cpu(stall: dict) -> str:
+    by_service = stall.get("cpu_ms_by_service")
+    if not by_service:
+        return f"the ECU's and the plant's CPU time around it {_ms(stall['services_cpu_ms'])}"
+    return "CPU time around it " + ", ".join(f"{name} {ms:.1f} ms" for name, ms in by_service.items())
+
+
+def missed_answer_lines(report: dict) -> list[str]:
+    """The report's section on the answers that missed their period: each with its time and
+    the machine stall that overlaps it, or none."""
+    answers = report["answers"]
+    lines = [f"missed answers: {answers['missed_period']} of {report['cycles']} periods (window: {answers['window']})"]
+    for a in answers["missed"]:
+        s = a["stall"]
+        own = a.get("own_work_stall")
+        lines.append(f"  period at {a['after_start_s']:8.3f} s: "
+                     + ("no machine stall overlaps it" + ("" if own is None else
+                        f" (the services' own work stalled cpu {own['cpu']} for {own['length_ms']:.1f} ms: "
+                        f"{_services_cpu(own)})") if s is None else
+                        f"probe stall on cpu {s['cpu']}, {s['length_ms']:.1f} ms ({s['kind']}; {_services_cpu(s)}, "
+                        f"the CPU's steal time {_ms(s.get('steal_ms'))})"))
+    if answers["recorded"] < answers["missed_period"]:
+        lines.append(f"  {answers['missed_period'] - answers['recorded']} more not recorded (the plant's cap)")
+    return lines
 
 
 if __name__ == "__main__":
