@@ -56,7 +56,7 @@ def test_every_target_is_in_the_committed_bench_with_a_verdict(bench):
 def _soak_report(duration_s: float, cycles_over: int, steps_over: int) -> dict:
     return {"measured_at": "2026-12-15 12:02 UTC", "command": "python -m antishuffle.apps.bench.soak --duration 600",
             "duration_s": duration_s, "cycles": int(duration_s * 50), "realtime_priority": 50,
-            "frames": {"answers_late": 0, "answers_missing": 0}, "problems": [],
+            "answers": {"late": 0, "missed_period": 0}, "problems": [], "excused": [],
             "outliers": {"limit_ms": 2.0, "cycles_over": cycles_over, "steps_over": steps_over,
                          "cycle_max_us": 2500.0 if cycles_over else 900.0, "step_max_us": 400.0,
                          "own_work_over_limit": cycles_over, "probe_stalls": {"count": 1, "max_ms": 3.0},
