@@ -38,6 +38,10 @@ def test_a_stall_outside_the_period_explains_nothing():
 def test_the_longest_overlapping_stall_is_named():
     stalls = [_stall(100.001, 2.0, cpu=0), _stall(100.005, 30.0, cpu=1)]
     assert soak.attribute_missed_answers([100.000], PERIOD_S, stalls)[0]["stall"]["cpu"] == 1
+    # a late wake-up noted after an exact stall may have begun before it (its window is earlier)
+    stalls = [_stall(100.001, 2.0, cpu=0), _stall(100.015, 30.0, cpu=1, kind="wake")]
+    assert soak.attribute_missed_answers([100.000], PERIOD_S, stalls)[0]["stall"]["cpu"] == 1
+    assert soak.attribute_missed_answers([99.977], PERIOD_S, stalls)[0]["stall"]["cpu"] == 1
 
 
 def test_a_late_wake_up_may_have_begun_one_probe_period_before_it_was_seen():
@@ -67,6 +71,25 @@ def test_time_the_hypervisor_took_is_not_the_services_work():
     frozen = {**_stall(100.005, 30.0, services_cpu_ms=36.0), "steal_ms": 30.0}
     assert soak.machine_stall(frozen) and _explained([100.000], [frozen]) == [True]
     assert not soak.machine_stall({**frozen, "steal_ms": 0.0})
+
+
+def test_every_cpu_stalled_at_once_is_more_than_the_services_could_have_done():
+    """A pause of the whole VM stalls each CPU's probe and charges its time to whatever ran,
+    the ECU included: the services' CPU time around it is then less than the CPUs lost."""
+    cpu0 = {**_stall(100.000, 62.0, cpu=0, kind="wake", services_cpu_ms=70.0), "steal_ms": 0.0}
+    cpu1 = {**_stall(100.015, 44.0, cpu=1, services_cpu_ms=70.0), "steal_ms": 0.0}
+    assert not soak.machine_stall(cpu0) and soak.machine_stall(cpu0, [cpu0, cpu1])
+    assert _explained([100.020], [cpu0, cpu1]) == [True]
+    # the services busy on both CPUs (as much CPU time as both lost): their own work
+    busy = [{**cpu0, "services_cpu_ms": 110.0}, {**cpu1, "services_cpu_ms": 110.0}]
+    assert _explained([100.020], busy) == [False]
+    # only the part of the other CPU's stall that overlaps this one counts
+    long_other = {**cpu1, "start_s": 99.7, "length_ms": 400.0}
+    assert soak.machine_stall(cpu0, [cpu0, long_other]) and not soak.machine_stall(
+        {**cpu0, "services_cpu_ms": 130.0}, [cpu0, long_other])
+    # a stall on the other CPU at another time adds nothing
+    later = {**cpu1, "start_s": 100.2}
+    assert not soak.machine_stall(cpu0, [cpu0, later])
 
 
 def test_no_stall_at_all_explains_nothing():

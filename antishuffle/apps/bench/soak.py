@@ -22,8 +22,10 @@ soak passes with ``EXCUSED``, the count and the stalls, also in soak.json (``exc
 The machine: a probe per CPU (pinned, SCHED_FIFO, one priority below the plant) wakes
 every 20 ms, polls the clock for 1 ms and notes every stretch it did not run for more than
 1 ms: the machine's own stalls (the hypervisor freezing that vCPU, other jobs' real-time
-tasks), and the ECU's and the plant's own work on its CPU, told apart by the CPU time the
-two used around the stall (``machine_stall``).  A stopped or busy ECU is not a machine stall.
+tasks, a pause of the whole VM), and the ECU's and the plant's own work on its CPU, told
+apart by the CPU time the two used around the stall against the CPU time the probes lost
+then, on this CPU and the others (``machine_stall``).  A stopped or busy ECU is not a
+machine stall.
 
 Outliers: the ECU counts its cycles and control steps beyond 2 ms and keeps its slowest
 cycles with their thread CPU time.  A slow cycle whose CPU time is far below its wall time,
@@ -33,6 +35,7 @@ at a moment a probe stalled too, waited for the machine; ``outliers`` says which
 from __future__ import annotations
 
 import argparse
+import bisect
 import datetime
 import json
 import math
@@ -59,6 +62,7 @@ SETTLE_S = 10.0   # the "start" memory is read after this much running (imports,
 OUTLIER_MS = 2.0
 PROBE_STALL_MS = 1.0     # a stretch the probe did not run, longer than this, is a stall
 PROBE_PERIOD_S = 0.02    # it wakes this often and polls the clock for PROBE_STALL_MS
+OWN_WORK_KEPT_MS = 5.0   # soak.json keeps the services' own-work stalls from this long on
 PROBE_SLACK_S = 120.0    # the probes stop with the plant; this bounds them if it hangs (its start-up)
 # One per CPU, pinned to it: a hypervisor stall freezes one vCPU, and only a probe on that CPU
 # sees it.  Each wakes every 20 ms and polls the clock for 1 ms; a stall is a stretch of more
@@ -117,29 +121,34 @@ def steal_ms():     # the time the hypervisor took from this vCPU since boot (/p
 
 end = clock() + int(duration_s * 1e9)
 stalls, periods, deadline = [], 0, clock() + PERIOD
-looked_ns, looked, stolen = clock(), services_cpu(), steal_ms()
+looked, stolen = services_cpu(), steal_ms()
+looked_ns = clock()
 while clock() < end and os.path.exists(watched):
     time.sleep(max(0.0, (deadline - clock()) / 1e9))
     woke = last = clock()
-    found = [("wake", deadline, woke - deadline)] if woke - deadline > LIMIT else []
+    due = max(deadline, looked_ns)   # the last look may have ended after the deadline: due at once
+    found = [("wake", due, woke - due)] if woke - due > LIMIT else []
     stop = woke + WINDOW
     while (now := clock()) < stop:
         if now - last > LIMIT:
             found.append(("poll", last, now - last))
         last = now
+    # the look at the services' CPU time and the steal, timed too: a stall while it reads
+    times, steal = services_cpu(), steal_ms()
+    now = clock()
+    if now - last > LIMIT:
+        found.append(("poll", last, now - last))
+    used = used_ms(looked, times, now - looked_ns)
+    for kind, start, length in found:
+        stalls.append({"cpu": cpu, "kind": kind, "start_s": start / 1e9, "length_ms": length / 1e6,
+                       "services_cpu_ms": None if used is None else sum(used.values()),
+                       "cpu_ms_by_service": used, "services_cpu_over_ms": (now - looked_ns) / 1e6,
+                       "steal_ms": None if steal is None or stolen is None else steal - stolen})
+    looked_ns, looked, stolen = now, times, steal
     periods += 1
     deadline += PERIOD
-    if deadline < clock():       # a stall in the window ran past the next deadline: seen already
+    if deadline < clock():       # more than a period behind (a stall, seen already): skip ahead
         deadline = clock() + PERIOD
-    if found:
-        now_ns = clock()
-        used, steal = used_ms(looked, services_cpu(), now_ns - looked_ns), steal_ms()
-        for kind, start, length in found:
-            stalls.append({"cpu": cpu, "kind": kind, "start_s": start / 1e9, "length_ms": length / 1e6,
-                           "services_cpu_ms": None if used is None else sum(used.values()),
-                           "cpu_ms_by_service": used, "services_cpu_over_ms": (now_ns - looked_ns) / 1e6,
-                           "steal_ms": None if steal is None or stolen is None else steal - stolen})
-    looked_ns, looked, stolen = clock(), services_cpu(), steal_ms()
 json.dump({"cpu": cpu, "periods": periods, "stalls": stalls}, open(out, "w"))
 """
 
@@ -198,14 +207,24 @@ def load_probes(paths: list[Path]) -> dict:
     return {"periods_by_cpu": periods, "stalls": sorted(stalls, key=lambda s: s["start_s"])}
 
 
-def machine_stall(stall: dict) -> bool:
+def machine_stall(stall: dict, stalls: list[dict] = ()) -> bool:
     """A probe stall the machine made: the ECU and the plant (which the probe runs below)
-    used less CPU time around it than it lasted, so something else held the CPU, or nothing
-    did (the hypervisor).  The time the hypervisor took from that CPU meanwhile (steal) is
-    not theirs, whether or not the kernel charged it to the task it froze.  Unknown CPU time
-    (no schedstat) does not make it theirs."""
+    used less CPU time around it than the CPUs were stalled, so something else held them, or
+    nothing did (the hypervisor).  Stalled: this stall, plus, per other CPU, the longest part
+    of one of ``stalls`` that overlaps it (a whole-VM pause stalls every probe at once, and charges its
+    time to whatever task was running, the ECU's spin included).  The time the hypervisor
+    took from the CPU meanwhile (steal) is not theirs either.  Unknown CPU time (no
+    schedstat) does not make it theirs."""
     used = stall.get("services_cpu_ms")
-    return used is None or used - (stall.get("steal_ms") or 0.0) < stall["length_ms"]
+    if used is None:
+        return True
+    start, end = stall["start_s"], stall["start_s"] + stall["length_ms"] / 1e3
+    others: dict[int, float] = {}
+    for s in stalls:
+        overlap_ms = (min(end, s["start_s"] + s["length_ms"] / 1e3) - max(start, s["start_s"])) * 1e3
+        if s["cpu"] != stall["cpu"] and overlap_ms > 0.0:
+            others[s["cpu"]] = max(others.get(s["cpu"], 0.0), overlap_ms)
+    return used - (stall.get("steal_ms") or 0.0) < stall["length_ms"] + sum(others.values())
 
 
 def stall_interval_s(stall: dict) -> tuple[float, float]:
@@ -221,14 +240,30 @@ def attribute_missed_answers(missed_at_s: list[float], period_s: float, stalls: 
     end (late but in it), so a stall anywhere in it can have held the ECU past that end.  The
     longest such stall explains the miss; a period with none is unexplained (the longest stall
     of the services' own work overlapping it, if any, is named beside it: it explains nothing)."""
-    intervals = [(stall_interval_s(s), s) for s in stalls]
+    by_start = sorted(stalls, key=lambda s: s["start_s"])
+    machine = {id(s): m for s, m in zip(by_start, machine_flags(by_start))}
+    stalls = sorted(stalls, key=lambda s: stall_interval_s(s)[0])
+    flags = [machine[id(s)] for s in stalls]
+    starts = [stall_interval_s(s)[0] for s in stalls]
+    reach_s = max((s["length_ms"] / 1e3 for s in stalls), default=0.0)
     attributed = []
     for at_s in missed_at_s:
-        overlapping = [s for (a, b), s in intervals if a <= at_s + period_s and b >= at_s]
-        longest = {kind: max((s for s in overlapping if machine_stall(s) is kind), key=lambda s: s["length_ms"],
-                             default=None) for kind in (True, False)}
+        near = range(bisect.bisect_left(starts, at_s - reach_s), bisect.bisect_right(starts, at_s + period_s))
+        overlapping = [(stalls[i], flags[i]) for i in near if stall_interval_s(stalls[i])[1] >= at_s]
+        longest = {kind: max((s for s, m in overlapping if m is kind), key=lambda s: s["length_ms"], default=None)
+                   for kind in (True, False)}
         attributed.append({"at_s": at_s, "stall": longest[True], "own_work_stall": longest[False]})
     return attributed
+
+
+def machine_flags(stalls: list[dict]) -> list[bool]:
+    """``machine_stall`` of each of ``stalls`` (sorted by start) against the others at the
+    same time, found by bisection: a long soak's probes note thousands."""
+    starts = [s["start_s"] for s in stalls]
+    reach_s = max((s["length_ms"] / 1e3 for s in stalls), default=0.0)
+    return [machine_stall(s, stalls[bisect.bisect_left(starts, s["start_s"] - reach_s):
+                                    bisect.bisect_right(starts, s["start_s"] + s["length_ms"] / 1e3)])
+            for s in stalls]
 
 
 def missed_answer_verdict(missed: int, attributed: list[dict]) -> tuple[list[str], list[str]]:
@@ -245,13 +280,21 @@ def missed_answer_verdict(missed: int, attributed: list[dict]) -> tuple[list[str
     return [], [f"{missed} answers missed their period, each during a machine stall ({len(stalls)}: {named})"]
 
 
+def kept_stalls(stalls: list[dict]) -> dict:
+    """What soak.json keeps of the probes' stalls: every machine stall, the services' own
+    work from OWN_WORK_KEPT_MS on, and how many shorter ones (probe-cpu*.json has them all:
+    the ECU and the plant wake the probe on their CPU a millisecond late, hundreds of times)."""
+    kept = [s for s, m in zip(stalls, machine_flags(stalls)) if m or s["length_ms"] >= OWN_WORK_KEPT_MS]
+    return {"stalls": kept, "own_work_shorter_not_kept": len(stalls) - len(kept)}
+
+
 def outlier_verdict(ecu_stats: dict, probe: dict) -> dict:
     """Cycles and steps beyond OUTLIER_MS, and for each of the slowest cycles beyond it
     whether the ECU worked that long (its CPU time) or waited for the machine (a probe stall
     at the same moment, or CPU time below the limit)."""
     counts = ecu_stats.get("outliers", {})
     cycle = ecu_stats["service_cycle"]
-    stalls = [s for s in probe["stalls"] if machine_stall(s)]
+    stalls = [s for s, m in zip(probe["stalls"], machine_flags(probe["stalls"])) if m]
     slow = []
     for w in cycle.get("worst_cycles", []):
         if w["cycle_us"] <= OUTLIER_MS * 1e3:
@@ -378,8 +421,7 @@ def main(argv: list[str] | None = None) -> int:
                     "explained_by_machine_stall": sum(a["stall"] is not None for a in attributed),
                     "recorded": len(attributed), "missed": attributed},
         "probe": {"cpus": sorted(int(c) for c in probe["periods_by_cpu"]), "periods_by_cpu": probe["periods_by_cpu"],
-                  "priority": int(probe_chrt[2]) if probe_chrt else 0,
-                  "stalls": probe["stalls"]},
+                  "priority": int(probe_chrt[2]) if probe_chrt else 0, **kept_stalls(probe["stalls"])},
         "faults": {"ecu_safe_cycles": ecu_stats["safe_cycles"], "ecu_timer_cycles": ecu_stats["timer_cycles"],
                    "plant_fallback_cycles": plant_stats["fallback_cycles"],
                    "plant_rejected_frames": plant_stats["rejected_frames"]},
@@ -399,7 +441,7 @@ def main(argv: list[str] | None = None) -> int:
     report["problems"], report["excused"] = problems, excused
     (out / "soak.json").write_text(json.dumps(report, indent=2) + "\n")
     shown = {**report, "answers": {k: v for k, v in report["answers"].items() if k != "missed"},
-             "probe": {**report["probe"], "stalls": len(report["probe"]["stalls"])}}
+             "probe": {**report["probe"], "stalls": len(report["probe"]["stalls"])}}   # (counted)
     print(json.dumps({k: v for k, v in shown.items() if k != "machine"}, indent=2))
     print("\n".join(missed_answer_lines(report)))
     for line in excused:
