@@ -7,7 +7,7 @@ from __future__ import annotations
 
 import pytest
 
-from antishuffle.apps.bench import soak
+from antishuffle.apps.bench import soak, stall_probe
 
 PERIOD_S = 0.02
 
@@ -19,13 +19,13 @@ def _stall(start_s: float, length_ms: float, *, cpu: int = 1, kind: str = "poll"
 
 
 def _explained(missed_at_s: list[float], stalls: list[dict]) -> list[bool]:
-    return [a["stall"] is not None for a in soak.attribute_missed_answers(missed_at_s, PERIOD_S, stalls)]
+    return [a["stall"] is not None for a in stall_probe.attribute_missed_answers(missed_at_s, PERIOD_S, stalls)]
 
 
 def test_a_stall_overlapping_the_missed_period_explains_it():
     stalls = [_stall(100.010, 60.0)]                       # 100.010 .. 100.070 s
     assert _explained([100.000, 100.020, 100.040, 100.060], stalls) == [True] * 4
-    attributed = soak.attribute_missed_answers([100.040], PERIOD_S, stalls)
+    attributed = stall_probe.attribute_missed_answers([100.040], PERIOD_S, stalls)
     assert attributed[0]["stall"]["cpu"] == 1 and attributed[0]["stall"]["length_ms"] == 60.0
 
 
@@ -37,11 +37,11 @@ def test_a_stall_outside_the_period_explains_nothing():
 
 def test_the_longest_overlapping_stall_is_named():
     stalls = [_stall(100.001, 2.0, cpu=0), _stall(100.005, 30.0, cpu=1)]
-    assert soak.attribute_missed_answers([100.000], PERIOD_S, stalls)[0]["stall"]["cpu"] == 1
+    assert stall_probe.attribute_missed_answers([100.000], PERIOD_S, stalls)[0]["stall"]["cpu"] == 1
     # a late wake-up noted after an exact stall may have begun before it (its window is earlier)
     stalls = [_stall(100.001, 2.0, cpu=0), _stall(100.015, 30.0, cpu=1, kind="wake")]
-    assert soak.attribute_missed_answers([100.000], PERIOD_S, stalls)[0]["stall"]["cpu"] == 1
-    assert soak.attribute_missed_answers([99.977], PERIOD_S, stalls)[0]["stall"]["cpu"] == 1
+    assert stall_probe.attribute_missed_answers([100.000], PERIOD_S, stalls)[0]["stall"]["cpu"] == 1
+    assert stall_probe.attribute_missed_answers([99.977], PERIOD_S, stalls)[0]["stall"]["cpu"] == 1
 
 
 def test_a_late_wake_up_may_have_begun_one_probe_period_before_it_was_seen():
@@ -59,18 +59,18 @@ def test_the_services_own_work_is_not_a_machine_stall():
     stalled too.  A stall during which they used as much CPU time as it lasted explains
     nothing; one whose CPU time could not be read is not theirs."""
     own = _stall(100.005, 30.0, services_cpu_ms=41.0)
-    assert not soak.machine_stall(own) and _explained([100.000], [own]) == [False]
-    assert soak.attribute_missed_answers([100.000], PERIOD_S, [own])[0]["own_work_stall"] is own
-    assert soak.machine_stall(_stall(100.005, 30.0, services_cpu_ms=8.0))
-    assert soak.machine_stall(_stall(100.005, 30.0, services_cpu_ms=None))
+    assert not stall_probe.machine_stall(own) and _explained([100.000], [own]) == [False]
+    assert stall_probe.attribute_missed_answers([100.000], PERIOD_S, [own])[0]["own_work_stall"] is own
+    assert stall_probe.machine_stall(_stall(100.005, 30.0, services_cpu_ms=8.0))
+    assert stall_probe.machine_stall(_stall(100.005, 30.0, services_cpu_ms=None))
 
 
 def test_time_the_hypervisor_took_is_not_the_services_work():
     """A vCPU frozen while the ECU ran on it: a kernel that charges the stolen time to the
     running task shows the ECU busy throughout; the CPU's steal time says it was not."""
     frozen = {**_stall(100.005, 30.0, services_cpu_ms=36.0), "steal_ms": 30.0}
-    assert soak.machine_stall(frozen) and _explained([100.000], [frozen]) == [True]
-    assert not soak.machine_stall({**frozen, "steal_ms": 0.0})
+    assert stall_probe.machine_stall(frozen) and _explained([100.000], [frozen]) == [True]
+    assert not stall_probe.machine_stall({**frozen, "steal_ms": 0.0})
 
 
 def test_every_cpu_stalled_at_once_is_more_than_the_services_could_have_done():
@@ -78,18 +78,18 @@ def test_every_cpu_stalled_at_once_is_more_than_the_services_could_have_done():
     the ECU included: the services' CPU time around it is then less than the CPUs lost."""
     cpu0 = {**_stall(100.000, 62.0, cpu=0, kind="wake", services_cpu_ms=70.0), "steal_ms": 0.0}
     cpu1 = {**_stall(100.015, 44.0, cpu=1, services_cpu_ms=70.0), "steal_ms": 0.0}
-    assert not soak.machine_stall(cpu0) and soak.machine_stall(cpu0, [cpu0, cpu1])
+    assert not stall_probe.machine_stall(cpu0) and stall_probe.machine_stall(cpu0, [cpu0, cpu1])
     assert _explained([100.020], [cpu0, cpu1]) == [True]
     # the services busy on both CPUs (as much CPU time as both lost): their own work
     busy = [{**cpu0, "services_cpu_ms": 110.0}, {**cpu1, "services_cpu_ms": 110.0}]
     assert _explained([100.020], busy) == [False]
     # only the part of the other CPU's stall that overlaps this one counts
     long_other = {**cpu1, "start_s": 99.7, "length_ms": 400.0}
-    assert soak.machine_stall(cpu0, [cpu0, long_other]) and not soak.machine_stall(
+    assert stall_probe.machine_stall(cpu0, [cpu0, long_other]) and not stall_probe.machine_stall(
         {**cpu0, "services_cpu_ms": 130.0}, [cpu0, long_other])
     # a stall on the other CPU at another time adds nothing
     later = {**cpu1, "start_s": 100.2}
-    assert not soak.machine_stall(cpu0, [cpu0, later])
+    assert not stall_probe.machine_stall(cpu0, [cpu0, later])
 
 
 def test_no_stall_at_all_explains_nothing():
@@ -111,7 +111,7 @@ def _report(**changes) -> dict:
 
 
 def _answers(missed_at_s: list[float], stalls: list[dict], missed: int | None = None) -> dict:
-    attributed = soak.attribute_missed_answers(missed_at_s, PERIOD_S, stalls)
+    attributed = stall_probe.attribute_missed_answers(missed_at_s, PERIOD_S, stalls)
     return {"missed_period": len(missed_at_s) if missed is None else missed, "missed": attributed}
 
 
@@ -153,7 +153,7 @@ def test_a_functional_failure_or_a_missed_deadline_fails_even_during_a_machine_s
     answers = _answers([100.000], [_stall(100.010, 60.0)])
     problems, excused = soak.verdict(_report(answers=answers, **changes), 5.0)
     assert problems == [problem]
-    assert excused == ["1 answers missed their period, each during a machine stall (1: cpu 1 60.0 ms)"]
+    assert excused == ["1 answer missed its period, each during a machine stall (1: cpu 1 60.0 ms)"]
 
 
 def test_the_report_names_each_missed_period_and_its_stall_or_none():

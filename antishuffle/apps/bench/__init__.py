@@ -11,6 +11,7 @@ start-up, the horizon and the output envelope.
     floor.py             the machine's floor: wake-up latency, polling, a step with cold caches
     soak.py              ECU and plant for a long time: memory growth, losses, deadlines
     soak_outliers.py     the bench's soak section: 10 minutes, cycles and steps beyond 2 ms
+    stall_probe.py       the soak's per-CPU probe: the machine's stalls, told from the services' work
     gain_convergence.py  the horizon study behind ``horizon_steps``
     command_envelope.py  the envelope study behind ``[envelope]``: the commands of a healthy
                          ALQT with the envelope lifted, the limits against them (``--check``)

@@ -1,0 +1,209 @@
+"""The machine-stall probe: one per CPU, and which stalls were the machine's, not the services'.
+
+    python -m antishuffle.apps.bench.stall_probe DURATION_S OUT.json CPU ecu=PID,plant=PID
+
+Pinned to ``CPU`` (a hypervisor stall freezes one vCPU, and only a probe on that CPU sees
+it), the probe wakes every 20 ms and polls the clock for 1 ms; a stall is a stretch of more
+than 1 ms it did not run: between two clock reads ("poll": exact), or a wake-up that late
+("wake": it began at most a probe period before the deadline it was due at).  Run below the
+ECU and the plant (SCHED_FIFO, by its caller), it is stalled by their own work too: with each
+stall goes the CPU time the two used (all their threads, ``/proc/<pid>/task/*/schedstat``)
+from the probe's last look before the stall to its first after it (a thread that ended
+meanwhile: all of it), and the time the hypervisor took from the CPU meanwhile (``/proc/stat``
+steal, 10 ms ticks).  It stops with the plant, or after ``DURATION_S``.
+
+``machine_stall`` tells the machine's stalls from the services' own work;
+``attribute_missed_answers`` sets them beside the periods whose answer missed them.
+"""
+
+from __future__ import annotations
+
+import bisect
+import json
+import os
+import sys
+import time
+from pathlib import Path
+
+PROBE_STALL_MS = 1.0     # a stretch the probe did not run, longer than this, is a stall
+PROBE_PERIOD_S = 0.02    # it wakes this often and polls the clock for PROBE_STALL_MS
+OWN_WORK_KEPT_MS = 5.0   # a report keeps the services' own-work stalls from this long on
+
+
+def services_cpu_ns(pids: dict[int, str]) -> dict[str, tuple[str, int]]:
+    """{thread id: (service, CPU time ns)} of the watched processes; {} without schedstat."""
+    times = {}
+    for pid, name in pids.items():
+        try:
+            tids = os.listdir(f"/proc/{pid}/task")
+        except OSError:
+            continue
+        for tid in tids:
+            try:
+                with open(f"/proc/{pid}/task/{tid}/schedstat") as f:
+                    times[tid] = (name, int(f.read().split()[0]))
+            except (OSError, ValueError, IndexError):
+                pass
+    return times
+
+
+def used_ms(services: list[str], before: dict, after: dict, over_ns: int) -> dict[str, float] | None:
+    """CPU time per service between two looks: a new thread counts whole, one that ended
+    meanwhile (its share unseen) as if it ran all along; None if nothing could be read."""
+    if not before and not after:
+        return None
+    used = dict.fromkeys(services, 0)
+    for tid, (name, t) in after.items():
+        used[name] += t - before.get(tid, (name, 0))[1]
+    for tid, (name, _) in before.items():
+        used[name] += over_ns if tid not in after else 0
+    return {name: ns / 1e6 for name, ns in used.items()}
+
+
+def steal_ms(cpu: int) -> float | None:
+    """The time the hypervisor took from this vCPU since boot (``/proc/stat``)."""
+    row = f"cpu{cpu} "
+    try:
+        with open("/proc/stat") as f:
+            for line in f:
+                if line.startswith(row):
+                    return int(line.split()[8]) * 1000 / os.sysconf("SC_CLK_TCK")
+    except (OSError, ValueError, IndexError):
+        pass
+    return None
+
+
+def probe(duration_s: float, cpu: int, pids: dict[int, str]) -> dict:
+    """Watch ``cpu`` until the last of ``pids`` (the plant) exits or ``duration_s`` passes."""
+    period_ns, window_ns = round(PROBE_PERIOD_S * 1e9), round(PROBE_STALL_MS * 1e6)
+    watched = f"/proc/{list(pids)[-1]}"
+    os.sched_setaffinity(0, {cpu})
+    clock = time.monotonic_ns
+    end = clock() + int(duration_s * 1e9)
+    stalls, periods, deadline = [], 0, clock() + period_ns
+    looked, stolen = services_cpu_ns(pids), steal_ms(cpu)
+    looked_ns = clock()
+    while clock() < end and os.path.exists(watched):
+        time.sleep(max(0.0, (deadline - clock()) / 1e9))
+        woke = last = clock()
+        due = max(deadline, looked_ns)   # the last look may have ended after the deadline: due at once
+        found = [("wake", due, woke - due)] if woke - due > window_ns else []
+        stop = woke + window_ns
+        while (now := clock()) < stop:
+            if now - last > window_ns:
+                found.append(("poll", last, now - last))
+            last = now
+        # the look at the services' CPU time and the steal, timed too: a stall while it reads
+        times, steal = services_cpu_ns(pids), steal_ms(cpu)
+        now = clock()
+        if now - last > window_ns:
+            found.append(("poll", last, now - last))
+        used = used_ms(list(pids.values()), looked, times, now - looked_ns)
+        for kind, start, length in found:
+            stalls.append({"cpu": cpu, "kind": kind, "start_s": start / 1e9, "length_ms": length / 1e6,
+                           "services_cpu_ms": None if used is None else sum(used.values()),
+                           "cpu_ms_by_service": used, "services_cpu_over_ms": (now - looked_ns) / 1e6,
+                           "steal_ms": None if steal is None or stolen is None else steal - stolen})
+        looked_ns, looked, stolen = now, times, steal
+        periods += 1
+        deadline += period_ns
+        if deadline < clock():       # more than a period behind (a stall, seen already): skip ahead
+            deadline = clock() + period_ns
+    return {"cpu": cpu, "periods": periods, "stalls": stalls}
+
+
+def load_probes(paths: list[Path]) -> dict:
+    """The per-CPU probes' files merged: the stalls of all CPUs in time order, the periods
+    each probe ran (a probe that wrote nothing counts 0: its CPU was not watched)."""
+    periods, stalls = {}, []
+    for path in paths:
+        try:
+            probe = json.loads(path.read_text())
+        except (OSError, ValueError):
+            continue
+        periods[str(probe["cpu"])] = probe["periods"]
+        stalls.extend(probe["stalls"])
+    return {"periods_by_cpu": periods, "stalls": sorted(stalls, key=lambda s: s["start_s"])}
+
+
+def machine_stall(stall: dict, stalls: list[dict] = ()) -> bool:
+    """A probe stall the machine made: the ECU and the plant (which the probe runs below)
+    used less CPU time around it than the CPUs were stalled, so something else held them, or
+    nothing did (the hypervisor).  Stalled: this stall, plus, per other CPU, the longest part
+    of one of ``stalls`` that overlaps it (a whole-VM pause stalls every probe at once, and charges its
+    time to whatever task was running, the ECU's spin included).  The time the hypervisor
+    took from the CPU meanwhile (steal) is not theirs either.  Unknown CPU time (no
+    schedstat) does not make it theirs."""
+    used = stall.get("services_cpu_ms")
+    if used is None:
+        return True
+    start, end = stall["start_s"], stall["start_s"] + stall["length_ms"] / 1e3
+    others: dict[int, float] = {}
+    for s in stalls:
+        overlap_ms = (min(end, s["start_s"] + s["length_ms"] / 1e3) - max(start, s["start_s"])) * 1e3
+        if s["cpu"] != stall["cpu"] and overlap_ms > 0.0:
+            others[s["cpu"]] = max(others.get(s["cpu"], 0.0), overlap_ms)
+    return used - (stall.get("steal_ms") or 0.0) < stall["length_ms"] + sum(others.values())
+
+
+def stall_interval_s(stall: dict) -> tuple[float, float]:
+    """When the CPU was taken from the probe: a late wake-up began at most one probe period
+    before the deadline it was due at; a stall between two clock reads is exact."""
+    start = stall["start_s"] - (PROBE_PERIOD_S if stall["kind"] == "wake" else 0.0)
+    return start, stall["start_s"] + stall["length_ms"] / 1e3
+
+
+def attribute_missed_answers(missed_at_s: list[float], period_s: float, stalls: list[dict]) -> list[dict]:
+    """Each period whose answer missed it (its start, monotonic s) with the machine stalls
+    that overlap the window [start, start + period_s]: the answer counts until the period's
+    end (late but in it), so a stall anywhere in it can have held the ECU past that end.  The
+    longest such stall explains the miss; a period with none is unexplained (the longest stall
+    of the services' own work overlapping it, if any, is named beside it: it explains nothing)."""
+    by_start = sorted(stalls, key=lambda s: s["start_s"])
+    machine = {id(s): m for s, m in zip(by_start, machine_flags(by_start))}
+    stalls = sorted(stalls, key=lambda s: stall_interval_s(s)[0])
+    flags = [machine[id(s)] for s in stalls]
+    starts = [stall_interval_s(s)[0] for s in stalls]
+    reach_s = max((s["length_ms"] / 1e3 for s in stalls), default=0.0)
+    attributed = []
+    for at_s in missed_at_s:
+        near = range(bisect.bisect_left(starts, at_s - reach_s), bisect.bisect_right(starts, at_s + period_s))
+        overlapping = [(stalls[i], flags[i]) for i in near if stall_interval_s(stalls[i])[1] >= at_s]
+        longest = {kind: max((s for s, m in overlapping if m is kind), key=lambda s: s["length_ms"], default=None)
+                   for kind in (True, False)}
+        attributed.append({"at_s": at_s, "stall": longest[True], "own_work_stall": longest[False]})
+    return attributed
+
+
+def machine_flags(stalls: list[dict]) -> list[bool]:
+    """``machine_stall`` of each of ``stalls`` (sorted by start) against the others at the
+    same time, found by bisection: a long soak's probes note thousands."""
+    starts = [s["start_s"] for s in stalls]
+    reach_s = max((s["length_ms"] / 1e3 for s in stalls), default=0.0)
+    return [machine_stall(s, stalls[bisect.bisect_left(starts, s["start_s"] - reach_s):
+                                    bisect.bisect_right(starts, s["start_s"] + s["length_ms"] / 1e3)])
+            for s in stalls]
+
+
+def kept_stalls(stalls: list[dict]) -> dict:
+    """What soak.json keeps of the probes' stalls: every machine stall, the services' own
+    work from OWN_WORK_KEPT_MS on, and how many shorter ones (probe-cpu*.json has them all:
+    the ECU and the plant wake the probe on their CPU a millisecond late, hundreds of times)."""
+    kept = [s for s, m in zip(stalls, machine_flags(stalls)) if m or s["length_ms"] >= OWN_WORK_KEPT_MS]
+    return {"stalls": kept, "own_work_shorter_not_kept": len(stalls) - len(kept)}
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = sys.argv[1:] if argv is None else argv
+    if len(args) != 4:
+        print("usage: python -m antishuffle.apps.bench.stall_probe DURATION_S OUT.json CPU ecu=PID,plant=PID",
+              file=sys.stderr)
+        return 2
+    duration_s, out, cpu = float(args[0]), Path(args[1]), int(args[2])
+    pids = {int(pid): name for name, pid in (item.split("=") for item in args[3].split(","))}
+    out.write_text(json.dumps(probe(duration_s, cpu, pids)))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
