@@ -5,6 +5,11 @@ attribution is a pure function of the plant's missed periods and the probes' sta
 
 from __future__ import annotations
 
+import os
+import subprocess
+import sys
+import time
+
 import pytest
 
 from antishuffle.apps.bench import soak, stall_probe
@@ -171,3 +176,17 @@ def test_the_report_names_each_missed_period_and_its_stall_or_none():
     assert lines[2] == "  period at   60.000 s: no machine stall overlaps it"
     assert lines[3] == ("  period at   80.000 s: no machine stall overlaps it (the services' own work stalled cpu 0 "
                         "for 190.0 ms: CPU time around it ecu 190.0 ms, plant 12.0 ms)")
+
+
+def test_the_probes_watch_every_cpu_and_stop_with_the_watched_process(tmp_path):
+    """The real probes (normal scheduling): one per CPU, each running its 20 ms periods, all
+    stopped when the watched process exits, long before their duration."""
+    watched = subprocess.Popen([sys.executable, "-c", "import time; time.sleep(0.5)"])
+    started = time.monotonic()
+    probes = stall_probe.start_probes(tmp_path, {"plant": watched.pid}, duration_s=60.0, priority=0)
+    watched.wait()
+    merged = stall_probe.finish_probes(probes, timeout_s=30.0)
+    assert time.monotonic() - started < 30.0
+    assert sorted(merged["periods_by_cpu"]) == sorted(str(c) for c in os.sched_getaffinity(0))
+    assert all(n > 0 for n in merged["periods_by_cpu"].values()), merged["periods_by_cpu"]
+    assert all(s["cpu"] in os.sched_getaffinity(0) for s in merged["stalls"])

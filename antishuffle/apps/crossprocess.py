@@ -13,6 +13,9 @@ Exits non-zero if a process failed.
 a copy of its service config written to OUT; ``--plant-realtime-priority N`` starts the
 plant under ``chrt -f N`` (the plant has no such setting: in a car the ESC and engine
 modules are real-time nodes of their own, and the ECU's frame-triggered period follows them).
+``--stall-probe-priority N`` runs a machine-stall probe per CPU under SCHED_FIFO N
+(``antishuffle.apps.bench.stall_probe``; below both services) and writes into timing.json
+each plant period without its answer beside the machine stall that overlaps it, if any.
 """
 
 from __future__ import annotations
@@ -29,7 +32,9 @@ import time
 from pathlib import Path
 
 from antishuffle.apps.bench.common import CpuPressure, load_average, machine
-from antishuffle.bus import require_loopback_only_namespace
+from antishuffle.apps.bench.stall_probe import attribute_missed_answers, finish_probes, kept_stalls, start_probes
+from antishuffle.bus import load_database, require_loopback_only_namespace
+from antishuffle.bus.contract import control_period_s
 from antishuffle.command import run_cli
 from antishuffle.timing import LogReadError, analyze, load_log
 from antishuffle.memory import rss_kib
@@ -99,6 +104,9 @@ def main(argv: list[str] | None = None) -> int:
                         help="realtime K times slower than real time, both processes (an emulated machine)")
     parser.add_argument("--plant-realtime-priority", type=int, default=0, metavar="N",
                         help="plant under SCHED_FIFO priority N (chrt -f N); 0 = normal scheduling")
+    parser.add_argument("--stall-probe-priority", type=int, default=0, metavar="N",
+                        help="run the machine-stall probes (one per CPU, SCHED_FIFO N, below the services) and "
+                             "set each plant period without its answer beside the stalls they saw; 0 = none")
     parser.add_argument("--ecu-config", type=Path, default=None,
                         help="the ECU's service config (default: config/services/ecu-udp.toml)")
     parser.add_argument("--plant-config", type=Path, default=None,
@@ -135,13 +143,25 @@ def main(argv: list[str] | None = None) -> int:
     pressure = CpuPressure()
     ecu = subprocess.Popen(ecu_cmd, stdout=subprocess.PIPE, text=True, bufsize=1)
     ecu_peak_rss_kb = plant_peak_rss_kb = None
+    probes: list = []
+    probed = None
     ecu_lines: list[str] = []
     try:
         ecu_lines = _wait_ready(ecu, args.ready_timeout)
         pressure.start()
-        plant = subprocess.run(plant_cmd, timeout=args.run_timeout)
+        plant = subprocess.Popen(plant_cmd)
+        if args.stall_probe_priority > 0:
+            probes = start_probes(out, {"ecu": ecu.pid, "plant": plant.pid}, args.run_timeout,
+                                  args.stall_probe_priority)
+        try:
+            plant.wait(timeout=args.run_timeout)
+        except subprocess.TimeoutExpired:
+            plant.kill()
+            plant.wait()
+            raise
         pressure.stop()
         plant_peak_rss_kb = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss  # the only child waited for
+        probed = finish_probes(probes) if probes else None
     finally:
         ecu_peak_rss_kb = rss_kib(ecu.pid, peak=True)
         ecu.send_signal(signal.SIGTERM)
@@ -166,6 +186,13 @@ def main(argv: list[str] | None = None) -> int:
         "plant_answered": plant_stats["answered"],
         "plant_answered_late": plant_stats["answered_late"],
         "plant_unanswered": plant_stats["unanswered"],
+        # with --stall-probe-priority: each unanswered period beside the machine stalls then
+        "plant_unanswered_attributed": None if probed is None else attribute_missed_answers(
+            plant_stats["unanswered_at_monotonic_s"], control_period_s(load_database()) * (args.time_scale or 1.0),
+            probed["stalls"]),
+        "stall_probe": None if probed is None else {
+            "priority": args.stall_probe_priority, "periods_by_cpu": probed["periods_by_cpu"],
+            **kept_stalls(probed["stalls"])},
         "plant_fallback_cycles": plant_stats["fallback_cycles"],
         "plant_late_cycles": plant_stats["late_cycles"],
         "ecu_exit_code": ecu.returncode,

@@ -38,7 +38,6 @@ import argparse
 import datetime
 import json
 import math
-import os
 import shutil
 import signal
 import subprocess
@@ -51,7 +50,8 @@ from pathlib import Path
 from antishuffle.bus import load_database, require_loopback_only_namespace
 from antishuffle.bus.contract import control_period_s
 from antishuffle.apps.bench.common import CpuPressure, load_average, machine
-from antishuffle.apps.bench.stall_probe import attribute_missed_answers, kept_stalls, load_probes, machine_flags
+from antishuffle.apps.bench.stall_probe import (attribute_missed_answers, finish_probes, kept_stalls,
+                                                machine_flags, start_probes)
 from antishuffle.apps.crossprocess import _wait_ready, realtime_service_config
 from antishuffle.command import run_cli
 from antishuffle.memory import rss_kib
@@ -94,11 +94,10 @@ def foreign_real_time(own: set[int]) -> list[dict]:
     return found
 
 
-def _probe_chrt(ecu_priority: int) -> list[str]:
-    """The probe runs one priority below the plant (which runs at the ECU's): it measures
-    the machine, not the two services."""
-    chrt = shutil.which("chrt")
-    return [chrt, "-f", str(max(1, ecu_priority - 2))] if chrt and ecu_priority > 2 else []
+def _probe_priority(ecu_priority: int) -> int:
+    """The probes run below the plant (which runs at the ECU's): they measure the machine,
+    not the two services (0: no real-time scheduling, as the services)."""
+    return max(1, ecu_priority - 2) if shutil.which("chrt") and ecu_priority > 2 else 0
 
 
 def missed_answer_verdict(missed: int, attributed: list[dict]) -> tuple[list[str], list[str]]:
@@ -180,13 +179,9 @@ def main(argv: list[str] | None = None) -> int:
                                  stdout=subprocess.DEVNULL)
         started = time.monotonic()
         pressure.start()
-        cpus = sorted(os.sched_getaffinity(0))
-        probe_chrt = _probe_chrt(args.realtime_priority)
-        probe_paths = [out / f"probe-cpu{cpu}.json" for cpu in cpus]
-        probes = [subprocess.Popen([*probe_chrt, py, "-m", "antishuffle.apps.bench.stall_probe",
-                                    str(loops * scenario.duration_s + PROBE_SLACK_S), str(path), str(cpu),
-                                    f"ecu={ecu.pid},plant={plant.pid}"])
-                  for cpu, path in zip(cpus, probe_paths)]
+        probe_priority = _probe_priority(args.realtime_priority)
+        probes = start_probes(out, {"ecu": ecu.pid, "plant": plant.pid}, loops * scenario.duration_s + PROBE_SLACK_S,
+                              probe_priority)
         rss_start, rss_end = None, {}
         foreign_seconds, foreign_seen = 0, set()
         while plant.poll() is None:
@@ -197,7 +192,7 @@ def main(argv: list[str] | None = None) -> int:
             if int(elapsed) % 10 == 0:
                 print(f"soak: {elapsed:5.0f} / {loops * scenario.duration_s:.0f} s, ECU RSS {rss_mb(ecu.pid):.1f} MB",
                       file=sys.stderr, flush=True)
-            others = foreign_real_time({ecu.pid, plant.pid, *(p.pid for p in probes), *_children(plant.pid)})
+            others = foreign_real_time({ecu.pid, plant.pid, *(proc.pid for proc, _ in probes), *_children(plant.pid)})
             if others:
                 foreign_seconds += 1
                 foreign_seen.update((o["command"], o["priority"]) for o in others)
@@ -206,8 +201,7 @@ def main(argv: list[str] | None = None) -> int:
                 rss_end = {k: v if v is not None else rss_end.get(k) for k, v in now.items()}
         plant_code = plant.wait()
         pressure.stop()
-        for probe in probes:
-            probe.wait(timeout=60)
+        probe = finish_probes(probes)
     finally:
         ecu.send_signal(signal.SIGTERM)
         try:
@@ -218,7 +212,6 @@ def main(argv: list[str] | None = None) -> int:
     plant_stats = json.loads((out / "plant-stats.json").read_text())
     cycles = plant_stats["cycles"]
     trigger_cycles = ecu_stats["cycles"] - ecu_stats["timer_cycles"]
-    probe = load_probes(probe_paths)
     missed = cycles - (plant_stats["answered"] + plant_stats["answered_late"])
     period_s = control_period_s(load_database())   # the plant's, on the wall clock (time scale 1)
     attributed = attribute_missed_answers(plant_stats.get("unanswered_at_monotonic_s", []), period_s, probe["stalls"])
@@ -249,7 +242,7 @@ def main(argv: list[str] | None = None) -> int:
                     "explained_by_machine_stall": sum(a["stall"] is not None for a in attributed),
                     "recorded": len(attributed), "missed": attributed},
         "probe": {"cpus": sorted(int(c) for c in probe["periods_by_cpu"]), "periods_by_cpu": probe["periods_by_cpu"],
-                  "priority": int(probe_chrt[2]) if probe_chrt else 0, **kept_stalls(probe["stalls"])},
+                  "priority": probe_priority, **kept_stalls(probe["stalls"])},
         "faults": {"ecu_safe_cycles": ecu_stats["safe_cycles"], "ecu_timer_cycles": ecu_stats["timer_cycles"],
                    "plant_fallback_cycles": plant_stats["fallback_cycles"],
                    "plant_rejected_frames": plant_stats["rejected_frames"]},

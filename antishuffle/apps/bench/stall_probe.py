@@ -21,6 +21,8 @@ from __future__ import annotations
 import bisect
 import json
 import os
+import shutil
+import subprocess
 import sys
 import time
 from pathlib import Path
@@ -191,6 +193,33 @@ def kept_stalls(stalls: list[dict]) -> dict:
     the ECU and the plant wake the probe on their CPU a millisecond late, hundreds of times)."""
     kept = [s for s, m in zip(stalls, machine_flags(stalls)) if m or s["length_ms"] >= OWN_WORK_KEPT_MS]
     return {"stalls": kept, "own_work_shorter_not_kept": len(stalls) - len(kept)}
+
+
+def start_probes(out_dir: Path, services: dict[str, int], duration_s: float,
+                 priority: int) -> list[tuple[subprocess.Popen, Path]]:
+    """One probe per CPU this process may run on, under SCHED_FIFO ``priority`` (chrt; 0:
+    normal scheduling), watching ``services`` ({name: pid}: they stop when the last exits, or
+    after ``duration_s``); each writes ``out_dir/probe-cpu<N>.json``."""
+    chrt = shutil.which("chrt")
+    prefix = [chrt, "-f", str(priority)] if chrt and priority > 0 else []
+    watched = ",".join(f"{name}={pid}" for name, pid in services.items())
+    probes = []
+    for cpu in sorted(os.sched_getaffinity(0)):
+        path = out_dir / f"probe-cpu{cpu}.json"
+        probes.append((subprocess.Popen([*prefix, sys.executable, "-m", "antishuffle.apps.bench.stall_probe",
+                                         f"{duration_s:g}", str(path), str(cpu), watched]), path))
+    return probes
+
+
+def finish_probes(probes: list[tuple[subprocess.Popen, Path]], timeout_s: float = 60.0) -> dict:
+    """Wait for the probes (their watched process has exited) and merge their files."""
+    for proc, _ in probes:
+        try:
+            proc.wait(timeout=timeout_s)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            proc.wait()
+    return load_probes([path for _, path in probes])
 
 
 def main(argv: list[str] | None = None) -> int:
