@@ -60,8 +60,8 @@ ANSWER_P99_DEV_MS = 8.0         # ASC_TorqueComp as the plant receives it: trigg
 LATENCY_P99_MS = 8.0            # trigger -> answer, plant's view and ECU's view
 MEAN_PERIOD_TOL_MS = 0.2        # 1 % of the cycle
 ANSWER_WITHIN_MS = 20.0         # every trigger answered within its period
-# a trigger later than this gets the ECU's deadline answer first: the stalls that displace answers
 MAX_TOUCHED_SHARE = 0.1         # stalls touching more periods: a machine this busy excuses nothing
+# a trigger later than this gets the ECU's deadline answer first: the stalls that displace answers
 DEADLINE_MARGIN_MS = load_ecu_service_config(config_file("services", "ecu-udp.toml")).task.deadline_margin_s * 1e3
 
 
