@@ -60,19 +60,21 @@ class PlantRunStats:
     answer_latency_us: LogHistogram = field(default_factory=LogHistogram)
     late_cycles: int = 0           # realtime: the plant's own work overran its period
     faults_injected: dict = field(default_factory=dict)   # per --fault: how many frames it acted on
-    # simulated start times of the unanswered periods (the first MAX_UNANSWERED_RECORDED): which
+    # simulated start times of the unanswered periods (the first MAX_PERIODS_RECORDED): which
     # of them an injected fault explains (antishuffle.faults.explains_missing_answer)
     unanswered_at_s: list = field(default_factory=list)
     # their twin on the monotonic wall clock: when each such period's frames were sent (the same
     # cap), to set beside what else ran on the machine then (the soak's stall probe)
     unanswered_at_monotonic_s: list = field(default_factory=list)
+    # the same for the periods the plant's own work overran (``late_cycles``, the same cap)
+    late_at_monotonic_s: list = field(default_factory=list)
 
     def summary(self) -> dict:
         return {**{k: v for k, v in self.__dict__.items() if k not in ("answer_latency_us", "unanswered_at_s")},
                 "answer_latency_us": self.answer_latency_us.summary()}
 
 
-MAX_UNANSWERED_RECORDED = 10_000   # fixed memory on a soak run that loses its ECU
+MAX_PERIODS_RECORDED = 10_000   # fixed memory on a soak run that loses its ECU or overruns throughout
 
 
 class PlantService:
@@ -143,7 +145,7 @@ class PlantService:
             if self._log_clock is not None:
                 self._log_clock.at(sim_ns / 1e9)
             sent_ns = self._send_cycle()
-            unanswered = self.stats.unanswered
+            unanswered, late = self.stats.unanswered, self.stats.late_cycles
             if lockstep:
                 first = self._periods_run == 1
                 timeout = self.pacing.start_timeout_s if first else self.pacing.answer_timeout_s
@@ -169,9 +171,11 @@ class PlantService:
                 self._frame_log.flush()   # a deferred log: written now, not between two frames
             if rate is not None:
                 self._drain_realtime(rate, answered=arrival_s is not None)
-            if self.stats.unanswered > unanswered and len(self.stats.unanswered_at_s) < MAX_UNANSWERED_RECORDED:
+            if self.stats.unanswered > unanswered and len(self.stats.unanswered_at_s) < MAX_PERIODS_RECORDED:
                 self.stats.unanswered_at_s.append(sim_ns / 1e9)
                 self.stats.unanswered_at_monotonic_s.append(sent_ns / 1e9)
+            if self.stats.late_cycles > late and len(self.stats.late_at_monotonic_s) < MAX_PERIODS_RECORDED:
+                self.stats.late_at_monotonic_s.append(sent_ns / 1e9)
             self.stats.cycles += 1
             if progress is not None:
                 progress(self.plant.time_s)

@@ -1,6 +1,7 @@
 """The soak's verdict: a functional check (a frame lost, a trigger without its cycle, memory,
-an exit code) always fails it; an answer that missed its period fails it unless a machine
-stall the per-CPU probes saw overlaps that period, and then it is excused, visibly.  The
+an exit code) and an ECU overrun always fail it; an answer that missed its period and a
+plant period that overran fail it unless a machine stall the per-CPU probes saw overlaps
+that period, and then they are excused, visibly.  The
 attribution is a pure function of the plant's missed periods and the probes' stalls."""
 
 from __future__ import annotations
@@ -24,13 +25,13 @@ def _stall(start_s: float, length_ms: float, *, cpu: int = 1, kind: str = "poll"
 
 
 def _explained(missed_at_s: list[float], stalls: list[dict]) -> list[bool]:
-    return [a["stall"] is not None for a in stall_probe.attribute_missed_answers(missed_at_s, PERIOD_S, stalls)]
+    return [a["stall"] is not None for a in stall_probe.attribute_periods(missed_at_s, PERIOD_S, stalls)]
 
 
 def test_a_stall_overlapping_the_missed_period_explains_it():
     stalls = [_stall(100.010, 60.0)]                       # 100.010 .. 100.070 s
     assert _explained([100.000, 100.020, 100.040, 100.060], stalls) == [True] * 4
-    attributed = stall_probe.attribute_missed_answers([100.040], PERIOD_S, stalls)
+    attributed = stall_probe.attribute_periods([100.040], PERIOD_S, stalls)
     assert attributed[0]["stall"]["cpu"] == 1 and attributed[0]["stall"]["length_ms"] == 60.0
 
 
@@ -42,21 +43,39 @@ def test_a_stall_outside_the_period_explains_nothing():
 
 def test_the_longest_overlapping_stall_is_named():
     stalls = [_stall(100.001, 2.0, cpu=0), _stall(100.005, 30.0, cpu=1)]
-    assert stall_probe.attribute_missed_answers([100.000], PERIOD_S, stalls)[0]["stall"]["cpu"] == 1
+    assert stall_probe.attribute_periods([100.000], PERIOD_S, stalls)[0]["stall"]["cpu"] == 1
     # a late wake-up noted after an exact stall may have begun before it (its window is earlier)
-    stalls = [_stall(100.001, 2.0, cpu=0), _stall(100.015, 30.0, cpu=1, kind="wake")]
-    assert stall_probe.attribute_missed_answers([100.000], PERIOD_S, stalls)[0]["stall"]["cpu"] == 1
-    assert stall_probe.attribute_missed_answers([99.977], PERIOD_S, stalls)[0]["stall"]["cpu"] == 1
+    late_by_s = stall_probe.PROBE_PERIOD_S / 2
+    stalls = [_stall(100.001, 2.0, cpu=0), _stall(100.020 + late_by_s, 30.0, cpu=1, kind="wake")]
+    assert stall_probe.attribute_periods([100.000], PERIOD_S, stalls)[0]["stall"]["cpu"] == 1
+    assert stall_probe.attribute_periods([100.001 + late_by_s], PERIOD_S, stalls)[0]["stall"]["cpu"] == 1
 
 
 def test_a_late_wake_up_may_have_begun_one_probe_period_before_it_was_seen():
     """A probe asleep when the CPU was taken notes the stall from the deadline it missed:
     the stall began up to a probe period earlier."""
-    seen_late = [_stall(100.030, 40.0, kind="wake")]      # noted 100.030 .. 100.070
+    seen_at_s = 100.020 + stall_probe.PROBE_PERIOD_S * 0.9
+    seen_late = [_stall(seen_at_s, 40.0, kind="wake")]     # noted from seen_at_s on
     assert _explained([100.000], seen_late) == [True]      # the period 100.000 .. 100.020
-    exact = [_stall(100.030, 40.0, kind="poll")]
+    exact = [_stall(seen_at_s, 40.0, kind="poll")]
     assert _explained([100.000], exact) == [False]
-    assert _explained([99.985], seen_late) == [False]      # ended before the stall could have begun
+    # a period that ended before the stall could have begun
+    assert _explained([100.000 - stall_probe.PROBE_PERIOD_S * 0.2], seen_late) == [False]
+
+
+def test_a_stall_explains_a_miss_only_if_it_took_what_the_period_needed():
+    """A 2 ms stall cannot hold an answer that normally comes within 1.5 ms past a 20 ms
+    period's end: a stall explains the miss only if it overlaps the period by ``needed_s``."""
+    needed_s = PERIOD_S - 0.0015
+    short = [_stall(100.005, 2.0, services_cpu_ms=0.0)]
+    assert stall_probe.attribute_periods([100.000], PERIOD_S, short)[0]["stall"] is short[0]
+    assert stall_probe.attribute_periods([100.000], PERIOD_S, short, needed_s)[0]["stall"] is None
+    late_in_it = [_stall(100.005, 40.0)]            # overlaps 15 ms of the period only
+    assert stall_probe.attribute_periods([100.000], PERIOD_S, late_in_it, needed_s)[0]["stall"] is None
+    whole = [_stall(99.999, 40.0)]
+    attributed = stall_probe.attribute_periods([100.000], PERIOD_S, whole, needed_s)[0]
+    assert attributed["stall"] is whole[0] and attributed["overlap_ms"] == pytest.approx(20.0)
+    assert attributed["needed_ms"] == pytest.approx(18.5)
 
 
 def test_the_services_own_work_is_not_a_machine_stall():
@@ -65,9 +84,14 @@ def test_the_services_own_work_is_not_a_machine_stall():
     nothing; one whose CPU time could not be read is not theirs."""
     own = _stall(100.005, 30.0, services_cpu_ms=41.0)
     assert not stall_probe.machine_stall(own) and _explained([100.000], [own]) == [False]
-    assert stall_probe.attribute_missed_answers([100.000], PERIOD_S, [own])[0]["own_work_stall"] is own
+    assert stall_probe.attribute_periods([100.000], PERIOD_S, [own])[0]["own_work_stall"] is own
     assert stall_probe.machine_stall(_stall(100.005, 30.0, services_cpu_ms=8.0))
     assert stall_probe.machine_stall(_stall(100.005, 30.0, services_cpu_ms=None))
+    # the kernel's share of their work (interrupts, switches) is charged to no thread: what is
+    # left to the machine must itself be a stall, more than PROBE_STALL_MS
+    assert not stall_probe.machine_stall(_stall(100.005, 1.86, services_cpu_ms=1.66))
+    assert not stall_probe.machine_stall(_stall(100.005, 30.0, services_cpu_ms=29.0))
+    assert stall_probe.machine_stall(_stall(100.005, 30.0, services_cpu_ms=28.9))
 
 
 def test_time_the_hypervisor_took_is_not_the_services_work():
@@ -106,7 +130,7 @@ def _report(**changes) -> dict:
         "cycles": 3000, "rss_growth_mb": {"ecu": 0.01, "plant": 0.0},
         "frames": {"plant_sent": 9000, "ecu_received": 9000, "inputs_lost": 0, "ecu_transmit_errors": 0},
         "triggers": {"plant_cycles": 3000, "ecu_trigger_cycles": 3000, "not_run": 0},
-        "deadline_misses": {"ecu_overruns": 0, "plant_overran_periods": 0},
+        "deadline_misses": {"ecu_overruns": 0, "plant_overran_periods": 0, "plant_overran": []},
         "answers": {"missed_period": 0, "missed": []},
         "exit_codes": {"ecu": 0, "plant": 0},
     }
@@ -116,7 +140,7 @@ def _report(**changes) -> dict:
 
 
 def _answers(missed_at_s: list[float], stalls: list[dict], missed: int | None = None) -> dict:
-    attributed = stall_probe.attribute_missed_answers(missed_at_s, PERIOD_S, stalls)
+    attributed = stall_probe.attribute_periods(missed_at_s, PERIOD_S, stalls)
     return {"missed_period": len(missed_at_s) if missed is None else missed, "missed": attributed}
 
 
@@ -150,15 +174,46 @@ def test_missed_answers_beyond_the_plants_record_are_unexplained():
      "the ECU ran 2999 trigger cycles for the plant's 3000 periods"),
     ({"rss_growth_mb": {"ecu": 6.0}}, "memory grew by {'ecu': 6.0, 'plant': 0.0} MB (bound 5.0 MB)"),
     ({"exit_codes": {"plant": 1}}, "exit codes {'ecu': 0, 'plant': 1}"),
-    ({"deadline_misses": {"ecu_overruns": 1}}, "deadlines missed"),
+    ({"deadline_misses": {"ecu_overruns": 1}}, "deadlines missed: 1 ECU overruns"),
 ])
 def test_a_functional_failure_or_a_missed_deadline_fails_even_during_a_machine_stall(changes, problem):
     """A stall excuses an answer's lateness, never a lost frame, a trigger without its cycle,
-    memory or an exit code (and an overrun keeps its rule: it fails)."""
+    memory or an exit code (and an ECU overrun keeps its rule: it fails)."""
     answers = _answers([100.000], [_stall(100.010, 60.0)])
     problems, excused = soak.verdict(_report(answers=answers, **changes), 5.0)
     assert problems == [problem]
     assert excused == ["1 answer missed its period, each during a machine stall (1: cpu 1 60.0 ms)"]
+
+
+def test_plant_periods_that_overran_during_machine_stalls_pass_excused():
+    """The plant's own deadline (the rig's, not the ECU's) is a timing figure as a missed
+    answer: each overran period within a machine stall is excused, one outside fails."""
+    stalls = [_stall(100.010, 60.0, cpu=0)]
+    overran = stall_probe.attribute_periods([100.020, 100.040], PERIOD_S, stalls)
+    report = _report(deadline_misses={"plant_overran_periods": 2, "plant_overran": overran})
+    assert soak.verdict(report, 5.0) == (
+        [], ["2 plant periods overran, each during a machine stall (1: cpu 0 60.0 ms)"])
+    overran = stall_probe.attribute_periods([100.020, 130.000], PERIOD_S, stalls)
+    report = _report(deadline_misses={"plant_overran_periods": 2, "plant_overran": overran})
+    assert soak.verdict(report, 5.0) == (["1 of 2 plant periods overran, not explained by a machine stall"], [])
+    # beyond the plant's record: unexplained; the services' own work: unexplained
+    report = _report(deadline_misses={"plant_overran_periods": 3,
+                                      "plant_overran": stall_probe.attribute_periods([100.020], PERIOD_S, stalls)})
+    assert soak.verdict(report, 5.0)[0] == ["2 of 3 plant periods overran, not explained by a machine stall"]
+    own = [_stall(100.010, 60.0, services_cpu_ms=61.0)]
+    report = _report(deadline_misses={"plant_overran_periods": 1,
+                                      "plant_overran": stall_probe.attribute_periods([100.020], PERIOD_S, own)})
+    assert soak.verdict(report, 5.0)[0] == ["1 of 1 plant periods overran, not explained by a machine stall"]
+
+
+def test_both_kinds_excused_together_and_an_ecu_overrun_still_fails():
+    stalls = [_stall(100.010, 60.0, cpu=1)]
+    report = _report(answers=_answers([100.000], stalls), deadline_misses={
+        "ecu_overruns": 1, "plant_overran_periods": 1,
+        "plant_overran": stall_probe.attribute_periods([100.020], PERIOD_S, stalls)})
+    assert soak.verdict(report, 5.0) == (["deadlines missed: 1 ECU overruns"], [
+        "1 plant period overran, each during a machine stall (1: cpu 1 60.0 ms)",
+        "1 answer missed its period, each during a machine stall (1: cpu 1 60.0 ms)"])
 
 
 def test_the_report_names_each_missed_period_and_its_stall_or_none():
@@ -168,18 +223,29 @@ def test_the_report_names_each_missed_period_and_its_stall_or_none():
          "cpu_ms_by_service": {"ecu": 190.0, "plant": 12.0}, "steal_ms": 0.0}])
     for a, after_start_s in zip(answers["missed"], (10.0, 60.0, 80.0)):
         a["after_start_s"] = after_start_s
-    report = {"cycles": 3000, "answers": {**answers, "recorded": 3, "window": "w"}}
-    lines = soak.missed_answer_lines(report)
+    overran = stall_probe.attribute_periods([100.000], PERIOD_S, [{**_stall(100.010, 60.0), "steal_ms": 5.0}])
+    overran[0]["after_start_s"] = 10.0
+    report = {"cycles": 3000, "answers": {**answers, "recorded": 3, "window": "w"},
+              "deadline_misses": {"plant_overran_periods": 2, "plant_overran": overran}}
+    lines = soak.stall_lines(report)
+    assert lines[:3] == ["plant periods overran: 2 of 3000",
+                         "  period at   10.000 s: probe stall on cpu 1, 60.0 ms, 10.0 ms of it in the period (poll; "
+                         "the ECU's and the plant's CPU time around it 2.0 ms, the CPU's steal time 5.0 ms)",
+                         "  1 more not recorded (the plant's cap)"]
+    lines = lines[3:]
     assert lines[0] == "missed answers: 3 of 3000 periods (window: w)"
-    assert lines[1] == ("  period at   10.000 s: probe stall on cpu 1, 60.0 ms (poll; CPU time around it ecu 0.5 ms, "
-                        "plant 3.0 ms, the CPU's steal time 0.0 ms)")
+    assert lines[1] == ("  period at   10.000 s: probe stall on cpu 1, 60.0 ms, 10.0 ms of it in the period (poll; "
+                        "CPU time around it ecu 0.5 ms, plant 3.0 ms, the CPU's steal time 0.0 ms)")
     assert lines[2] == "  period at   60.000 s: no machine stall overlaps it"
-    assert lines[3] == ("  period at   80.000 s: no machine stall overlaps it (the services' own work stalled cpu 0 "
-                        "for 190.0 ms: CPU time around it ecu 190.0 ms, plant 12.0 ms)")
+    assert lines[3] == ("  period at   80.000 s: no machine stall overlaps it (the services' own work stalled "
+                        "cpu 0 for 190.0 ms: CPU time around it ecu 190.0 ms, plant 12.0 ms)")
+    needed = soak.period_lines("t", 1, [{**answers["missed"][1], "needed_ms": 18.5}])
+    assert needed[1] == "  period at   60.000 s: no machine stall took 18.5 ms of it"
+    assert len(lines) == 4
 
 
 def test_the_probes_watch_every_cpu_and_stop_with_the_watched_process(tmp_path):
-    """The real probes (normal scheduling): one per CPU, each running its 20 ms periods, all
+    """The real probes (normal scheduling): one per CPU, each running its periods, all
     stopped when the watched process exits, long before their duration."""
     watched = subprocess.Popen([sys.executable, "-c", "import time; time.sleep(0.5)"])
     started = time.monotonic()
@@ -190,3 +256,10 @@ def test_the_probes_watch_every_cpu_and_stop_with_the_watched_process(tmp_path):
     assert sorted(merged["periods_by_cpu"]) == sorted(str(c) for c in os.sched_getaffinity(0))
     assert all(n > 0 for n in merged["periods_by_cpu"].values()), merged["periods_by_cpu"]
     assert all(s["cpu"] in os.sched_getaffinity(0) for s in merged["stalls"])
+
+
+def test_what_a_stall_must_take_is_the_period_less_what_it_normally_needs():
+    assert stall_probe.stall_needed_s(0.02, {"p99": 1500.0}) == pytest.approx(0.0185)
+    assert stall_probe.stall_needed_s(0.02, {"p99": 1500.0}, work_s=0.001) == pytest.approx(0.0175)
+    assert stall_probe.stall_needed_s(0.02, {"p99": None}) == 0.02        # no answer came: the whole period
+    assert stall_probe.stall_needed_s(0.02, {"p99": 30_000.0}) == 0.0     # never negative

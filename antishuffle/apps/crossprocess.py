@@ -32,7 +32,8 @@ import time
 from pathlib import Path
 
 from antishuffle.apps.bench.common import CpuPressure, load_average, machine
-from antishuffle.apps.bench.stall_probe import attribute_missed_answers, finish_probes, kept_stalls, start_probes
+from antishuffle.apps.bench.stall_probe import (attribute_periods, finish_probes, kept_stalls, stall_needed_s,
+                                                start_probes)
 from antishuffle.bus import load_database, require_loopback_only_namespace
 from antishuffle.bus.contract import control_period_s
 from antishuffle.command import run_cli
@@ -173,6 +174,7 @@ def main(argv: list[str] | None = None) -> int:
             ecu.communicate()
     ecu_stats = json.loads((out / "ecu-stats.json").read_text())
     plant_stats = json.loads((out / "plant-stats.json").read_text())
+    period_s = control_period_s(load_database()) * (args.time_scale or 1.0)   # on the wall clock
     timing = {
         "pacing": args.pacing,
         "ecu_rx_tx_latency_us": ecu_stats["rx_tx_latency_us"],
@@ -187,9 +189,9 @@ def main(argv: list[str] | None = None) -> int:
         "plant_answered_late": plant_stats["answered_late"],
         "plant_unanswered": plant_stats["unanswered"],
         # with --stall-probe-priority: each unanswered period beside the machine stalls then
-        "plant_unanswered_attributed": None if probed is None else attribute_missed_answers(
-            plant_stats["unanswered_at_monotonic_s"], control_period_s(load_database()) * (args.time_scale or 1.0),
-            probed["stalls"]),
+        "plant_unanswered_attributed": None if probed is None else attribute_periods(
+            plant_stats["unanswered_at_monotonic_s"], period_s, probed["stalls"],
+            stall_needed_s(period_s, plant_stats["answer_latency_us"])),
         "stall_probe": None if probed is None else {
             "priority": args.stall_probe_priority, "periods_by_cpu": probed["periods_by_cpu"],
             **kept_stalls(probed["stalls"])},

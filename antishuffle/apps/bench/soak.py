@@ -14,13 +14,15 @@ CI runs it for 2 minutes.
 Verdict (``verdict``).  Functional, whatever the machine did: it exits 1 on an input frame
 lost (the plant's count sent against the ECU's received), an ECU frame not sent, a plant
 period whose trigger ran no ECU cycle, memory growth beyond ``--max-rss-growth-mb``, or an
-exit code.  Timing: a deadline missed (an ECU overrun, a plant period that overran) fails;
-an answer that missed its period (the plant's ``unanswered``: no ASC_TorqueComp within the
-period its trigger began) fails unless a machine stall overlaps that period, and then the
-soak passes with ``EXCUSED``, the count and the stalls, also in soak.json (``excused``).
+exit code.  Timing: an ECU overrun fails; a plant period that overran (the plant's own work
+past its deadline: the rig's, not the ECU's) and an answer that missed its period (the
+plant's ``unanswered``: no ASC_TorqueComp within the period its trigger began) fail unless a
+machine stall took what that period normally leaves over (the period less the answer's p99
+latency, and for an overrun less the plant's work per period too, both of the same run); then
+the soak passes with ``EXCUSED``, the count and the stalls, also in soak.json (``excused``).
 
 The machine: a probe per CPU (pinned, SCHED_FIFO, one priority below the plant) wakes
-every 20 ms, polls the clock for 1 ms and notes every stretch it did not run for more than
+every 5 ms, polls the clock for 0.25 ms and notes every stretch it did not run for more than
 1 ms: the machine's own stalls (the hypervisor freezing that vCPU, other jobs' real-time
 tasks, a pause of the whole VM), and the ECU's and the plant's own work on its CPU, told
 apart by the CPU time the two used around the stall against the CPU time the probes lost
@@ -38,6 +40,7 @@ import argparse
 import datetime
 import json
 import math
+import resource
 import shutil
 import signal
 import subprocess
@@ -50,8 +53,8 @@ from pathlib import Path
 from antishuffle.bus import load_database, require_loopback_only_namespace
 from antishuffle.bus.contract import control_period_s
 from antishuffle.apps.bench.common import CpuPressure, load_average, machine
-from antishuffle.apps.bench.stall_probe import (attribute_missed_answers, finish_probes, kept_stalls,
-                                                machine_flags, start_probes)
+from antishuffle.apps.bench.stall_probe import (attribute_periods, finish_probes, kept_stalls, machine_flags,
+                                                stall_needed_s, start_probes)
 from antishuffle.apps.crossprocess import _wait_ready, realtime_service_config
 from antishuffle.command import run_cli
 from antishuffle.memory import rss_kib
@@ -94,24 +97,33 @@ def foreign_real_time(own: set[int]) -> list[dict]:
     return found
 
 
+def _cpu_s(usage: resource.struct_rusage) -> float:
+    return usage.ru_utime + usage.ru_stime
+
+
 def _probe_priority(ecu_priority: int) -> int:
     """The probes run below the plant (which runs at the ECU's): they measure the machine,
     not the two services (0: no real-time scheduling, as the services)."""
     return max(1, ecu_priority - 2) if shutil.which("chrt") and ecu_priority > 2 else 0
 
 
-def missed_answer_verdict(missed: int, attributed: list[dict]) -> tuple[list[str], list[str]]:
-    """(problems, excuses) of the answers that missed their period: all explained by a
-    machine stall, an excuse that names the count and the stalls; any one not (or not
-    recorded: beyond the plant's cap), a problem."""
+MISSED_ANSWER = ("answer missed its period", "answers missed their period")
+OVERRAN_PERIOD = ("plant period overran", "plant periods overran")
+
+
+def stall_verdict(what: tuple[str, str], missed: int, attributed: list[dict]) -> tuple[list[str], list[str]]:
+    """(problems, excuses) of the periods that missed a deadline (``what``: the words for one
+    and for many): all explained by a machine stall, an excuse that names the count and the
+    stalls; any one not (or not recorded: beyond the plant's cap), a problem."""
     unexplained = missed - sum(a["stall"] is not None for a in attributed)
     if missed == 0:
         return [], []
+    one, many = what
     if unexplained:
-        return [f"{unexplained} of {missed} answers missed their period, not explained by a machine stall"], []
+        return [f"{unexplained} of {missed} {many}, not explained by a machine stall"], []
     stalls = {(s["cpu"], s["start_s"]): s for s in (a["stall"] for a in attributed)}
     named = ", ".join(f"cpu {s['cpu']} {s['length_ms']:.1f} ms" for s in stalls.values())
-    counted = "1 answer missed its period" if missed == 1 else f"{missed} answers missed their period"
+    counted = f"1 {one}" if missed == 1 else f"{missed} {many}"
     return [], [f"{counted}, each during a machine stall ({len(stalls)}: {named})"]
 
 
@@ -173,6 +185,7 @@ def main(argv: list[str] | None = None) -> int:
     try:
         _wait_ready(ecu, 120.0)
         threading.Thread(target=lambda: [None for _ in ecu.stdout], daemon=True).start()  # keep the pipe drained
+        children_before = resource.getrusage(resource.RUSAGE_CHILDREN)   # the plant is the next reaped
         plant = subprocess.Popen([*chrt, py, "-m", "plant_sim", "--config", str(config_file("services", "plant-udp.toml")),
                                   "--scenario", "soak", "--loops", str(loops), "--pacing", "realtime",
                                   "--stats-json", str(out / "plant-stats.json"), "--no-telemetry"],
@@ -200,6 +213,7 @@ def main(argv: list[str] | None = None) -> int:
                 now = {"ecu": rss_mb(ecu.pid), "plant": rss_mb(plant.pid)}
                 rss_end = {k: v if v is not None else rss_end.get(k) for k, v in now.items()}
         plant_code = plant.wait()
+        plant_cpu_s = _cpu_s(resource.getrusage(resource.RUSAGE_CHILDREN)) - _cpu_s(children_before)
         pressure.stop()
         probe = finish_probes(probes)
     finally:
@@ -214,14 +228,29 @@ def main(argv: list[str] | None = None) -> int:
     trigger_cycles = ecu_stats["cycles"] - ecu_stats["timer_cycles"]
     missed = cycles - (plant_stats["answered"] + plant_stats["answered_late"])
     period_s = control_period_s(load_database())   # the plant's, on the wall clock (time scale 1)
-    attributed = attribute_missed_answers(plant_stats.get("unanswered_at_monotonic_s", []), period_s, probe["stalls"])
-    for a in attributed:
+    # a stall explains a miss only if it took what the period normally leaves over: for a
+    # plant period that overran, less the plant's own work too (its CPU time per period,
+    # start-up included)
+    plant_work_s = plant_cpu_s / cycles if cycles else 0.0
+    answer_needed_s = stall_needed_s(period_s, plant_stats["answer_latency_us"])
+    overran_needed_s = stall_needed_s(period_s, plant_stats["answer_latency_us"], plant_work_s)
+    attributed = attribute_periods(plant_stats.get("unanswered_at_monotonic_s", []), period_s, probe["stalls"],
+                                   answer_needed_s)
+    overran = attribute_periods(plant_stats.get("late_at_monotonic_s", []), period_s, probe["stalls"],
+                                overran_needed_s)
+    for a in attributed + overran:
         a["after_start_s"] = a["at_s"] - started
     report = {
         "measured_at": started_at, "command": command,
         "duration_s": loops * scenario.duration_s, "loops": loops, "cycles": cycles,
         "realtime_priority": args.realtime_priority,
-        "deadline_misses": {"ecu_overruns": ecu_stats["overruns"], "plant_overran_periods": plant_stats["late_cycles"]},
+        # timing: an ECU overrun fails; a plant period that overran (the rig's own deadline, not
+        # the ECU's) fails unless a machine stall overlaps it, as a missed answer
+        "deadline_misses": {"ecu_overruns": ecu_stats["overruns"], "plant_overran_periods": plant_stats["late_cycles"],
+                            "plant_overran_explained_by_machine_stall": sum(a["stall"] is not None for a in overran),
+                            "plant_work_per_period_ms": plant_work_s * 1e3,
+                            "stall_needed_ms": overran_needed_s * 1e3,
+                            "plant_overran_recorded": len(overran), "plant_overran": overran},
         "rx_tx_latency_us": ecu_stats["rx_tx_latency_us"],
         "period_jitter_ms": ecu_stats["period_jitter_ms"],
         "rss_mb": {"start": rss_start, "end": rss_end},
@@ -240,6 +269,8 @@ def main(argv: list[str] | None = None) -> int:
                     "missed_period": missed, "period_s": period_s,
                     "window": "the missed period itself, [sent, sent + period]: an answer counts until the period's end",
                     "explained_by_machine_stall": sum(a["stall"] is not None for a in attributed),
+                    # a stall explains a miss only if it overlapped this much of the period
+                    "stall_needed_ms": answer_needed_s * 1e3,
                     "recorded": len(attributed), "missed": attributed},
         "probe": {"cpus": sorted(int(c) for c in probe["periods_by_cpu"]), "periods_by_cpu": probe["periods_by_cpu"],
                   "priority": probe_priority, **kept_stalls(probe["stalls"])},
@@ -262,9 +293,10 @@ def main(argv: list[str] | None = None) -> int:
     report["problems"], report["excused"] = problems, excused
     (out / "soak.json").write_text(json.dumps(report, indent=2) + "\n")
     shown = {**report, "answers": {k: v for k, v in report["answers"].items() if k != "missed"},
+             "deadline_misses": {k: v for k, v in report["deadline_misses"].items() if k != "plant_overran"},
              "probe": {**report["probe"], "stalls": len(report["probe"]["stalls"])}}   # (counted)
     print(json.dumps({k: v for k, v in shown.items() if k != "machine"}, indent=2))
-    print("\n".join(missed_answer_lines(report)))
+    print("\n".join(stall_lines(report)))
     for line in excused:
         print("soak: EXCUSED: " + line)
     print("soak: " + ("PASS" if not problems else "FAIL: " + "; ".join(problems)))
@@ -274,9 +306,9 @@ def main(argv: list[str] | None = None) -> int:
 def verdict(report: dict, max_rss_growth_mb: float) -> tuple[list[str], list[str]]:
     """(problems, excuses).  Functional checks fail the soak whatever the machine did: a
     frame lost or not sent, a trigger the ECU ran no cycle for, memory growth, an exit code.
-    Timing: a deadline missed (ECU overrun, plant period overran) fails as before; an answer
-    that missed its period fails unless a machine stall explains it (then it is excused,
-    visibly, with the count and the stalls)."""
+    Timing: an ECU overrun fails; a plant period that overran and an answer that missed its
+    period fail unless a machine stall explains each (then they are excused, visibly, with
+    the count and the stalls)."""
     problems = []
     growth = report["rss_growth_mb"]
     if any(g > max_rss_growth_mb for g in growth.values()):
@@ -292,11 +324,15 @@ def verdict(report: dict, max_rss_growth_mb: float) -> tuple[list[str], list[str
         problems.append(f"the ECU ran {triggers['ecu_trigger_cycles']} trigger cycles for the plant's "
                         f"{triggers['plant_cycles']} periods")
     misses = report["deadline_misses"]
-    if misses["ecu_overruns"] or misses["plant_overran_periods"]:
-        problems.append("deadlines missed")
+    if misses["ecu_overruns"]:
+        problems.append(f"deadlines missed: {misses['ecu_overruns']} ECU overruns")
     answers = report["answers"]
-    missed_problems, excused = missed_answer_verdict(answers["missed_period"], answers["missed"])
-    problems += missed_problems
+    excused = []
+    for what, missed, attributed in ((OVERRAN_PERIOD, misses["plant_overran_periods"], misses["plant_overran"]),
+                                     (MISSED_ANSWER, answers["missed_period"], answers["missed"])):
+        more_problems, more_excused = stall_verdict(what, missed, attributed)
+        problems += more_problems
+        excused += more_excused
     if any(code != 0 for code in report["exit_codes"].values()):
         problems.append(f"exit codes {report['exit_codes']}")
     return problems, excused
@@ -313,22 +349,33 @@ def _services_cpu(stall: dict) -> str:
     return "CPU time around it " + ", ".join(f"{name} {ms:.1f} ms" for name, ms in by_service.items())
 
 
-def missed_answer_lines(report: dict) -> list[str]:
-    """The report's section on the answers that missed their period: each with its time and
-    the machine stall that overlaps it, or none."""
-    answers = report["answers"]
-    lines = [f"missed answers: {answers['missed_period']} of {report['cycles']} periods (window: {answers['window']})"]
-    for a in answers["missed"]:
+def stall_lines(report: dict) -> list[str]:
+    """The report's sections on the plant periods that overran and the answers that missed
+    their period: each with its time and the machine stall that explains it, or none."""
+    answers, misses = report["answers"], report["deadline_misses"]
+    return (period_lines(f"plant periods overran: {misses['plant_overran_periods']} of {report['cycles']}",
+                         misses["plant_overran_periods"], misses["plant_overran"])
+            + period_lines(f"missed answers: {answers['missed_period']} of {report['cycles']} periods "
+                           f"(window: {answers['window']})", answers["missed_period"], answers["missed"]))
+
+
+def period_lines(title: str, count: int, attributed: list[dict]) -> list[str]:
+    lines = [title]
+    for a in attributed:
         s = a["stall"]
         own = a.get("own_work_stall")
-        lines.append(f"  period at {a['after_start_s']:8.3f} s: "
-                     + ("no machine stall overlaps it" + ("" if own is None else
-                        f" (the services' own work stalled cpu {own['cpu']} for {own['length_ms']:.1f} ms: "
-                        f"{_services_cpu(own)})") if s is None else
-                        f"probe stall on cpu {s['cpu']}, {s['length_ms']:.1f} ms ({s['kind']}; {_services_cpu(s)}, "
-                        f"the CPU's steal time {_ms(s.get('steal_ms'))})"))
-    if answers["recorded"] < answers["missed_period"]:
-        lines.append(f"  {answers['missed_period'] - answers['recorded']} more not recorded (the plant's cap)")
+        if s is None:
+            needed_ms = a.get("needed_ms") or 0.0
+            text = ("no machine stall " + (f"took {needed_ms:.1f} ms of it" if needed_ms > 0 else "overlaps it")
+                    + ("" if own is None else
+                    f" (the services' own work stalled cpu {own['cpu']} for {own['length_ms']:.1f} ms: "
+                    f"{_services_cpu(own)})"))
+        else:
+            text = (f"probe stall on cpu {s['cpu']}, {s['length_ms']:.1f} ms, {a['overlap_ms']:.1f} ms of it in the "
+                    f"period ({s['kind']}; {_services_cpu(s)}, the CPU's steal time {_ms(s.get('steal_ms'))})")
+        lines.append(f"  period at {a['after_start_s']:8.3f} s: {text}")
+    if len(attributed) < count:
+        lines.append(f"  {count - len(attributed)} more not recorded (the plant's cap)")
     return lines
 
 

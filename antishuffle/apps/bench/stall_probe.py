@@ -3,7 +3,7 @@
     python -m antishuffle.apps.bench.stall_probe DURATION_S OUT.json CPU ecu=PID,plant=PID
 
 Pinned to ``CPU`` (a hypervisor stall freezes one vCPU, and only a probe on that CPU sees
-it), the probe wakes every 20 ms and polls the clock for 1 ms; a stall is a stretch of more
+it), the probe wakes every 5 ms and polls the clock for 0.25 ms; a stall is a stretch of more
 than 1 ms it did not run: between two clock reads ("poll": exact), or a wake-up that late
 ("wake": it began at most a probe period before the deadline it was due at).  Run below the
 ECU and the plant (SCHED_FIFO, by its caller), it is stalled by their own work too: with each
@@ -13,7 +13,7 @@ meanwhile: all of it), and the time the hypervisor took from the CPU meanwhile (
 steal, 10 ms ticks).  It stops with the plant, or after ``DURATION_S``.
 
 ``machine_stall`` tells the machine's stalls from the services' own work;
-``attribute_missed_answers`` sets them beside the periods whose answer missed them.
+``attribute_periods`` sets them beside the periods that missed their deadline.
 """
 
 from __future__ import annotations
@@ -28,7 +28,12 @@ import time
 from pathlib import Path
 
 PROBE_STALL_MS = 1.0     # a stretch the probe did not run, longer than this, is a stall
-PROBE_PERIOD_S = 0.02    # it wakes this often and polls the clock for PROBE_STALL_MS
+# It wakes this often and polls the clock for PROBE_POLL_MS.  Short, so that a probe is due
+# within a few ms of any moment: a pause of the whole VM then shows on every CPU's probe for
+# nearly its whole length (a sleeping probe sees only the part after its deadline), and a
+# late wake-up's start is known to within this.
+PROBE_PERIOD_S = 0.005
+PROBE_POLL_MS = 0.25
 OWN_WORK_KEPT_MS = 5.0   # a report keeps the services' own-work stalls from this long on
 
 
@@ -77,7 +82,7 @@ def steal_ms(cpu: int) -> float | None:
 
 def probe(duration_s: float, cpu: int, pids: dict[int, str]) -> dict:
     """Watch ``cpu`` until the last of ``pids`` (the plant) exits or ``duration_s`` passes."""
-    period_ns, window_ns = round(PROBE_PERIOD_S * 1e9), round(PROBE_STALL_MS * 1e6)
+    period_ns, window_ns, poll_ns = round(PROBE_PERIOD_S * 1e9), round(PROBE_STALL_MS * 1e6), round(PROBE_POLL_MS * 1e6)
     watched = f"/proc/{list(pids)[-1]}"
     os.sched_setaffinity(0, {cpu})
     clock = time.monotonic_ns
@@ -90,7 +95,7 @@ def probe(duration_s: float, cpu: int, pids: dict[int, str]) -> dict:
         woke = last = clock()
         due = max(deadline, looked_ns)   # the last look may have ended after the deadline: due at once
         found = [("wake", due, woke - due)] if woke - due > window_ns else []
-        stop = woke + window_ns
+        stop = woke + poll_ns
         while (now := clock()) < stop:
             if now - last > window_ns:
                 found.append(("poll", last, now - last))
@@ -130,8 +135,8 @@ def load_probes(paths: list[Path]) -> dict:
 
 def machine_stall(stall: dict, stalls: list[dict] = ()) -> bool:
     """A probe stall the machine made: the ECU and the plant (which the probe runs below)
-    used less CPU time around it than the CPUs were stalled, so something else held them, or
-    nothing did (the hypervisor).  Stalled: this stall, plus, per other CPU, the longest part
+    used less CPU time around it than the CPUs were stalled, by more than PROBE_STALL_MS, so
+    something else held them that long, or nothing did (the hypervisor).  Stalled: this stall, plus, per other CPU, the longest part
     of one of ``stalls`` that overlaps it (a whole-VM pause stalls every probe at once, and charges its
     time to whatever task was running, the ECU's spin included).  The time the hypervisor
     took from the CPU meanwhile (steal) is not theirs either.  Unknown CPU time (no
@@ -145,7 +150,9 @@ def machine_stall(stall: dict, stalls: list[dict] = ()) -> bool:
         overlap_ms = (min(end, s["start_s"] + s["length_ms"] / 1e3) - max(start, s["start_s"])) * 1e3
         if s["cpu"] != stall["cpu"] and overlap_ms > 0.0:
             others[s["cpu"]] = max(others.get(s["cpu"], 0.0), overlap_ms)
-    return used - (stall.get("steal_ms") or 0.0) < stall["length_ms"] + sum(others.values())
+    # the machine's part must itself be a stall: the kernel's own work for the services
+    # (interrupts, switches) is charged to no thread, and must not make their work the machine's
+    return stall["length_ms"] + sum(others.values()) - (used - (stall.get("steal_ms") or 0.0)) > PROBE_STALL_MS
 
 
 def stall_interval_s(stall: dict) -> tuple[float, float]:
@@ -155,25 +162,42 @@ def stall_interval_s(stall: dict) -> tuple[float, float]:
     return start, stall["start_s"] + stall["length_ms"] / 1e3
 
 
-def attribute_missed_answers(missed_at_s: list[float], period_s: float, stalls: list[dict]) -> list[dict]:
-    """Each period whose answer missed it (its start, monotonic s) with the machine stalls
-    that overlap the window [start, start + period_s]: the answer counts until the period's
-    end (late but in it), so a stall anywhere in it can have held the ECU past that end.  The
-    longest such stall explains the miss; a period with none is unexplained (the longest stall
-    of the services' own work overlapping it, if any, is named beside it: it explains nothing)."""
+def stall_needed_s(period_s: float, answer_latency_us: dict, work_s: float = 0.0) -> float:
+    """How much of a missed period a machine stall must take to explain the miss: the period
+    less what it normally needs, measured in the same run, the answer's latency (the plant's
+    p99, sent to received) and ``work_s`` (the plant's own work, for a period it overran).
+    Nothing measured: the whole period."""
+    p99_us = answer_latency_us.get("p99")
+    return max(0.0, period_s - (0.0 if p99_us is None else p99_us / 1e6) - work_s)
+
+
+def attribute_periods(periods_at_s: list[float], period_s: float, stalls: list[dict],
+                      needed_s: float = 0.0) -> list[dict]:
+    """Each period that missed its deadline (its start, monotonic s: an answer that did not
+    come within it, or the plant's own work that overran it) with the machine stalls that
+    overlap the window [start, start + period_s] for at least ``needed_s`` (the caller's
+    derivation: how much of the period the machine must have taken for the miss, the
+    period less what the service normally needs of it).  The longest such stall explains
+    the miss, with its overlap (``overlap_ms``); a period with none is unexplained (the
+    longest stall of the services' own work overlapping it, if any, is named beside it: it
+    explains nothing)."""
     by_start = sorted(stalls, key=lambda s: s["start_s"])
     machine = {id(s): m for s, m in zip(by_start, machine_flags(by_start))}
     stalls = sorted(stalls, key=lambda s: stall_interval_s(s)[0])
     flags = [machine[id(s)] for s in stalls]
     starts = [stall_interval_s(s)[0] for s in stalls]
-    reach_s = max((s["length_ms"] / 1e3 for s in stalls), default=0.0)
+    reach_s = max((s["length_ms"] / 1e3 for s in stalls), default=0.0) + PROBE_PERIOD_S
     attributed = []
-    for at_s in missed_at_s:
+    for at_s in periods_at_s:
         near = range(bisect.bisect_left(starts, at_s - reach_s), bisect.bisect_right(starts, at_s + period_s))
-        overlapping = [(stalls[i], flags[i]) for i in near if stall_interval_s(stalls[i])[1] >= at_s]
-        longest = {kind: max((s for s, m in overlapping if m is kind), key=lambda s: s["length_ms"], default=None)
-                   for kind in (True, False)}
-        attributed.append({"at_s": at_s, "stall": longest[True], "own_work_stall": longest[False]})
+        overlaps = [(stalls[i], flags[i], min(stall_interval_s(stalls[i])[1], at_s + period_s) - max(starts[i], at_s))
+                    for i in near]
+        machine_ones = [(s, o) for s, m, o in overlaps if m and o >= max(needed_s, 0.0) and o >= 0.0]
+        explained = max(machine_ones, key=lambda so: so[0]["length_ms"], default=None)
+        own = max((s for s, m, o in overlaps if not m and o >= 0.0), key=lambda s: s["length_ms"], default=None)
+        attributed.append({"at_s": at_s, "stall": None if explained is None else explained[0],
+                           "overlap_ms": None if explained is None else explained[1] * 1e3,
+                           "needed_ms": needed_s * 1e3, "own_work_stall": own})
     return attributed
 
 
