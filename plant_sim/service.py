@@ -59,6 +59,9 @@ class PlantRunStats:
     rejected_frames: dict = field(default_factory=dict)
     answer_latency_us: LogHistogram = field(default_factory=LogHistogram)
     late_cycles: int = 0           # realtime: the plant's own work overran its period
+    # realtime: how far past its deadline each period ended (its work, or a stall while it
+    # waited: the rig's schedule slipping, which late_cycles does not count)
+    period_end_late_us: LogHistogram = field(default_factory=LogHistogram)
     faults_injected: dict = field(default_factory=dict)   # per --fault: how many frames it acted on
     # simulated start times of the unanswered periods (the first MAX_PERIODS_RECORDED): which
     # of them an injected fault explains (antishuffle.faults.explains_missing_answer)
@@ -70,8 +73,9 @@ class PlantRunStats:
     late_at_monotonic_s: list = field(default_factory=list)
 
     def summary(self) -> dict:
-        return {**{k: v for k, v in self.__dict__.items() if k not in ("answer_latency_us", "unanswered_at_s")},
-                "answer_latency_us": self.answer_latency_us.summary()}
+        histograms = ("answer_latency_us", "period_end_late_us")
+        return {**{k: v for k, v in self.__dict__.items() if k not in (*histograms, "unanswered_at_s")},
+                **{k: getattr(self, k).summary() for k in histograms}}
 
 
 MAX_PERIODS_RECORDED = 10_000   # fixed memory on a soak run that loses its ECU or overruns throughout
@@ -248,6 +252,7 @@ class PlantService:
                 answered = True
                 self.stats.answered_late += 1
         self.stats.unanswered += not answered
+        self.stats.period_end_late_us.add(max(0.0, -rate.remaining_s) * 1e6)
         rate.advance()
 
     def _advance_period(self, new_nm: float, switch_at_s: float) -> None:

@@ -4,7 +4,8 @@
 
 Runs the loopable ``soak`` scenario (12 s, the car returns to its initial speed) over
 udp_multicast in a private network namespace, as many loops as fit in ``--duration``,
-and reports: deadline misses (ECU overruns, plant periods that overran), RX->TX latency
+and reports: deadline misses (ECU overruns, plant periods that overran, and how late each
+plant period ended: a stall while the plant waited slips its schedule too), RX->TX latency
 p50/p99/max, ECU period jitter, the resident memory of both processes near the start and at
 the end, frames sent/received in both directions, the answers that missed their period and
 what the machine did meanwhile, the faults counted, and the machine with the load other
@@ -250,7 +251,9 @@ def main(argv: list[str] | None = None) -> int:
                             "plant_overran_explained_by_machine_stall": sum(a["stall"] is not None for a in overran),
                             "plant_work_per_period_ms": plant_work_s * 1e3,
                             "stall_needed_ms": overran_needed_s * 1e3,
-                            "plant_overran_recorded": len(overran), "plant_overran": overran},
+                            "plant_overran_recorded": len(overran), "plant_overran": overran,
+                            # the rig's schedule: how late each period ended, whatever held it
+                            "plant_period_end_late_us": plant_stats["period_end_late_us"]},
         "rx_tx_latency_us": ecu_stats["rx_tx_latency_us"],
         "period_jitter_ms": ecu_stats["period_jitter_ms"],
         "rss_mb": {"start": rss_start, "end": rss_end},
