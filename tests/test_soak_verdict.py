@@ -263,3 +263,10 @@ def test_what_a_stall_must_take_is_the_period_less_what_it_normally_needs():
     assert stall_probe.stall_needed_s(0.02, {"p99": 1500.0}, work_s=0.001) == pytest.approx(0.0175)
     assert stall_probe.stall_needed_s(0.02, {"p99": None}) == 0.02        # no answer came: the whole period
     assert stall_probe.stall_needed_s(0.02, {"p99": 30_000.0}) == 0.0     # never negative
+
+
+def test_explained_counts_periods_and_names_each_stall_once():
+    stalls = [_stall(100.010, 60.0, cpu=1), _stall(107.990, 65.0, cpu=0)]
+    attributed = stall_probe.attribute_periods([100.000, 100.020, 108.000, 150.000], PERIOD_S, stalls)
+    assert stall_probe.explained(attributed) == (3, 2, "cpu 1 60.0 ms, cpu 0 65.0 ms")
+    assert stall_probe.explained([]) == (0, 0, "")

@@ -25,6 +25,7 @@ from pathlib import Path
 
 import pytest
 
+from antishuffle.apps.bench.stall_probe import explained
 from envelope_check import assert_envelope_on_log
 from netns_probe import NETNS_COMMAND, private_netns_problem
 from service_helpers import assert_metrics_close
@@ -91,10 +92,8 @@ def test_two_processes_on_udp_multicast(pacing, tmp_path, offline_alqt, settings
 
 
 def _check_missed_answers_at_machine_stalls(timing: dict) -> None:
-    attributed = timing["plant_unanswered_attributed"]
-    at_stalls = [a["stall"] for a in attributed if a["stall"] is not None]
-    named = ", ".join(f"cpu {s['cpu']} {s['length_ms']:.1f} ms" for s in at_stalls) or "none"
+    count, _, named = explained(timing["plant_unanswered_attributed"])
     check_timing("realtime plant periods without the answer in time, SCHED_FIFO", timing["plant_unanswered"],
-                 unit="", requirement=0, derived=len(at_stalls),
-                 baseline=Baseline(f"of them within a machine stall the per-CPU probes saw ({named}), same run",
-                                   len(at_stalls), ""))
+                 unit="", requirement=0, derived=count,
+                 baseline=Baseline(f"of them within a machine stall the per-CPU probes saw ({named or 'none'}), "
+                                   "same run", count, ""))

@@ -54,8 +54,8 @@ from pathlib import Path
 from antishuffle.bus import load_database, require_loopback_only_namespace
 from antishuffle.bus.contract import control_period_s
 from antishuffle.apps.bench.common import CpuPressure, load_average, machine
-from antishuffle.apps.bench.stall_probe import (attribute_periods, finish_probes, kept_stalls, machine_flags,
-                                                stall_needed_s, start_probes)
+from antishuffle.apps.bench.stall_probe import (attribute_periods, explained, finish_probes, kept_stalls,
+                                                machine_flags, stall_needed_s, start_probes)
 from antishuffle.apps.crossprocess import _wait_ready, realtime_service_config
 from antishuffle.command import run_cli
 from antishuffle.memory import rss_kib
@@ -116,16 +116,14 @@ def stall_verdict(what: tuple[str, str], missed: int, attributed: list[dict]) ->
     """(problems, excuses) of the periods that missed a deadline (``what``: the words for one
     and for many): all explained by a machine stall, an excuse that names the count and the
     stalls; any one not (or not recorded: beyond the plant's cap), a problem."""
-    unexplained = missed - sum(a["stall"] is not None for a in attributed)
     if missed == 0:
         return [], []
+    count, stalls, named = explained(attributed)
     one, many = what
-    if unexplained:
-        return [f"{unexplained} of {missed} {many}, not explained by a machine stall"], []
-    stalls = {(s["cpu"], s["start_s"]): s for s in (a["stall"] for a in attributed)}
-    named = ", ".join(f"cpu {s['cpu']} {s['length_ms']:.1f} ms" for s in stalls.values())
+    if missed - count:
+        return [f"{missed - count} of {missed} {many}, not explained by a machine stall"], []
     counted = f"1 {one}" if missed == 1 else f"{missed} {many}"
-    return [], [f"{counted}, each during a machine stall ({len(stalls)}: {named})"]
+    return [], [f"{counted}, each during a machine stall ({stalls}: {named})"]
 
 
 def outlier_verdict(ecu_stats: dict, probe: dict) -> dict:
@@ -248,7 +246,7 @@ def main(argv: list[str] | None = None) -> int:
         # timing: an ECU overrun fails; a plant period that overran (the rig's own deadline, not
         # the ECU's) fails unless a machine stall overlaps it, as a missed answer
         "deadline_misses": {"ecu_overruns": ecu_stats["overruns"], "plant_overran_periods": plant_stats["late_cycles"],
-                            "plant_overran_explained_by_machine_stall": sum(a["stall"] is not None for a in overran),
+                            "plant_overran_explained_by_machine_stall": explained(overran)[0],
                             "plant_work_per_period_ms": plant_work_s * 1e3,
                             "stall_needed_ms": overran_needed_s * 1e3,
                             "plant_overran_recorded": len(overran), "plant_overran": overran,
@@ -271,7 +269,7 @@ def main(argv: list[str] | None = None) -> int:
         "answers": {"in_time": plant_stats["answered"], "late": plant_stats["answered_late"],
                     "missed_period": missed, "period_s": period_s,
                     "window": "the missed period itself, [sent, sent + period]: an answer counts until the period's end",
-                    "explained_by_machine_stall": sum(a["stall"] is not None for a in attributed),
+                    "explained_by_machine_stall": explained(attributed)[0],
                     # a stall explains a miss only if it overlapped this much of the period
                     "stall_needed_ms": answer_needed_s * 1e3,
                     "recorded": len(attributed), "missed": attributed},

@@ -201,6 +201,14 @@ def attribute_periods(periods_at_s: list[float], period_s: float, stalls: list[d
     return attributed
 
 
+def explained(attributed: list[dict]) -> tuple[int, int, str]:
+    """Of ``attribute_periods``' answer: how many periods a machine stall explains, how many
+    distinct stalls explain them, and those named once each ("cpu 0 44.9 ms, ...")."""
+    stalls = [a["stall"] for a in attributed if a["stall"] is not None]
+    distinct = {(s["cpu"], s["start_s"]): s for s in stalls}
+    return len(stalls), len(distinct), ", ".join(f"cpu {s['cpu']} {s['length_ms']:.1f} ms" for s in distinct.values())
+
+
 def machine_flags(stalls: list[dict]) -> list[bool]:
     """``machine_stall`` of each of ``stalls`` (sorted by start) against the others at the
     same time, found by bisection: a long soak's probes note thousands."""
