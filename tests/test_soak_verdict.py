@@ -24,14 +24,18 @@ def _stall(start_s: float, length_ms: float, *, cpu: int = 1, kind: str = "poll"
             "services_cpu_ms": services_cpu_ms, "services_cpu_over_ms": length_ms + 1.0}
 
 
+def _attribute(periods_at_s: list[float], stalls: list[dict], needed_s: float = 0.0) -> list[dict]:
+    return stall_probe.attribute_periods(periods_at_s, PERIOD_S, stall_probe.mark_machine_stalls(stalls), needed_s)
+
+
 def _explained(missed_at_s: list[float], stalls: list[dict]) -> list[bool]:
-    return [a["stall"] is not None for a in stall_probe.attribute_periods(missed_at_s, PERIOD_S, stalls)]
+    return [a["stall"] is not None for a in _attribute(missed_at_s, stalls)]
 
 
 def test_a_stall_overlapping_the_missed_period_explains_it():
     stalls = [_stall(100.010, 60.0)]                       # 100.010 .. 100.070 s
     assert _explained([100.000, 100.020, 100.040, 100.060], stalls) == [True] * 4
-    attributed = stall_probe.attribute_periods([100.040], PERIOD_S, stalls)
+    attributed = _attribute([100.040], stalls)
     assert attributed[0]["stall"]["cpu"] == 1 and attributed[0]["stall"]["length_ms"] == 60.0
 
 
@@ -43,12 +47,12 @@ def test_a_stall_outside_the_period_explains_nothing():
 
 def test_the_longest_overlapping_stall_is_named():
     stalls = [_stall(100.001, 2.0, cpu=0), _stall(100.005, 30.0, cpu=1)]
-    assert stall_probe.attribute_periods([100.000], PERIOD_S, stalls)[0]["stall"]["cpu"] == 1
+    assert _attribute([100.000], stalls)[0]["stall"]["cpu"] == 1
     # a late wake-up noted after an exact stall may have begun before it (its window is earlier)
     late_by_s = stall_probe.PROBE_PERIOD_S / 2
     stalls = [_stall(100.001, 2.0, cpu=0), _stall(100.020 + late_by_s, 30.0, cpu=1, kind="wake")]
-    assert stall_probe.attribute_periods([100.000], PERIOD_S, stalls)[0]["stall"]["cpu"] == 1
-    assert stall_probe.attribute_periods([100.001 + late_by_s], PERIOD_S, stalls)[0]["stall"]["cpu"] == 1
+    assert _attribute([100.000], stalls)[0]["stall"]["cpu"] == 1
+    assert _attribute([100.001 + late_by_s], stalls)[0]["stall"]["cpu"] == 1
 
 
 def test_a_late_wake_up_may_have_begun_one_probe_period_before_it_was_seen():
@@ -68,12 +72,12 @@ def test_a_stall_explains_a_miss_only_if_it_took_what_the_period_needed():
     period's end: a stall explains the miss only if it overlaps the period by ``needed_s``."""
     needed_s = PERIOD_S - 0.0015
     short = [_stall(100.005, 2.0, services_cpu_ms=0.0)]
-    assert stall_probe.attribute_periods([100.000], PERIOD_S, short)[0]["stall"] is short[0]
-    assert stall_probe.attribute_periods([100.000], PERIOD_S, short, needed_s)[0]["stall"] is None
+    assert _attribute([100.000], short)[0]["stall"] is short[0]
+    assert _attribute([100.000], short, needed_s)[0]["stall"] is None
     late_in_it = [_stall(100.005, 40.0)]            # overlaps 15 ms of the period only
-    assert stall_probe.attribute_periods([100.000], PERIOD_S, late_in_it, needed_s)[0]["stall"] is None
+    assert _attribute([100.000], late_in_it, needed_s)[0]["stall"] is None
     whole = [_stall(99.999, 40.0)]
-    attributed = stall_probe.attribute_periods([100.000], PERIOD_S, whole, needed_s)[0]
+    attributed = _attribute([100.000], whole, needed_s)[0]
     assert attributed["stall"] is whole[0] and attributed["overlap_ms"] == pytest.approx(20.0)
     assert attributed["needed_ms"] == pytest.approx(18.5)
 
@@ -84,7 +88,7 @@ def test_the_services_own_work_is_not_a_machine_stall():
     nothing; one whose CPU time could not be read is not theirs."""
     own = _stall(100.005, 30.0, services_cpu_ms=41.0)
     assert not stall_probe.machine_stall(own) and _explained([100.000], [own]) == [False]
-    assert stall_probe.attribute_periods([100.000], PERIOD_S, [own])[0]["own_work_stall"] is own
+    assert _attribute([100.000], [own])[0]["own_work_stall"] is own
     assert stall_probe.machine_stall(_stall(100.005, 30.0, services_cpu_ms=8.0))
     assert stall_probe.machine_stall(_stall(100.005, 30.0, services_cpu_ms=None))
     # the kernel's share of their work (interrupts, switches) is charged to no thread: what is
@@ -140,7 +144,7 @@ def _report(**changes) -> dict:
 
 
 def _answers(missed_at_s: list[float], stalls: list[dict], missed: int | None = None) -> dict:
-    attributed = stall_probe.attribute_periods(missed_at_s, PERIOD_S, stalls)
+    attributed = _attribute(missed_at_s, stalls)
     return {"missed_period": len(missed_at_s) if missed is None else missed, "missed": attributed}
 
 
@@ -189,20 +193,20 @@ def test_plant_periods_that_overran_during_machine_stalls_pass_excused():
     """The plant's own deadline (the rig's, not the ECU's) is a timing figure as a missed
     answer: each overran period within a machine stall is excused, one outside fails."""
     stalls = [_stall(100.010, 60.0, cpu=0)]
-    overran = stall_probe.attribute_periods([100.020, 100.040], PERIOD_S, stalls)
+    overran = _attribute([100.020, 100.040], stalls)
     report = _report(deadline_misses={"plant_overran_periods": 2, "plant_overran": overran})
     assert soak.verdict(report, 5.0) == (
         [], ["2 plant periods overran, each during a machine stall (1: cpu 0 60.0 ms)"])
-    overran = stall_probe.attribute_periods([100.020, 130.000], PERIOD_S, stalls)
+    overran = _attribute([100.020, 130.000], stalls)
     report = _report(deadline_misses={"plant_overran_periods": 2, "plant_overran": overran})
     assert soak.verdict(report, 5.0) == (["1 of 2 plant periods overran, not explained by a machine stall"], [])
     # beyond the plant's record: unexplained; the services' own work: unexplained
     report = _report(deadline_misses={"plant_overran_periods": 3,
-                                      "plant_overran": stall_probe.attribute_periods([100.020], PERIOD_S, stalls)})
+                                      "plant_overran": _attribute([100.020], stalls)})
     assert soak.verdict(report, 5.0)[0] == ["2 of 3 plant periods overran, not explained by a machine stall"]
     own = [_stall(100.010, 60.0, services_cpu_ms=61.0)]
     report = _report(deadline_misses={"plant_overran_periods": 1,
-                                      "plant_overran": stall_probe.attribute_periods([100.020], PERIOD_S, own)})
+                                      "plant_overran": _attribute([100.020], own)})
     assert soak.verdict(report, 5.0)[0] == ["1 of 1 plant periods overran, not explained by a machine stall"]
 
 
@@ -210,7 +214,7 @@ def test_both_kinds_excused_together_and_an_ecu_overrun_still_fails():
     stalls = [_stall(100.010, 60.0, cpu=1)]
     report = _report(answers=_answers([100.000], stalls), deadline_misses={
         "ecu_overruns": 1, "plant_overran_periods": 1,
-        "plant_overran": stall_probe.attribute_periods([100.020], PERIOD_S, stalls)})
+        "plant_overran": _attribute([100.020], stalls)})
     assert soak.verdict(report, 5.0) == (["deadlines missed: 1 ECU overruns"], [
         "1 plant period overran, each during a machine stall (1: cpu 1 60.0 ms)",
         "1 answer missed its period, each during a machine stall (1: cpu 1 60.0 ms)"])
@@ -223,7 +227,7 @@ def test_the_report_names_each_missed_period_and_its_stall_or_none():
          "cpu_ms_by_service": {"ecu": 190.0, "plant": 12.0}, "steal_ms": 0.0}])
     for a, after_start_s in zip(answers["missed"], (10.0, 60.0, 80.0)):
         a["after_start_s"] = after_start_s
-    overran = stall_probe.attribute_periods([100.000], PERIOD_S, [{**_stall(100.010, 60.0), "steal_ms": 5.0}])
+    overran = _attribute([100.000], [{**_stall(100.010, 60.0), "steal_ms": 5.0}])
     overran[0]["after_start_s"] = 10.0
     report = {"cycles": 3000, "answers": {**answers, "recorded": 3, "window": "w"},
               "deadline_misses": {"plant_overran_periods": 2, "plant_overran": overran}}
@@ -267,6 +271,16 @@ def test_what_a_stall_must_take_is_the_period_less_what_it_normally_needs():
 
 def test_explained_counts_periods_and_names_each_stall_once():
     stalls = [_stall(100.010, 60.0, cpu=1), _stall(107.990, 65.0, cpu=0)]
-    attributed = stall_probe.attribute_periods([100.000, 100.020, 108.000, 150.000], PERIOD_S, stalls)
+    attributed = _attribute([100.000, 100.020, 108.000, 150.000], stalls)
     assert stall_probe.explained(attributed) == (3, 2, "cpu 1 60.0 ms, cpu 0 65.0 ms")
     assert stall_probe.explained([]) == (0, 0, "")
+
+
+def test_stalls_are_marked_once_and_soak_json_keeps_the_machine_ones_and_long_own_work():
+    machine = _stall(100.200, 30.0, services_cpu_ms=2.0)
+    own_long = _stall(100.100, 8.0, services_cpu_ms=8.5)
+    own_short = _stall(100.000, 1.5, services_cpu_ms=1.4)
+    marked = stall_probe.mark_machine_stalls([machine, own_long, own_short])
+    assert marked == [own_short, own_long, machine]                       # in time order
+    assert [s["machine"] for s in marked] == [False, False, True]
+    assert stall_probe.kept_stalls(marked) == {"stalls": [own_long, machine], "own_work_shorter_not_kept": 1}

@@ -55,7 +55,7 @@ from antishuffle.bus import load_database, require_loopback_only_namespace
 from antishuffle.bus.contract import control_period_s
 from antishuffle.apps.bench.common import CpuPressure, load_average, machine
 from antishuffle.apps.bench.stall_probe import (attribute_periods, explained, finish_probes, kept_stalls,
-                                                machine_flags, stall_needed_s, start_probes)
+                                                stall_needed_s, start_probes)
 from antishuffle.apps.crossprocess import _wait_ready, realtime_service_config
 from antishuffle.command import run_cli
 from antishuffle.memory import rss_kib
@@ -132,7 +132,7 @@ def outlier_verdict(ecu_stats: dict, probe: dict) -> dict:
     at the same moment, or CPU time below the limit)."""
     counts = ecu_stats.get("outliers", {})
     cycle = ecu_stats["service_cycle"]
-    stalls = [s for s, m in zip(probe["stalls"], machine_flags(probe["stalls"])) if m]
+    stalls = [s for s in probe["stalls"] if s["machine"]]
     slow = []
     for w in cycle.get("worst_cycles", []):
         if w["cycle_us"] <= OUTLIER_MS * 1e3:

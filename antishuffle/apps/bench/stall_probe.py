@@ -120,8 +120,9 @@ def probe(duration_s: float, cpu: int, pids: dict[int, str]) -> dict:
 
 
 def load_probes(paths: list[Path]) -> dict:
-    """The per-CPU probes' files merged: the stalls of all CPUs in time order, the periods
-    each probe ran (a probe that wrote nothing counts 0: its CPU was not watched)."""
+    """The per-CPU probes' files merged: the stalls of all CPUs in time order, each marked
+    the machine's or not (``mark_machine_stalls``), and the periods each probe ran (a probe
+    that wrote nothing counts 0: its CPU was not watched)."""
     periods, stalls = {}, []
     for path in paths:
         try:
@@ -130,14 +131,14 @@ def load_probes(paths: list[Path]) -> dict:
             continue
         periods[str(probe["cpu"])] = probe["periods"]
         stalls.extend(probe["stalls"])
-    return {"periods_by_cpu": periods, "stalls": sorted(stalls, key=lambda s: s["start_s"])}
+    return {"periods_by_cpu": periods, "stalls": mark_machine_stalls(stalls)}
 
 
 def machine_stall(stall: dict, stalls: list[dict] = ()) -> bool:
     """A probe stall the machine made: the ECU and the plant (which the probe runs below)
     used less CPU time around it than the CPUs were stalled, by more than PROBE_STALL_MS, so
-    something else held them that long, or nothing did (the hypervisor).  Stalled: this stall, plus, per other CPU, the longest part
-    of one of ``stalls`` that overlaps it (a whole-VM pause stalls every probe at once, and charges its
+    something else held them that long, or nothing did (the hypervisor).  Stalled: this
+    stall, plus, per other CPU, the longest part of one of ``stalls`` that overlaps it (a whole-VM pause stalls every probe at once, and charges its
     time to whatever task was running, the ECU's spin included).  The time the hypervisor
     took from the CPU meanwhile (steal) is not theirs either.  Unknown CPU time (no
     schedstat) does not make it theirs."""
@@ -180,11 +181,9 @@ def attribute_periods(periods_at_s: list[float], period_s: float, stalls: list[d
     period less what the service normally needs of it).  The longest such stall explains
     the miss, with its overlap (``overlap_ms``); a period with none is unexplained (the
     longest stall of the services' own work overlapping it, if any, is named beside it: it
-    explains nothing)."""
-    by_start = sorted(stalls, key=lambda s: s["start_s"])
-    machine = {id(s): m for s, m in zip(by_start, machine_flags(by_start))}
+    explains nothing).  ``stalls``: marked by ``mark_machine_stalls``."""
     stalls = sorted(stalls, key=lambda s: stall_interval_s(s)[0])
-    flags = [machine[id(s)] for s in stalls]
+    flags = [s["machine"] for s in stalls]
     starts = [stall_interval_s(s)[0] for s in stalls]
     reach_s = max((s["length_ms"] / 1e3 for s in stalls), default=0.0) + PROBE_PERIOD_S
     attributed = []
@@ -209,21 +208,24 @@ def explained(attributed: list[dict]) -> tuple[int, int, str]:
     return len(stalls), len(distinct), ", ".join(f"cpu {s['cpu']} {s['length_ms']:.1f} ms" for s in distinct.values())
 
 
-def machine_flags(stalls: list[dict]) -> list[bool]:
-    """``machine_stall`` of each of ``stalls`` (sorted by start) against the others at the
-    same time, found by bisection: a long soak's probes note thousands."""
+def mark_machine_stalls(stalls: list[dict]) -> list[dict]:
+    """``stalls`` in time order, each marked ``"machine"``: ``machine_stall`` of it against
+    the others at the same time (found by bisection: a long soak's probes note thousands).
+    Marked once, in place: the verdicts read the mark, and soak.json shows it."""
+    stalls = sorted(stalls, key=lambda s: s["start_s"])
     starts = [s["start_s"] for s in stalls]
     reach_s = max((s["length_ms"] / 1e3 for s in stalls), default=0.0)
-    return [machine_stall(s, stalls[bisect.bisect_left(starts, s["start_s"] - reach_s):
-                                    bisect.bisect_right(starts, s["start_s"] + s["length_ms"] / 1e3)])
-            for s in stalls]
+    for s in stalls:
+        s["machine"] = machine_stall(s, stalls[bisect.bisect_left(starts, s["start_s"] - reach_s):
+                                              bisect.bisect_right(starts, s["start_s"] + s["length_ms"] / 1e3)])
+    return stalls
 
 
 def kept_stalls(stalls: list[dict]) -> dict:
-    """What soak.json keeps of the probes' stalls: every machine stall, the services' own
+    """What soak.json keeps of the probes' (marked) stalls: every machine stall, the services' own
     work from OWN_WORK_KEPT_MS on, and how many shorter ones (probe-cpu*.json has them all:
     the ECU and the plant wake the probe on their CPU a millisecond late, hundreds of times)."""
-    kept = [s for s, m in zip(stalls, machine_flags(stalls)) if m or s["length_ms"] >= OWN_WORK_KEPT_MS]
+    kept = [s for s in stalls if s["machine"] or s["length_ms"] >= OWN_WORK_KEPT_MS]
     return {"stalls": kept, "own_work_shorter_not_kept": len(stalls) - len(kept)}
 
 
