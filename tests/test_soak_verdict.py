@@ -284,3 +284,10 @@ def test_stalls_are_marked_once_and_soak_json_keeps_the_machine_ones_and_long_ow
     assert marked == [own_short, own_long, machine]                       # in time order
     assert [s["machine"] for s in marked] == [False, False, True]
     assert stall_probe.kept_stalls(marked) == {"stalls": [own_long, machine], "own_work_shorter_not_kept": 1}
+
+
+def test_stalls_that_begin_together_are_attributed_alike():
+    """Two CPUs stalled from the same instant (a pause of the whole VM): both stalls are
+    considered, and the longer names the miss."""
+    stalls = [_stall(100.000, 25.0, cpu=0, services_cpu_ms=0.0), _stall(100.000, 30.0, cpu=1, services_cpu_ms=0.0)]
+    assert _attribute([100.000], stalls)[0]["stall"]["cpu"] == 1

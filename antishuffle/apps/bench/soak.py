@@ -244,7 +244,7 @@ def main(argv: list[str] | None = None) -> int:
         "duration_s": loops * scenario.duration_s, "loops": loops, "cycles": cycles,
         "realtime_priority": args.realtime_priority,
         # timing: an ECU overrun fails; a plant period that overran (the rig's own deadline, not
-        # the ECU's) fails unless a machine stall overlaps it, as a missed answer
+        # the ECU's) fails unless a machine stall took stall_needed_ms of it, as a missed answer
         "deadline_misses": {"ecu_overruns": ecu_stats["overruns"], "plant_overran_periods": plant_stats["late_cycles"],
                             "plant_overran_explained_by_machine_stall": explained(overran)[0],
                             "plant_work_per_period_ms": plant_work_s * 1e3,

@@ -138,8 +138,9 @@ def machine_stall(stall: dict, stalls: list[dict] = ()) -> bool:
     """A probe stall the machine made: the ECU and the plant (which the probe runs below)
     used less CPU time around it than the CPUs were stalled, by more than PROBE_STALL_MS, so
     something else held them that long, or nothing did (the hypervisor).  Stalled: this
-    stall, plus, per other CPU, the longest part of one of ``stalls`` that overlaps it (a whole-VM pause stalls every probe at once, and charges its
-    time to whatever task was running, the ECU's spin included).  The time the hypervisor
+    stall, plus, per other CPU, the longest part of one of ``stalls`` that overlaps it (a
+    whole-VM pause stalls every probe at once, and charges its time to whatever task was
+    running, the ECU's spin included).  The time the hypervisor
     took from the CPU meanwhile (steal) is not theirs either.  Unknown CPU time (no
     schedstat) does not make it theirs."""
     used = stall.get("services_cpu_ms")
@@ -182,18 +183,16 @@ def attribute_periods(periods_at_s: list[float], period_s: float, stalls: list[d
     the miss, with its overlap (``overlap_ms``); a period with none is unexplained (the
     longest stall of the services' own work overlapping it, if any, is named beside it: it
     explains nothing).  ``stalls``: marked by ``mark_machine_stalls``."""
-    stalls = sorted(stalls, key=lambda s: stall_interval_s(s)[0])
-    flags = [s["machine"] for s in stalls]
-    starts = [stall_interval_s(s)[0] for s in stalls]
+    by_start = sorted(((stall_interval_s(s), s) for s in stalls), key=lambda pair: pair[0][0])   # ((start, end), stall)
+    starts = [start for (start, _), _ in by_start]
     reach_s = max((s["length_ms"] / 1e3 for s in stalls), default=0.0) + PROBE_PERIOD_S
     attributed = []
     for at_s in periods_at_s:
-        near = range(bisect.bisect_left(starts, at_s - reach_s), bisect.bisect_right(starts, at_s + period_s))
-        overlaps = [(stalls[i], flags[i], min(stall_interval_s(stalls[i])[1], at_s + period_s) - max(starts[i], at_s))
-                    for i in near]
-        machine_ones = [(s, o) for s, m, o in overlaps if m and o >= max(needed_s, 0.0) and o >= 0.0]
-        explained = max(machine_ones, key=lambda so: so[0]["length_ms"], default=None)
-        own = max((s for s, m, o in overlaps if not m and o >= 0.0), key=lambda s: s["length_ms"], default=None)
+        near = by_start[bisect.bisect_left(starts, at_s - reach_s):bisect.bisect_right(starts, at_s + period_s)]
+        overlaps = [(s, min(end, at_s + period_s) - max(start, at_s)) for (start, end), s in near]
+        explained = max(((s, o) for s, o in overlaps if s["machine"] and o >= max(needed_s, 0.0)),
+                        key=lambda so: so[0]["length_ms"], default=None)
+        own = max((s for s, o in overlaps if not s["machine"] and o >= 0.0), key=lambda s: s["length_ms"], default=None)
         attributed.append({"at_s": at_s, "stall": None if explained is None else explained[0],
                            "overlap_ms": None if explained is None else explained[1] * 1e3,
                            "needed_ms": needed_s * 1e3, "own_work_stall": own})
