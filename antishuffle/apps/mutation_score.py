@@ -21,7 +21,6 @@ import importlib.metadata
 import json
 import os
 import re
-import resource
 import shutil
 import subprocess
 import sys
@@ -29,7 +28,7 @@ import time
 import tomllib
 from pathlib import Path
 
-from antishuffle.apps.bench.common import machine
+from antishuffle.apps.bench.common import children_cpu_s, machine
 from antishuffle.command import run_cli
 
 REPO = Path(__file__).resolve().parents[2]
@@ -88,12 +87,11 @@ def run_mutmut(max_children: int, *, incremental: bool = False, repo: Path = REP
         raise SystemExit("error: mutmut is not installed; `pip install -e '.[test]'` installs it")
     if not incremental:
         shutil.rmtree(repo / "mutants", ignore_errors=True)
-    start, cpu = time.perf_counter(), resource.getrusage(resource.RUSAGE_CHILDREN)
+    start, cpu_before_s = time.perf_counter(), children_cpu_s()
     proc = subprocess.run([mutmut, "run", "--max-children", str(max_children)], cwd=repo,
                           stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
     wall_s = time.perf_counter() - start
-    after = resource.getrusage(resource.RUSAGE_CHILDREN)
-    cpu_s = (after.ru_utime - cpu.ru_utime) + (after.ru_stime - cpu.ru_stime)
+    cpu_s = children_cpu_s() - cpu_before_s
     if proc.returncode != 0:
         raise SystemExit(f"error: mutmut run exited {proc.returncode}:\n{proc.stdout[-3000:]}")
     results = subprocess.run([mutmut, "results", "--all", "true"], cwd=repo, capture_output=True, text=True,

@@ -10,6 +10,7 @@ import shutil
 import subprocess
 import sys
 import platform
+import resource
 import time
 from collections.abc import Callable, Sequence
 from pathlib import Path
@@ -50,6 +51,12 @@ def cpu_stall_us() -> int | None:
     except (OSError, IndexError):
         return None
     return int(some.rsplit("total=", 1)[1])
+
+
+def children_cpu_s() -> float:
+    """CPU seconds (user + system) of this process's children that have been waited for."""
+    usage = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return usage.ru_utime + usage.ru_stime
 
 
 class CpuPressure:

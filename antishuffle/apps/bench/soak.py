@@ -41,7 +41,6 @@ import argparse
 import datetime
 import json
 import math
-import resource
 import shutil
 import signal
 import subprocess
@@ -53,7 +52,7 @@ from pathlib import Path
 
 from antishuffle.bus import load_database, require_loopback_only_namespace
 from antishuffle.bus.contract import control_period_s
-from antishuffle.apps.bench.common import CpuPressure, load_average, machine
+from antishuffle.apps.bench.common import CpuPressure, children_cpu_s, load_average, machine
 from antishuffle.apps.bench.stall_probe import (attribute_periods, explained, finish_probes, kept_stalls,
                                                 stall_needed_s, start_probes)
 from antishuffle.apps.crossprocess import _wait_ready, realtime_service_config
@@ -96,10 +95,6 @@ def foreign_real_time(own: set[int]) -> list[dict]:
             program = Path(cmdline.split(b"\0")[0].decode(errors="replace")).name
             found.append({"pid": pid, "priority": priority, "command": program})
     return found
-
-
-def _cpu_s(usage: resource.struct_rusage) -> float:
-    return usage.ru_utime + usage.ru_stime
 
 
 def _probe_priority(ecu_priority: int) -> int:
@@ -184,7 +179,7 @@ def main(argv: list[str] | None = None) -> int:
     try:
         _wait_ready(ecu, 120.0)
         threading.Thread(target=lambda: [None for _ in ecu.stdout], daemon=True).start()  # keep the pipe drained
-        children_before = resource.getrusage(resource.RUSAGE_CHILDREN)   # the plant is the next reaped
+        children_before_s = children_cpu_s()   # the plant is the next child reaped
         plant = subprocess.Popen([*chrt, py, "-m", "plant_sim", "--config", str(config_file("services", "plant-udp.toml")),
                                   "--scenario", "soak", "--loops", str(loops), "--pacing", "realtime",
                                   "--stats-json", str(out / "plant-stats.json"), "--no-telemetry"],
@@ -212,7 +207,7 @@ def main(argv: list[str] | None = None) -> int:
                 now = {"ecu": rss_mb(ecu.pid), "plant": rss_mb(plant.pid)}
                 rss_end = {k: v if v is not None else rss_end.get(k) for k, v in now.items()}
         plant_code = plant.wait()
-        plant_cpu_s = _cpu_s(resource.getrusage(resource.RUSAGE_CHILDREN)) - _cpu_s(children_before)
+        plant_cpu_s = children_cpu_s() - children_before_s
         pressure.stop()
         probe = finish_probes(probes)
     finally:
