@@ -76,6 +76,7 @@ class EcuRunStats:
     status_on_fault: int = 0        # ASC_Status sent out of its cycle: a fault had appeared
     frames_received: int = 0
     frames_sent: int = 0
+    unreadable_frames: int = 0      # datagrams on the bus that were no CAN frame (dropped, bus.node)
     compute_us: LogHistogram = field(default_factory=LogHistogram)
     rx_tx_latency_us: LogHistogram = field(default_factory=LogHistogram)
     period_ms: LogHistogram = field(default_factory=LogHistogram)
@@ -97,6 +98,7 @@ class EcuRunStats:
                 "triggers_polled": self.triggers_polled, "prewarm_skips": self.prewarm_skips,
                 "stop_ramp_frames": self.stop_ramp_frames, "status_on_fault": self.status_on_fault,
                 "frames_received": self.frames_received, "frames_sent": self.frames_sent,
+                "unreadable_frames": self.unreadable_frames,
                 "compute_us": self.compute_us.summary(), "rx_tx_latency_us": self.rx_tx_latency_us.summary(),
                 "period_ms": self.period_ms.summary(), "period_jitter_ms": self.period_jitter_ms.summary(),
                 "service_cycle": self.stages.summary(),
@@ -244,6 +246,7 @@ class EcuService:
                 gc.enable()
             self._send_final_frame()
             self._flush_frame_log()
+            stats.unreadable_frames = getattr(self._bus, "unreadable_frames", 0)
         return self.stats
 
     def _prewarm(self) -> None:

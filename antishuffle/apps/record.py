@@ -19,6 +19,7 @@ from typing import TextIO
 import can
 
 from antishuffle.bus import open_bus
+from antishuffle.bus.node import recv_frame
 from antishuffle.buslog import log_writer
 from antishuffle.service_support import log_path_argument
 from antishuffle.shutdown import stop_on_signals
@@ -42,10 +43,14 @@ class _Counter:
 
     def __init__(self, stream: TextIO | None = None, enabled: bool = False) -> None:
         self.frames = 0
+        self.unreadable = 0     # datagrams on the bus that were no CAN frame (bus.node.recv_frame)
         self._stream = stream
         self._enabled = enabled
         self._last = 0.0
         self._t0 = time.monotonic()
+
+    def count_unreadable(self) -> None:
+        self.unreadable += 1
 
     def show(self, *, force: bool = False) -> None:
         now = time.monotonic()
@@ -70,7 +75,7 @@ def record(bus: can.BusABC, writer: can.Listener, stop, *, duration_s: float | N
             timeout = min(timeout, deadline - time.monotonic())
             if timeout <= 0.0:
                 break
-        msg = bus.recv(timeout=timeout)
+        msg = recv_frame(bus, timeout=timeout, on_unreadable=counter.count_unreadable)
         if msg is not None:
             writer.on_message_received(msg)
             counter.frames += 1
@@ -104,5 +109,8 @@ def run(args: argparse.Namespace) -> int:
             if not args.quiet:
                 sys.stderr.write("\n")
     why = f"on {stop.signal.name}" if stop.signal is not None else "done"
-    print(f"record: {counter.frames} frames in {time.monotonic() - t0:.1f} s to {path} ({why})", flush=True)
+    unreadable = (f"; {counter.unreadable} datagrams on the bus were no CAN frame, not written"
+                  if counter.unreadable else "")
+    print(f"record: {counter.frames} frames in {time.monotonic() - t0:.1f} s to {path} ({why}){unreadable}",
+          flush=True)
     return 0

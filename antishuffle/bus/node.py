@@ -21,6 +21,13 @@ sees each frame once. A frame of another sender, even with one of this node's id
 (it is not one this node sent). ``flush()`` (on exit) waits briefly for the echoes still
 outstanding; a sent frame whose echo never came is logged with its send stamp and counted
 in ``echoes_missing``.
+
+What the bus delivers but no CAN frame can be -- a udp_multicast datagram of another
+program, a frame with a DLC that disagrees with its data, an 11-bit id above 0x7FF -- is
+dropped by ``recv_frame`` (as python-can drops a CAN FD frame on a classic bus) and counted
+in ``unreadable_frames``; python-can itself raises, and a service would die of one stray
+datagram.  It is not logged: python-can gives no receive stamp for it, and a stamp taken
+later would put it after frames that arrived behind it.
 """
 
 from __future__ import annotations
@@ -55,6 +62,21 @@ class LockstepClock:
 
     def __call__(self) -> float:
         return self.epoch_s + self._sim_s
+
+
+def recv_frame(bus: can.BusABC, timeout: float | None = None,
+               on_unreadable: Callable[[], None] | None = None) -> can.Message | None:
+    """``bus.recv(timeout)``; a received datagram that is not a CAN frame gives None (and a
+    call of ``on_unreadable``).  A failing bus (python-can's error caused by an ``OSError``:
+    the interface went down) still raises."""
+    try:
+        return bus.recv(timeout=timeout)
+    except can.CanOperationError as exc:
+        if exc.__cause__ is None or isinstance(exc.__cause__, OSError):
+            raise
+        if on_unreadable is not None:
+            on_unreadable()
+        return None
 
 
 def start_epoch(now_s: float | None = None) -> float:
@@ -92,6 +114,7 @@ class NodeBus:
         self._lock = _VIRTUAL_SEND if serialize_sends else None
         self._pending: collections.deque[tuple[int, bytes, can.Message]] = collections.deque()
         self.echoes_missing = 0
+        self.unreadable_frames = 0   # received datagrams that were no CAN frame (dropped)
 
     # -- sending ---------------------------------------------------------------------------
     def send(self, msg: can.Message, timeout: float | None = None) -> None:
@@ -129,8 +152,11 @@ class NodeBus:
         deadline = None if timeout is None else time.monotonic() + timeout
         while True:
             remaining = None if deadline is None else max(0.0, deadline - time.monotonic())
-            msg = self._bus.recv(timeout=remaining)
+            unreadable_before = self.unreadable_frames
+            msg = recv_frame(self._bus, timeout=remaining, on_unreadable=self._count_unreadable)
             if msg is None:
+                if self.unreadable_frames != unreadable_before and remaining != 0.0:
+                    continue     # wait on for a frame until the timeout
                 return None
             sent = self._take_echo(msg) if self._echoes else None
             if sent is None:
@@ -142,6 +168,9 @@ class NodeBus:
                 self._frame_log.on_message_received(_copy(sent, timestamp=msg.timestamp, is_rx=False))
             if remaining == 0.0:
                 return None
+
+    def _count_unreadable(self) -> None:
+        self.unreadable_frames += 1
 
     def flush(self, timeout_s: float | None = None) -> None:
         """Read the echoes of the frames sent last (and log whatever else arrives) for up to

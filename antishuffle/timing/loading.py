@@ -45,6 +45,7 @@ from can.io.generic import BinaryIOMessageReader, TextIOMessageReader
 from can.io.player import MESSAGE_READERS
 
 from antishuffle.bus import MessageCodec, load_database
+from antishuffle.bus.node import recv_frame
 
 _BLF_HEADER = struct.Struct("<4sLBBBBBBBBQQLL8H8H")
 """The first fields of a BLF file header (python-can's ``FILE_HEADER_STRUCT``):
@@ -341,7 +342,7 @@ def capture(bus: can.BusABC, *, duration_s: float | None = None, count: int | No
         timeout = 0.1 if deadline is None else deadline - clock()
         if timeout <= 0.0:
             break
-        msg = bus.recv(timeout=min(timeout, 0.1))
+        msg = recv_frame(bus, timeout=min(timeout, 0.1))
         if msg is not None:
             messages.append(msg)
     return FrameLog(messages, f"<bus {getattr(bus, 'channel_info', 'capture')}>")

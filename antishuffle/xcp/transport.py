@@ -23,6 +23,7 @@ from collections.abc import Iterable
 
 import can
 
+from antishuffle.bus.node import recv_frame
 from antishuffle.xcp.protocol import Command
 from antishuffle.xcp.slave import XcpSlave
 
@@ -169,7 +170,7 @@ class CanServer(_Server):
         bus.set_filters([{"can_id": command_id, "can_mask": 0x7FF, "extended": False}])
 
     def _receive_once(self) -> None:
-        msg = self._bus.recv(timeout=_POLL_S)
+        msg = recv_frame(self._bus, timeout=_POLL_S)
         if (msg is None or msg.arbitration_id != self.command_id or msg.is_extended_id
                 or msg.is_remote_frame or msg.is_error_frame):
             return

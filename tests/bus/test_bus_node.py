@@ -12,7 +12,7 @@ import can
 import pytest
 
 from antishuffle.bus import open_bus
-from antishuffle.bus.node import LockstepClock, NodeBus, echo_config, start_epoch
+from antishuffle.bus.node import LockstepClock, NodeBus, echo_config, recv_frame, start_epoch
 
 
 class ListLog(can.Listener):
@@ -176,3 +176,41 @@ def test_two_threads_sending_on_a_virtual_bus_keep_stamp_order():
     finally:
         for node in (a, b, c):
             node.shutdown()
+
+
+class _StrayBus(can.BusABC):
+    """Delivers ``items`` in order: a message, or an exception raised from ``recv`` the way
+    python-can's udp_multicast raises for a datagram it cannot unpack."""
+
+    def __init__(self, items) -> None:
+        self._items = list(items)
+        super().__init__(channel="stray")
+
+    def _recv_internal(self, timeout):
+        if not self._items:
+            return None, False
+        item = self._items.pop(0)
+        if isinstance(item, BaseException):
+            raise can.CanOperationError("could not unpack received message") from item
+        return item, False
+
+    def send(self, msg, timeout=None) -> None:
+        raise NotImplementedError
+
+
+def test_a_datagram_that_is_no_frame_is_dropped_and_counted():
+    frame = _frame(0x111, 1)
+    node = NodeBus(_StrayBus([ValueError("the DLC and the length of the data must match"), frame]), echoes=False)
+    assert node.recv(timeout=1.0) is frame            # the stray is skipped within the same call
+    assert node.unreadable_frames == 1
+    node = NodeBus(_StrayBus([ValueError("bad")]), echoes=False)
+    assert node.recv(timeout=0.0) is None and node.unreadable_frames == 1   # a poll returns at once
+
+
+def test_a_failing_bus_still_raises():
+    failing = _StrayBus([OSError(100, "Network is down")])
+    with pytest.raises(can.CanOperationError):
+        recv_frame(failing, timeout=0.0)
+    counted = []
+    assert recv_frame(_StrayBus([TypeError("not msgpack")]), 0.0, on_unreadable=lambda: counted.append(1)) is None
+    assert counted == [1]
