@@ -29,7 +29,8 @@ __all__ = ["ConfigError", "ConfigProblem", "key_path", "load_model", "load_refer
 
 
 def read_toml(path: Path | str) -> dict[str, Any]:
-    """Parse ``path`` as TOML; a missing file or a syntax error raises ``ConfigError``."""
+    """Parse ``path`` as TOML; a file that cannot be read, is not UTF-8 text or has a syntax
+    error raises ``ConfigError``."""
     path = Path(path)
     try:
         with path.open("rb") as f:
@@ -38,6 +39,11 @@ def read_toml(path: Path | str) -> dict[str, Any]:
         raise ConfigError(path, "", "file not found") from None
     except IsADirectoryError:
         raise ConfigError(path, "", "is a folder, not a TOML file") from None
+    except OSError as exc:  # permission denied, I/O error, ...
+        raise ConfigError(path, "", f"cannot read the file: {exc.strerror or exc}") from None
+    except UnicodeDecodeError as exc:  # tomllib decodes the whole file first; a binary file lands here
+        raise ConfigError(path, "", f"not UTF-8 text (byte 0x{exc.object[exc.start]:02x} at offset {exc.start}); "
+                                    "a TOML file is UTF-8: name the right file, or save it as UTF-8") from None
     except tomllib.TOMLDecodeError as exc:
         raise ConfigError(path, "", f"TOML syntax error: {exc}") from None
 

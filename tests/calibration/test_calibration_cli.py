@@ -151,6 +151,15 @@ def test_a_value_that_is_not_json_is_one_line_before_any_connection(capsys, valu
     assert len(got.stderr) < 200
 
 
+def test_calib_diff_of_a_binary_file_is_one_line(tmp_path):
+    binary = tmp_path / "random.bin"
+    binary.write_bytes(bytes(range(256)) * 12)
+    got = calib("diff", str(binary), str(config_file("ecu.toml")))
+    assert got.returncode == 2, got.stderr
+    assert got.stderr == f"configuration error: {binary}: not UTF-8 text (byte 0x80 at offset 128); " \
+                         "a TOML file is UTF-8: name the right file, or save it as UTF-8\n"
+
+
 def test_shipped_calibration_configs_load(tmp_path, monkeypatch):
     cfg = load_ecu_service_config(CALIBRATION / "ecu-udp.toml")
     assert cfg.calibration.enabled and cfg.calibration.writes

@@ -122,6 +122,25 @@ def test_toml_syntax_error_names_the_file_and_line(config_dir):
     assert str(path) in str(err) and "TOML syntax error" in str(err) and f"line {line}" in str(err), str(err)
 
 
+@pytest.mark.parametrize("loader", [load_ecu_settings, load_scenario, load_suite], ids=["ecu", "scenario", "suite"])
+@pytest.mark.parametrize("content", [b"\xff\xfe[x]\n", bytes(range(256)) * 12], ids=["bad-utf8", "binary"])
+def test_a_file_that_is_not_utf8_is_one_config_error(tmp_path, loader, content):
+    """tomllib decodes the whole file before it parses: a binary file raised UnicodeDecodeError."""
+    path = tmp_path / "x.toml"
+    path.write_bytes(content)
+    err = _load_error(loader, path)
+    assert err.path == path and err.key == "" and len(err.problems) == 1
+    assert "not UTF-8 text" in str(err) and "\n" not in str(err), str(err)
+
+
+def test_a_file_that_cannot_be_read_is_one_config_error(tmp_path):
+    """Any OSError but the two named ones (here: a path through a file) was a traceback."""
+    (tmp_path / "plain").write_text("")
+    path = tmp_path / "plain" / "x.toml"
+    err = _load_error(load_ecu_settings, path)
+    assert err.path == path and str(err) == f"{path}: cannot read the file: Not a directory", str(err)
+
+
 def test_error_in_the_vehicle_file_names_that_file(config_dir):
     vehicle = _edit(config_dir / "vehicle.toml", r"^mass_kg = 1420\.0$", "mass_kg = -1420.0")
     _assert_names(_load_error(load_ecu_settings, config_dir / "ecu.toml"), vehicle, "mass_kg", "greater than 0")
