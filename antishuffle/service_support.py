@@ -31,7 +31,7 @@ from antishuffle.config.services import BusSection, TelemetrySection
 from antishuffle.errors import BusUnavailableError
 from antishuffle.resources import config_file
 from antishuffle.telemetry.publisher import TelemetryPublisher
-from antishuffle.telemetry.session import open_session
+from antishuffle.telemetry.session import open_session, service_config_errors
 from antishuffle.telemetry.sink import NullPublisher
 
 
@@ -217,13 +217,15 @@ def enter_frame_log(stack: contextlib.ExitStack, path: Path | None, *,
 
 def enter_telemetry(stack: contextlib.ExitStack, section: TelemetrySection, base: Path,
                     args: argparse.Namespace):
-    """A Zenoh publisher, or a publisher that drops everything when telemetry is off."""
+    """A Zenoh publisher, or a publisher that drops everything when telemetry is off; a
+    session that cannot open (a taken port, a bad file) is a ``ConfigError`` of its file."""
     if getattr(args, "no_telemetry", False):
         return NullPublisher()
     path = getattr(args, "telemetry", None) or (section.config_path(base) if section.enabled else None)
     if path is None:
         return NullPublisher()
-    session = open_session(path)
+    with service_config_errors(Path(path), "telemetry"):
+        session = open_session(path)
     stack.callback(session.close)
     publisher = TelemetryPublisher(session)
     stack.callback(publisher.close)

@@ -20,16 +20,19 @@ uses them (``spawn`` start method for workers).
 
 from __future__ import annotations
 
+import contextlib
 import ipaddress
 import json
 import logging
 import re
 import warnings
-from collections.abc import Mapping
+from collections.abc import Iterator, Mapping
 from pathlib import Path
 from typing import Any
 
 import zenoh
+
+from antishuffle.errors import ConfigError
 
 log = logging.getLogger(__name__)
 
@@ -48,7 +51,7 @@ _LOCAL_PROTOCOLS = frozenset({"unixsock-stream", "unixpipe"})
 
 # Zenoh's errors end with the place in its Rust source that raised them ("... Timeout! at
 # /root/.cargo/git/checkouts/zenoh-.../orchestrator.rs:388."): of no use to a user, left out
-_RUST_SOURCE = re.compile(r"\s*\(?\bat\s+\S+\.rs:\d+(?::\d+)?\)?\.?(?=\s|$)")
+_RUST_SOURCE = re.compile(r"\s*\(?\bat\s+\S+?\.rs:\d+(?::\d+)?\)?\.?(?=[\s\]]|$)")
 
 
 def zenoh_message(exc: BaseException) -> str:
@@ -64,7 +67,14 @@ class TelemetryConfigError(ValueError):
 
 
 class TelemetryConnectError(RuntimeError):
-    """Zenoh refused to open the session (e.g. a client found nothing to connect to)."""
+    """Zenoh refused to open the session (e.g. a client found nothing to connect to, or a
+    listen endpoint is taken). ``key`` is the config key at fault (``listen/endpoints`` or
+    ``connect/endpoints``), ``reason`` Zenoh's message."""
+
+    def __init__(self, message: str, *, key: str = "connect/endpoints", reason: str = "") -> None:
+        super().__init__(message)
+        self.key = key
+        self.reason = reason or message
 
 
 def shipped_config(name: str) -> Path:
@@ -201,6 +211,25 @@ def load_config(path: str | Path | None = None, *,
     return config
 
 
+@contextlib.contextmanager
+def service_config_errors(path: Path, what: str) -> Iterator[None]:
+    """Turn every failure to load or open the Zenoh session of ``path`` into a
+    ``ConfigError`` of that file naming the fix, for a service (a user error: one line,
+    exit 2); ``what`` names the endpoint (``telemetry``, ``calibration``)."""
+    try:
+        yield
+    except FileNotFoundError:
+        raise ConfigError(path, "", "Zenoh config file not found") from None
+    except TelemetryConfigError as exc:
+        raise ConfigError(path, "", str(exc).removeprefix(f"{path}: ")) from None
+    except TelemetryConnectError as exc:
+        fix = ""
+        if "Address already in use" in exc.reason:  # os error 98: another process holds the port
+            fix = ("; another process listens there (a second ECU or plant?): stop it, "
+                   f"or give this one another port in {exc.key}")
+        raise ConfigError(path, exc.key, f"cannot open the {what} endpoint: {exc.reason}{fix}") from None
+
+
 class TelemetrySession:
     """An open Zenoh session (``.zenoh``) that is closed once, explicitly.
 
@@ -257,8 +286,12 @@ def open_session(path: str | Path | None = None, *,
     try:
         session = zenoh.open(config)
     except zenoh.ZError as exc:
-        endpoints = _get(config, "connect/endpoints")
-        raise TelemetryConnectError(
-            f"{source}: Zenoh could not open the session (connect/endpoints {endpoints}): {zenoh_message(exc)}") from None
+        # a client fails on its connect endpoints; a peer or router (which keeps retrying
+        # those) only on a listen endpoint it cannot bind
+        key = "connect/endpoints" if _get(config, "mode") == "client" or not _get(config, "listen/endpoints") \
+            else "listen/endpoints"
+        reason = zenoh_message(exc)
+        raise TelemetryConnectError(f"{source}: Zenoh could not open the session ({key} {_get(config, key)}): {reason}",
+                                    key=key, reason=reason) from None
     log.debug("opened Zenoh session %s from %s", session.zid(), source)
     return TelemetrySession(session, source=source)

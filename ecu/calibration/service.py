@@ -52,11 +52,10 @@ import zenoh
 
 from antishuffle.config.loader import ConfigError
 from antishuffle.telemetry.session import (
-    TelemetryConfigError,
-    TelemetryConnectError,
     TelemetrySession,
     load_config,
     open_session,
+    service_config_errors,
     zenoh_message,
 )
 from ecu.calibration.checks import CalibrationError
@@ -194,7 +193,7 @@ def open_calibration_session(section: CalibrationSection, base: Path) -> tuple[T
     ``section``) and its listen endpoints."""
     path = section.config_path(base)
     overrides: dict[str, Any] = dict(tls_file_overrides(path))
-    try:
+    with service_config_errors(path, "calibration"):
         file_acl = json.loads(zenoh.Config.from_file(str(path)).get_json("access_control/enabled"))
         if file_acl:
             raise CalibrationConfigError(path, "access_control", "built from [calibration]; remove it from the file")
@@ -204,10 +203,6 @@ def open_calibration_session(section: CalibrationSection, base: Path) -> tuple[T
         if section.writes:
             listen = check_write_protection(config, path)
         session = open_session(path, overrides=overrides)
-    except TelemetryConfigError as exc:
-        raise ConfigError(path, "", str(exc)) from None
-    except TelemetryConnectError as exc:
-        raise ConfigError(path, "listen/endpoints", f"cannot open the calibration endpoint: {exc}") from None
     return session, listen
 
 

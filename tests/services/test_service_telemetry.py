@@ -10,6 +10,8 @@ import subprocess
 import sys
 import time
 
+import pytest
+
 from antishuffle.apps.bus_loop import run_over_bus
 from antishuffle.telemetry.publisher import TelemetryPublisher
 from antishuffle.telemetry.schema import validate_sample
@@ -78,3 +80,22 @@ def test_ecu_exits_cleanly_on_sigterm_with_zenoh_open(tmp_path):
     assert "stopped after" in out
     stats = json.loads((tmp_path / "stats.json").read_text())
     assert stats["cycles"] > 5 and stats["safe_cycles"] == stats["cycles"]
+
+
+@pytest.mark.parametrize("service", ["ecu", "plant_sim"])
+def test_a_taken_telemetry_port_is_one_configuration_error(tmp_path, service):
+    """A second ECU (or a plant told to listen) on a telemetry port another process holds:
+    Zenoh's TelemetryConnectError escaped as a traceback; now a ConfigError naming the key."""
+    port = _free_port()
+    listen, _ = _write_configs(tmp_path, port)
+    with open_session(listen):  # the first one, holding the port
+        got = subprocess.run([sys.executable, "-m", service, "--interface", "virtual", "--telemetry", str(listen)],
+                             capture_output=True, text=True, timeout=120)
+    assert got.returncode == 2 and "Traceback" not in got.stderr, got.stderr
+    errors = [line for line in got.stderr.splitlines() if line.startswith("configuration error")]
+    assert len(errors) == 1, got.stderr
+    assert errors[0].startswith(f"configuration error: {listen}: key 'listen/endpoints': cannot open the "
+                                f"telemetry endpoint: Can not create a new TCP listener bound to tcp/127.0.0.1:{port}")
+    assert errors[0].endswith("another process listens there (a second ECU or plant?): stop it, "
+                              "or give this one another port in listen/endpoints"), errors[0]
+    assert ".rs:" not in errors[0]

@@ -190,3 +190,7 @@ def test_zenoh_messages_lose_their_rust_source_paths():
     assert zenoh_message(Exception(raw)) == "Unable to connect to any of [Single(tcp/127.0.0.1:1)]. Timeout!"
     assert zenoh_message(Exception("Invalid key (at src/config.rs:12:5) in listen")) == "Invalid key in listen"
     assert zenoh_message(Exception("nothing to strip: a.rs is a file")) == "nothing to strip: a.rs is a file"
+    bracketed = ("Can not create a new TCP listener bound to tcp/127.0.0.1:7447: [127.0.0.1:7447: Address already "
+                 "in use (os error 98) at /root/.cargo/git/checkouts/zenoh-9c/cc8/io/zenoh-link-commons/src/tcp.rs:61.]")
+    assert zenoh_message(Exception(bracketed)) == ("Can not create a new TCP listener bound to tcp/127.0.0.1:7447: "
+                                                   "[127.0.0.1:7447: Address already in use (os error 98)]")
