@@ -66,6 +66,11 @@ class FaultSpecError(ValueError):
     """A ``--fault KIND:MESSAGE[:PARAM][@START-END]`` that cannot be parsed."""
 
 
+class BusConfigError(ValueError):
+    """A bus configuration that cannot be opened as given (interface, channel, options);
+    the message says what to use."""
+
+
 class BusUnavailableError(RuntimeError):
     """The bus a service process was asked for cannot be opened here, or could never reach
     another process; the message says what to use instead."""
@@ -79,5 +84,6 @@ class NamespaceError(BusUnavailableError):
 USER_ERRORS: tuple[tuple[type[Exception], str], ...] = (
     (ConfigError, "configuration error"),
     (FaultSpecError, "error"),
+    (BusConfigError, "bus error"),
     (BusUnavailableError, "bus error"),
 )

@@ -28,7 +28,8 @@ from antishuffle.bus import open_bus
 from antishuffle.bus.node import NodeBus, echo_config
 from antishuffle.buslog import MissingExtraError, log_writer, need_asammdf
 from antishuffle.config.services import BusSection, TelemetrySection
-from antishuffle.errors import BusUnavailableError
+from antishuffle.errors import BusConfigError, BusUnavailableError
+from antishuffle.netns import udp_multicast_group_problem
 from antishuffle.resources import config_file
 from antishuffle.telemetry.publisher import TelemetryPublisher
 from antishuffle.telemetry.session import open_session, service_config_errors
@@ -111,6 +112,8 @@ def bus_mapping(section: BusSection, args: argparse.Namespace) -> dict[str, Any]
         cfg["channel"] = args.channel
     if cfg["interface"] != "udp_multicast":
         cfg.pop("port", None)
+    elif (problem := udp_multicast_group_problem(cfg["channel"])) is not None:  # only --channel can get here
+        raise BusConfigError(f"--channel {problem}")
     return cfg
 
 

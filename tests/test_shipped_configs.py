@@ -97,6 +97,11 @@ BROKEN = [
      "telemetry.zenoh_config", "config/services/peer-listen.json5, which does not exist"),
     ("services/plant-virtual.toml", lambda t: t.replace('scenario = "paper"', 'scenario = "paper.toml"'),
      "scenario", "config/services/paper.toml, which does not exist"),
+    # a udp_multicast channel that is no IPv4 group: at load, not as python-can's traceback at open
+    ("services/ecu-udp.toml", lambda t: t.replace('channel = "239.74.163.2"', 'channel = "10.0.0.1"'),
+     "bus.channel", "'10.0.0.1' is a unicast address, not a multicast group: use an IPv4 multicast group"),
+    ("services/plant-udp.toml", lambda t: t.replace('channel = "239.74.163.2"', 'channel = "notanip"'),
+     "bus.channel", "'notanip' is not an IP address"),
 ]
 
 

@@ -34,7 +34,6 @@ that frames never leave the machine.
 
 from __future__ import annotations
 
-import ipaddress
 import socket
 from collections.abc import Iterable, Mapping
 from typing import Any
@@ -42,19 +41,15 @@ from typing import Any
 import can
 import can.util
 
-from antishuffle.errors import NamespaceError
+from antishuffle.errors import BusConfigError, NamespaceError
+from antishuffle.netns import UDP_MULTICAST_DEFAULT_GROUP, udp_multicast_group_problem
 
 SUPPORTED_INTERFACES = ("socketcan", "udp_multicast", "virtual")
-UDP_MULTICAST_DEFAULT_GROUP = "239.74.163.2"
 UDP_MULTICAST_DEFAULT_PORT = 43113
 VIRTUAL_DEFAULT_CHANNEL = "antishuffle"
 STANDARD_ID_MASK = 0x7FF
 
 _BOOLEAN_KEYS = ("fd", "receive_own_messages")
-
-
-class BusConfigError(ValueError):
-    """The bus configuration is invalid."""
 
 
 def non_loopback_interfaces() -> list[str]:
@@ -120,15 +115,9 @@ def bus_kwargs(cfg: Mapping[str, Any]) -> dict[str, Any]:
         options["fd"] = False
     elif interface == "udp_multicast":
         channel = channel or UDP_MULTICAST_DEFAULT_GROUP
-        try:
-            group = ipaddress.ip_address(str(channel))
-        except ValueError:
-            raise BusConfigError(
-                f"udp_multicast channel must be an IP address, got {channel!r}") from None
-        if group.version != 4 or not group.is_multicast:
-            raise BusConfigError(
-                f"udp_multicast channel must be an IPv4 multicast group (224.0.0.0/4), got "
-                f"{channel!r}: the IPv6 default group delivers nothing in the private namespace")
+        problem = udp_multicast_group_problem(str(channel))
+        if problem is not None:
+            raise BusConfigError(f"udp_multicast channel {problem}")
         if options.pop("receive_own_messages", False):
             raise BusConfigError(
                 "udp_multicast always delivers a sender's own frames back to it; "

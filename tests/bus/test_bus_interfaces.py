@@ -63,9 +63,15 @@ def test_virtual_options_and_filters_pass_through():
     ({"interface": "virtual", "fd": True}, "classic CAN"),
     ({"interface": "socketcan", "channel": "vcan0", "fd": "true"}, "classic CAN"),
     ({"interface": "virtual", "receive_own_messages": "maybe"}, "true or false"),
-    ({"interface": "udp_multicast", "channel": "ff15::1"}, "IPv4 multicast"),
-    ({"interface": "udp_multicast", "channel": "127.0.0.1"}, "IPv4 multicast"),
-    ({"interface": "udp_multicast", "channel": "vcan0"}, "IP address"),
+    ({"interface": "udp_multicast", "channel": "ff15::1"}, "'ff15::1' is an IPv6 address; in-private-netns routes "
+                                                          "IPv4 groups only: use an IPv4 multicast group"),
+    ({"interface": "udp_multicast", "channel": "127.0.0.1"}, "'127.0.0.1' is a unicast address, not a multicast group"),
+    ({"interface": "udp_multicast", "channel": "10.0.0.1"}, "'10.0.0.1' is a unicast address, not a multicast group"),
+    ({"interface": "udp_multicast", "channel": "vcan0"}, "'vcan0' is not an IP address: use an IPv4 multicast group "
+                                                        r"\(224.0.0.0/4\), e.g. 239.74.163.2"),
+    ({"interface": "udp_multicast", "channel": "239.1.1.1:99"}, r"has a port: give the group alone \(239.1.1.1\) "
+                                                               r"and the port apart \(port = 99 in \[bus\]"),
+    ({"interface": "udp_multicast", "channel": "10.0.0.1:99"}, "'10.0.0.1:99' is not an IP address"),
     ({"interface": "udp_multicast", "receive_own_messages": True}, "own frames"),
 ])
 def test_bad_configurations_are_refused(cfg, match):

@@ -70,6 +70,25 @@ def test_a_bus_this_machine_cannot_open_is_one_line_not_a_traceback(tmp_path):
             proc.stderr
 
 
+@pytest.mark.parametrize(("channel", "words"), [
+    ("notanip", "'notanip' is not an IP address: use an IPv4 multicast group (224.0.0.0/4), e.g. 239.74.163.2"),
+    ("10.0.0.1", "'10.0.0.1' is a unicast address, not a multicast group"),
+    ("239.1.1.1:99", "'239.1.1.1:99' has a port: give the group alone (239.1.1.1)"),
+])
+@pytest.mark.parametrize("command", [["ecu", "--no-telemetry"], ["plant", "--no-telemetry"],
+                                     ["record", "out.blf"], ["timing", "--duration", "1"]], ids=lambda c: c[0])
+def test_a_channel_that_is_no_multicast_group_is_one_line(tmp_path, command, channel, words):
+    """python-can's BusConfigError was a traceback (exit 1) in every command that opens a bus;
+    the check runs before any socket is opened."""
+    proc = subprocess.run([sys.executable, "-m", "antishuffle.apps.cli", *command, "--interface", "udp_multicast",
+                           "--channel", channel], cwd=tmp_path, capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 2, proc.stderr
+    assert proc.stderr.count("\n") == 1 and proc.stderr.startswith("bus error: ") and words in proc.stderr, \
+        proc.stderr
+    # the services name the option at fault (record and timing hand it to open_bus as it is)
+    assert proc.stderr.startswith("bus error: --channel ") == (command[0] in ("ecu", "plant")), proc.stderr
+
+
 _SHORT_SCENARIO = """
 name = "short"
 duration_s = 2.0
