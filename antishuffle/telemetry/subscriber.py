@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import json
 import logging
+import math
 import queue
 import sys
 import threading
@@ -35,6 +36,9 @@ log = logging.getLogger(__name__)
 
 DEFAULT_QUEUE_SIZE = 10_000  # 60 s of the three 50 Hz streams
 _POLL_S = 0.1                # how often receive_loop looks at its stop conditions
+# The schema nests two levels (an object of string arrays); a payload nested ~990 deep
+# decodes, but json.dumps of it fails a few frames deeper in a recorder (RecursionError).
+MAX_NESTING_DEPTH = 32
 
 
 @dataclass(frozen=True, slots=True)
@@ -48,14 +52,52 @@ class ReceivedSample:
     raw: bytes | None = None           # the payload, kept only when it did not decode
 
 
+def _no_constant(name: str) -> float:
+    raise ValueError(f"{name} is not JSON (RFC 8259 has no non-finite numbers; the schema sends null)")
+
+
+def _finite(text: str) -> float:
+    value = float(text)
+    if not math.isfinite(value):
+        raise ValueError(f"{text[:40]} is out of the range of a double")
+    return value
+
+
+def _depth(value: Any) -> int:
+    """How deep lists and objects nest in ``value`` (a scalar: 0); without recursion."""
+    deepest, pending = 0, [(value, 0)]
+    while pending:
+        item, depth = pending.pop()
+        if isinstance(item, (list, dict)):
+            deepest = max(deepest, depth + 1)
+            pending.extend((child, depth + 1) for child in (item.values() if isinstance(item, dict) else item))
+    return deepest
+
+
+def decode_json(raw: bytes) -> Any:
+    """``raw`` as strict JSON: NaN, Infinity and numbers beyond a double (1e400) are refused
+    like any other bad payload, so that whatever is decoded can be written back as JSON
+    that every reader accepts (``allow_nan=False``); so is nesting deeper than
+    ``MAX_NESTING_DEPTH``, which a recorder's ``json.dumps`` could not write back.
+    Raises ``ValueError`` (``UnicodeDecodeError`` for bad UTF-8)."""
+    try:
+        value = json.loads(raw, parse_constant=_no_constant, parse_float=_finite)
+    except RecursionError:  # '[' * 5000: the C decoder recurses per level
+        raise ValueError(f"nested deeper than {MAX_NESTING_DEPTH} levels") from None
+    if _depth(value) > MAX_NESTING_DEPTH:
+        raise ValueError(f"nested deeper than {MAX_NESTING_DEPTH} levels")
+    return value
+
+
 def decode_sample(sample: zenoh.Sample) -> ReceivedSample:
-    """Decode a Zenoh sample's JSON payload; never raises for a bad payload."""
+    """Decode a Zenoh sample's JSON payload (``decode_json``); never raises for a bad
+    payload: one that is not strict JSON keeps its bytes in ``raw``."""
     key = str(sample.key_expr)
     received = time.time()
     raw = sample.payload.to_bytes()
     try:
-        return ReceivedSample(key, json.loads(raw), received)
-    except (UnicodeDecodeError, ValueError) as exc:
+        return ReceivedSample(key, decode_json(raw), received)
+    except ValueError as exc:  # UnicodeDecodeError and JSONDecodeError are ValueErrors
         return ReceivedSample(key, None, received, error=f"{type(exc).__name__}: {exc}", raw=raw)
 
 
@@ -131,7 +173,8 @@ class JsonLinesRecorder:
         if sample.error is not None:
             record["error"] = sample.error
             record["raw"] = (sample.raw or b"").decode("utf-8", errors="replace")
-        self._file.write(json.dumps(record, separators=(",", ":")) + "\n")
+        # strict JSON: decode_json let no non-finite number in, and this would refuse one
+        self._file.write(json.dumps(record, separators=(",", ":"), allow_nan=False) + "\n")
         self._file.flush()
         self.count += 1
 

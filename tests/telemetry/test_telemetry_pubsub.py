@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import time
 
 import pytest
@@ -10,7 +11,7 @@ from telemetry_helpers import connecting_session, example_fields, free_port, wai
 from antishuffle.telemetry.publisher import TelemetryPublisher, encode_payload
 from antishuffle.telemetry.sink import NullPublisher, RecordingSink, SinkBase
 from antishuffle.telemetry.schema import SCHEMA_VERSION, STREAMS, validate_sample
-from antishuffle.telemetry.subscriber import SampleQueue, subscribe
+from antishuffle.telemetry.subscriber import MAX_NESTING_DEPTH, JsonLinesRecorder, SampleQueue, decode_json, subscribe
 
 MATCH_TIMEOUT_S = 5.0
 
@@ -236,3 +237,46 @@ def test_an_undecodable_payload_reaches_the_callback_with_an_error(listening, co
     finally:
         subscriber.undeclare()
     assert got.data is None and got.raw == b"\xff not json" and "Error" in got.error
+
+
+FOREIGN = {  # payloads a foreign publisher sent on the ECU's keys (a tester's run), with why each is refused
+    "deep": (b"[" * 5000 + b"]" * 5000, f"nested deeper than {MAX_NESTING_DEPTH} levels"),
+    "nan": (b'{"schema": 2, "t_s": NaN, "seq": -1}', "NaN is not JSON"),
+    "infinity": (b'{"schema": 2, "t_s": Infinity, "seq": 1}', "Infinity is not JSON"),
+    "1e400": (b'{"schema": 2, "t_s": 1.0, "compensation_nm": 1e400}', "1e400 is out of the range of a double"),
+}
+
+
+def _refuse_constant(name):
+    raise AssertionError(f"{name} in the recording")
+
+
+@pytest.mark.parametrize("payload, why", FOREIGN.values(), ids=FOREIGN.keys())
+def test_a_foreign_payload_is_recorded_undecodable_as_strict_json(listening, connecting, tmp_path, payload, why):
+    """Before: '[' * 5000 raised RecursionError in Zenoh's thread (logged, the sample lost);
+    NaN and 1e400 decoded and the recorder wrote NaN/Infinity, which is not JSON."""
+    samples = SampleQueue()
+    subscriber = subscribe(listening, "antishuffle/**", samples)
+    try:
+        publisher = connecting.zenoh.declare_publisher("antishuffle/ecu/telemetry")
+        assert wait_until(lambda: publisher.matching_status.matching, MATCH_TIMEOUT_S)
+        publisher.put(payload)
+        (got,) = drain(samples, 1)
+        publisher.undeclare()
+    finally:
+        subscriber.undeclare()
+    assert got.data is None and got.raw == payload and got.error.startswith(f"ValueError: {why}"), got.error
+    with JsonLinesRecorder(tmp_path / "run.jsonl") as recorder:
+        recorder(got)
+    (line,) = (tmp_path / "run.jsonl").read_text().splitlines()
+    record = json.loads(line, parse_constant=_refuse_constant)
+    assert record["data"] is None and record["raw"] == payload.decode() and why in record["error"]
+
+
+def test_strict_decoding_keeps_every_payload_the_schema_allows():
+    nested = b"[" * MAX_NESTING_DEPTH + b"]" * MAX_NESTING_DEPTH
+    assert decode_json(nested) == json.loads(nested)
+    assert decode_json(b'{"t_s": 1.5e308, "seq": 12345678901234567890, "faults": ["a"], "x": null}') == \
+        {"t_s": 1.5e308, "seq": 12345678901234567890, "faults": ["a"], "x": None}
+    with pytest.raises(ValueError, match=f"nested deeper than {MAX_NESTING_DEPTH} levels"):
+        decode_json(b"[" + nested + b"]")
