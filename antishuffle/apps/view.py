@@ -112,16 +112,33 @@ def _wait_for_port(port: int, process: subprocess.Popen, timeout_s: float) -> bo
     return False
 
 
+# How far a sample's t_s may disagree with its stream's clock (the plots' window: a sample
+# further off could not be shown beside the others anyway), and the largest |t_s| taken at
+# all (a Unix time is 1.8e9 s; at 1e11 s a double still resolves 20 us, and 1e300 s
+# overflowed rerun's int64 nanoseconds).
+WINDOW_S = 10.0   # each plot shows the last 10 s up to the time cursor
+MAX_CLOCK_STEP_S = WINDOW_S
+MAX_T_S = 1e11
+
+
 class _Streamer:
     """Turns telemetry samples into rerun scalars on one timeline, seconds since the view's
     first sample.  Each stream keeps its publisher's own spacing (its ``t_s``), shifted onto the
     time of reception by the smallest delay seen so far: the ECU and the plant keep separate
-    clocks, and reception times come in bursts on a loaded machine."""
+    clocks, and reception times come in bursts on a loaded machine.
+
+    A sample whose ``t_s`` is no time (not finite, beyond ``MAX_T_S``) or out of line with its
+    stream is skipped and counted (``skipped``), so that one foreign sample neither stops the
+    view nor moves the stream's clock: ahead of the stream by more than ``MAX_CLOCK_STEP_S``
+    (it would pull the smallest delay, and every later sample, back by that much), or behind
+    it by more. Behind it for ``MAX_CLOCK_STEP_S`` of reception without one sample in line is
+    the publisher's clock restarting: the stream then follows its new clock."""
 
     def __init__(self, rr) -> None:
         self._rr = rr
         self._t0: float | None = None
         self._offset: dict[str, float] = {}
+        self._behind: dict[str, tuple[float, float]] = {}   # stream -> (reception when it began, least delay)
         self._by_stream: dict[str, list[tuple[str, str]]] = {}
         for plot, (_, series) in PLOTS.items():
             for stream, field, name, colour in series:
@@ -129,6 +146,31 @@ class _Streamer:
                 rr.log(path, rr.SeriesLines(colors=[colour], names=[name], widths=[2.0]), static=True)
                 self._by_stream.setdefault(stream, []).append((field, path))
         self.count = 0
+        self.skipped = 0
+
+    def _skip(self, sample, why: str) -> None:
+        if not self.skipped:  # said once; the count comes at the end
+            print(f"antishuffle view: skipped a sample of {sample.key}: {why} (further ones counted)",
+                  file=sys.stderr, flush=True)
+        self.skipped += 1
+
+    def _offset_of(self, stream: str, received_s: float, t_s: float) -> float | None:
+        """The offset of ``stream``'s clock for a sample received at ``received_s`` (view
+        time) with ``t_s``; None for a sample out of line with the stream."""
+        delay = received_s - t_s
+        offset = self._offset.get(stream)
+        if offset is not None and delay > offset + MAX_CLOCK_STEP_S:   # behind the stream
+            began, least = self._behind.get(stream, (received_s, delay))
+            self._behind[stream] = (began, min(least, delay))
+            if received_s - began < MAX_CLOCK_STEP_S:
+                return None
+            offset = least                                              # its clock restarted
+        elif offset is not None and delay < offset - MAX_CLOCK_STEP_S:  # ahead of the stream
+            return None
+        self._behind.pop(stream, None)
+        # the least-delayed sample so far estimates the publisher's clock offset best
+        self._offset[stream] = offset = delay if offset is None else min(offset, delay)
+        return offset
 
     def __call__(self, sample) -> None:
         if sample.error is not None or not isinstance(sample.data, dict):
@@ -136,23 +178,24 @@ class _Streamer:
         stream = next((s for s in self._by_stream if sample.key.endswith("/" + s)), None)
         if stream is None:
             return
-        if self._t0 is None:
-            self._t0 = sample.received_unix_s
         t_s = sample.data.get("t_s")
         if not isinstance(t_s, (int, float)) or isinstance(t_s, bool):
             return
-        # the least-delayed sample so far estimates the publisher's clock offset best
-        offset = min(self._offset.get(stream, math.inf), sample.received_unix_s - self._t0 - t_s)
-        self._offset[stream] = offset
+        if not (math.isfinite(t_s) and abs(t_s) <= MAX_T_S):
+            self._skip(sample, f"t_s {t_s:g} is no time")
+            return
+        if self._t0 is None:
+            self._t0 = sample.received_unix_s
+        offset = self._offset_of(stream, sample.received_unix_s - self._t0, t_s)
+        if offset is None:
+            self._skip(sample, f"t_s {t_s:g} is more than {MAX_CLOCK_STEP_S:g} s out of line with the stream's clock")
+            return
         self._rr.set_time("time", duration=t_s + offset)
         for field, path in self._by_stream[stream]:
             value = sample.data.get(field)
             if isinstance(value, (int, float)) and not isinstance(value, bool):
                 self._rr.log(path, self._rr.Scalars(float(value)))
         self.count += 1
-
-
-WINDOW_S = 10.0   # each plot shows the last 10 s up to the time cursor
 
 
 def blueprint(rrb):
@@ -220,5 +263,7 @@ def run(args: argparse.Namespace) -> int:
         stack.callback(subscriber.undeclare)
         print(f"antishuffle view: open {viewer_url(args.web_port, args.grpc_port)}", flush=True)
         receive_loop(samples, [streamer], stop=stop, duration_s=args.duration)
-    print(f"antishuffle view: {streamer.count} samples shown", file=sys.stderr)
+    print(f"antishuffle view: {streamer.count} samples shown"
+          + (f", {streamer.skipped} skipped (t_s no time or out of line with its stream)" if streamer.skipped else ""),
+          file=sys.stderr)
     return 0
