@@ -4,7 +4,8 @@
     antishuffle calib set KEY VALUE [KEY VALUE ...]
                                                VALUE is JSON (0.4, [10, 100, 200]); several
                                                pairs are applied together, in one ECU cycle
-    antishuffle calib save FILE                the live calibration as an ecu.toml-compatible file
+    antishuffle calib save FILE [--force]      the live calibration as an ecu.toml-compatible file
+                                               (in an existing folder; --force overwrites FILE)
     antishuffle calib load FILE                write every calibratable value of FILE that
                                                differs from the live one, in one cycle
     antishuffle calib diff A [B]               compare two calibration files (no B: A with the live ECU)
@@ -89,6 +90,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     p.add_argument("pairs", nargs="+", metavar="KEY VALUE", help="a key and its new value as JSON, repeatable")
     p = sub.add_parser("save", parents=[common], help="write the live calibration as an ecu.toml-compatible file")
     p.add_argument("file", type=Path)
+    p.add_argument("--force", action="store_true", help="overwrite FILE if it exists")
     p = sub.add_parser("load", parents=[common], help="write a calibration file's values to the running ECU")
     p.add_argument("file", type=Path)
     p.add_argument("--dry-run", action="store_true", help="only print what would change")
@@ -268,6 +270,18 @@ def _watch(link: EcuLink, count: int | None, duration_s: float | None, as_json: 
     return EXIT_OK
 
 
+def _save_target_problem(target: Path, force: bool) -> str | None:
+    """Why ``target`` cannot take a saved calibration (checked before the ECU is asked), or
+    None. Its folder must exist: a typo in it is not silently made into new folders."""
+    if target.is_dir():
+        return f"{target} is a folder: name the file, e.g. {target / 'calibration.toml'}"
+    if not target.parent.is_dir():
+        return f"{target.parent} is no folder (create it, or save elsewhere)"
+    if target.exists() and not force:
+        return f"{target} exists (--force overwrites it)"
+    return None
+
+
 def _save(link: EcuLink, target: Path) -> int:
     answer = link.document()
     document = relocate_document(answer["document"], Path(answer["source"]), target)
@@ -275,8 +289,11 @@ def _save(link: EcuLink, target: Path) -> int:
     header = (f"Calibration saved by `antishuffle calib save` on {stamp}\n"
               f"from the ECU running {answer['source']} ({answer['change_count']} online change(s) since start).\n"
               "A complete ecu.toml: name it in a service config's ecu_config to start the ECU with it.")
-    target.parent.mkdir(parents=True, exist_ok=True)
-    target.write_text(dumps_toml(document, header))
+    try:
+        target.write_text(dumps_toml(document, header))
+    except OSError as exc:  # permission denied, a full disk, ...
+        print(f"antishuffle calib: cannot write {target}: {exc.strerror or exc}", file=sys.stderr)
+        return EXIT_USAGE
     _read_document(target)  # what was written loads
     print(f"saved {target}")
     return EXIT_OK
@@ -310,6 +327,10 @@ def run(args: argparse.Namespace) -> int:
         changes = _parse_pairs(args.pairs) if args.action == "set" else None
     except ValueError as exc:
         print(f"antishuffle calib: {exc}", file=sys.stderr)
+        return EXIT_USAGE
+    problem = _save_target_problem(args.file, args.force) if args.action == "save" else None
+    if problem is not None:
+        print(f"antishuffle calib: {problem}", file=sys.stderr)
         return EXIT_USAGE
     config = args.config or config_file(*DEFAULT_CONFIG)
     source = args.source or _default_source()

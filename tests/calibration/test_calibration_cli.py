@@ -111,7 +111,10 @@ def test_calib_commands_against_a_running_ecu(tmp_path, certs, capsys):
         assert denied.returncode == 1 and "access control" in denied.stderr
 
         saved = tmp_path / "sets" / "wet-r04.toml"
+        saved.parent.mkdir()
         assert calib("save", str(saved), "--config", viewer).returncode == 0
+        assert calib("save", str(saved), "--config", viewer).returncode == 2          # exists
+        assert calib("save", str(saved), "--config", viewer, "--force").returncode == 0
         assert load_ecu_settings(saved).regime("wet").input_weight[0, 0] == 0.4
         assert calib("diff", str(saved), "--config", viewer).returncode == 0   # = the live ECU
 
@@ -158,6 +161,21 @@ def test_calib_diff_of_a_binary_file_is_one_line(tmp_path):
     assert got.returncode == 2, got.stderr
     assert got.stderr == f"configuration error: {binary}: not UTF-8 text (byte 0x80 at offset 128); " \
                          "a TOML file is UTF-8: name the right file, or save it as UTF-8\n"
+
+
+@pytest.mark.parametrize(("target", "words"), [
+    ("adir", "{tmp}/adir is a folder: name the file, e.g. {tmp}/adir/calibration.toml"),    # was IsADirectoryError
+    ("nodir/x.toml", "{tmp}/nodir is no folder (create it, or save elsewhere)"),       # was made silently
+    ("exists.toml", "{tmp}/exists.toml exists (--force overwrites it)"),
+])
+def test_calib_save_refuses_a_target_it_cannot_take_before_asking_the_ecu(tmp_path, capsys, target, words):
+    (tmp_path / "adir").mkdir()
+    (tmp_path / "exists.toml").write_text("kept = true\n")
+    nobody = tmp_path / "no-such-zenoh-config.json5"   # never read: the target is checked first
+    got = Calib(capsys)("save", str(tmp_path / target), "--config", str(nobody))
+    assert got.returncode == 2
+    assert got.stderr == f"antishuffle calib: {words.format(tmp=tmp_path)}\n"
+    assert not (tmp_path / "nodir").exists() and (tmp_path / "exists.toml").read_text() == "kept = true\n"
 
 
 def test_shipped_calibration_configs_load(tmp_path, monkeypatch):
