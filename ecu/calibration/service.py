@@ -30,7 +30,7 @@ access control denies is dropped by Zenoh before it reaches the ECU: it gets no 
 ran on the new values; a write is applied at the start of the cycle after it was validated.
 
 Threads: Zenoh's callbacks only put events into a bounded queue (no Zenoh call in a Zenoh
-callback, never a wait); one worker thread answers queries, validates writes and publishes
+callback, and no wait but for room among the ``BUSY_ANSWERS_WAITING`` busy answers); one worker thread answers queries, validates writes and publishes
 results and changes; the control task only swaps a validated set in (``CalibrationExchange``)
 and hands the record over.
 """
@@ -62,7 +62,7 @@ from ecu.calibration.checks import CalibrationError
 from ecu.calibration.exchange import Applied, CalibrationExchange
 from ecu.calibration.parameter_set import CalibrationSet
 from ecu.calibration.table import WRITABLE_GROUPS
-from ecu.calibration.writes import BATCH, REJECTED, STAGED, Decision, decide, parse_attachment
+from ecu.calibration.writes import BATCH, MAX_LABEL, REJECTED, STAGED, Decision, decide, parse_attachment
 from ecu.config import EcuSettings
 from ecu.service_config import CalibrationSection
 
@@ -84,6 +84,11 @@ _WAKE = object()
 # (the schema's eigenvalue checks), and a burst must not starve the 50 Hz task of it.
 WRITE_SPACING_S = 0.002
 EVENT_QUEUE_SIZE = 64     # requests waiting for the worker
+# Writes beyond those wait only for their "busy" answer, as (key, request_id, source) of at
+# most MAX_LABEL characters each: this many are under 1 MB. Beyond, the Zenoh callback
+# waits for room (the worker answers these first): the writer's link is held back, and no
+# write that reached the ECU goes unanswered (a list that dropped the oldest lost them).
+BUSY_ANSWERS_WAITING = 1024
 # A full answer (29 parameters) costs the worker ~1.5 ms of GIL: at 20 per second that is
 # under 4 % of the control task's CPU, whoever asks; a person at `calib get` asks far less.
 QUERY_RATE_HZ = 20.0
@@ -281,7 +286,8 @@ class CalibrationService:
 
     Bounded everywhere, so that no client can grow the ECU's memory or take its 50 Hz task's
     CPU: at most ``EVENT_QUEUE_SIZE`` requests wait (a write beyond is answered ``rejected``,
-    a query beyond gets no reply), queries are rate-limited (``QUERY_RATE_HZ``, bursts of
+    every one: a flood the worker cannot answer as fast is held back on its link; a query
+    beyond gets no reply), queries are rate-limited (``QUERY_RATE_HZ``, bursts of
     ``QUERY_BURST``), writes are validated one per ``WRITE_SPACING_S``, and results and changes
     are published with congestion control DROP (a slow subscriber never blocks the worker).
 
@@ -295,7 +301,7 @@ class CalibrationService:
         self._zenoh = session.zenoh if isinstance(session, TelemetrySession) else session
         self._events: queue.Queue = queue.Queue(maxsize=EVENT_QUEUE_SIZE)
         self._applied: collections.deque[Applied] = collections.deque()   # from the control task
-        self._overflow: collections.deque[tuple[str, bytes | None]] = collections.deque(maxlen=EVENT_QUEUE_SIZE)
+        self._busy: queue.Queue[tuple[str, str, str]] = queue.Queue(maxsize=BUSY_ANSWERS_WAITING)
         self._queries = TokenBucket(QUERY_RATE_HZ, QUERY_BURST)
         self.writes_enabled = writes_enabled          # over Zenoh
         # ``other_writers``: another front end (the XCP slave) writes through this exchange too;
@@ -307,7 +313,7 @@ class CalibrationService:
         self._links = WriterLinks(self.writers)
         self.results_published = 0
         self.queries_dropped = 0      # over the rate limit or the queue full: no reply
-        self.writes_refused_busy = 0  # the queue full: answered rejected (while the overflow list holds them)
+        self.writes_refused_busy = 0  # the queue full: answered rejected
         self._closed = True
         self._declared: list[Any] = []
         self._thread = threading.Thread(target=self._work, name="calibration", daemon=True)
@@ -350,7 +356,14 @@ class CalibrationService:
         source = sample.source_info
         zid = str(source.source_id.zid) if source is not None else None
         if not self._offer(("write", str(sample.key_expr), sample.payload.to_bytes(), attachment, zid)):
-            self._overflow.append((str(sample.key_expr), attachment))
+            # parsed here: what waits is small whatever the attachment (up to MAX_PAYLOAD_BYTES)
+            busy = (str(sample.key_expr)[:MAX_LABEL], *parse_attachment(attachment))
+            while not self._closed:  # the only wait in a callback: room comes as the worker answers
+                try:
+                    self._busy.put(busy, timeout=0.1)
+                    break
+                except queue.Full:
+                    continue
             self._wake()
 
     def _on_applied(self, record: Applied) -> None:  # the control task
@@ -375,8 +388,12 @@ class CalibrationService:
             # results of applied writes first: they are what a writer is waiting for
             while self._applied:
                 self._guarded("applied", self._publish_applied, self._applied.popleft())
-            while self._overflow:
-                self._guarded("busy", self._refuse_busy, *self._overflow.popleft())
+            while True:
+                try:
+                    busy = self._busy.get_nowait()
+                except queue.Empty:
+                    break
+                self._guarded("busy", self._refuse_busy, *busy)
             if event is _STOP:
                 return
             if event is _WAKE:
@@ -441,9 +458,8 @@ class CalibrationService:
             self._publish_result(self._result(decision.request_id, decision.source, decision.writer, decision.status,
                                               decision.reason or "the values are the ones in force"))
 
-    def _refuse_busy(self, key: str, attachment: bytes | None) -> None:
+    def _refuse_busy(self, key: str, request_id: str, source: str) -> None:
         self.writes_refused_busy += 1
-        request_id, source = parse_attachment(attachment)
         self._publish_result(self._result(request_id, source, self._links.writer_of(None), REJECTED,
                                           f"{self._relative(key)}: the ECU is busy ({EVENT_QUEUE_SIZE} calibration "
                                           "requests waiting); write again"))

@@ -27,6 +27,7 @@ from antishuffle.telemetry.publisher import TelemetryPublisher
 from antishuffle.telemetry.sink import NullPublisher
 from antishuffle.telemetry.session import TelemetryConnectError, open_session
 from ecu.calibration.service import (
+    BUSY_ANSWERS_WAITING,
     CHANGES_KEY,
     DOCUMENT_KEY,
     EVENT_QUEUE_SIZE,
@@ -388,3 +389,39 @@ def test_a_burst_of_writes_during_a_realtime_run_misses_no_deadline(monkeypatch,
     assert run.ecu.overruns == 0, ecu_stats
     assert ecu_stats["compute_us"]["max"] < period_us and ecu_stats["rx_tx_latency_us"]["max"] < period_us, ecu_stats
     assert run.ecu.cycles >= 148 and plant["answered"] >= 140, plant
+
+
+BURST_WRITES = 1000
+
+
+@pytest.mark.parametrize("busy_room", [BUSY_ANSWERS_WAITING, 4], ids=["shipped", "full-at-once"])
+def test_every_write_of_a_long_burst_is_answered(monkeypatch, endpoint, settings, busy_room):
+    """Far more writes than EVENT_QUEUE_SIZE, back to back, with congestion control BLOCK on
+    the client so that every one reaches the ECU: each gets an answer (before: the busy
+    answers waited in a list of EVENT_QUEUE_SIZE that dropped the oldest; 851 of 1000 got
+    none). Every write is invalid (-1), so each is decided on its value unless refused as
+    busy, and none waits for an ECU cycle. With room for only 4 busy answers the callback
+    waits for room nearly every time: the writer is held back, nothing is lost."""
+    monkeypatch.setattr("ecu.calibration.service.BUSY_ANSWERS_WAITING", busy_room)
+    results: queue.SimpleQueue = queue.SimpleQueue()
+    with calibration_ecu(endpoint, settings, cycling=False) as ecu, link(endpoint, "writer") as writer:
+        z = writer.session.zenoh
+        sub = z.declare_subscriber(RESULTS_KEY, lambda s: results.put(json.loads(s.payload.to_bytes())))
+        put = z.declare_publisher(f"{PARAMS_PREFIX}/regimes/wet/R", congestion_control=zenoh.CongestionControl.BLOCK)
+        for n in range(BURST_WRITES):
+            put.put(b"-1", attachment=json.dumps({"request_id": f"burst-{n}"}).encode())
+        answers: dict[str, dict] = {}
+        deadline = time.monotonic() + 30.0
+        while len(answers) < BURST_WRITES and time.monotonic() < deadline:
+            with contextlib.suppress(queue.Empty):
+                answer = results.get(timeout=0.1)
+                answers[answer["request_id"]] = answer
+        put.undeclare()
+        sub.undeclare()
+        refused_busy = ecu.writes_refused_busy
+    assert set(answers) == {f"burst-{n}" for n in range(BURST_WRITES)}, f"{BURST_WRITES - len(answers)} unanswered"
+    busy = {rid for rid, a in answers.items() if "the ECU is busy" in a["reason"]}
+    assert len(busy) == refused_busy and len(busy) <= BURST_WRITES - EVENT_QUEUE_SIZE
+    assert all(a["status"] == "rejected" for a in answers.values())
+    decided = [a for rid, a in answers.items() if rid not in busy]
+    assert decided and all("outside the calibration limits" in a["reason"] for a in decided), decided[:1]
