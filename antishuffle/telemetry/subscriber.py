@@ -63,6 +63,15 @@ def _finite(text: str) -> float:
     return value
 
 
+def _double_sized(text: str) -> int:
+    value = int(text)
+    try:
+        float(value)  # every reader takes a number as a double (the view plots float(value))
+    except OverflowError:
+        raise ValueError(f"{text[:40]}... is out of the range of a double") from None
+    return value
+
+
 def _depth(value: Any) -> int:
     """How deep lists and objects nest in ``value`` (a scalar: 0); without recursion."""
     deepest, pending = 0, [(value, 0)]
@@ -75,13 +84,13 @@ def _depth(value: Any) -> int:
 
 
 def decode_json(raw: bytes) -> Any:
-    """``raw`` as strict JSON: NaN, Infinity and numbers beyond a double (1e400) are refused
+    """``raw`` as strict JSON: NaN, Infinity and numbers beyond a double (1e400, 10**400) are refused
     like any other bad payload, so that whatever is decoded can be written back as JSON
     that every reader accepts (``allow_nan=False``); so is nesting deeper than
     ``MAX_NESTING_DEPTH``, which a recorder's ``json.dumps`` could not write back.
     Raises ``ValueError`` (``UnicodeDecodeError`` for bad UTF-8)."""
     try:
-        value = json.loads(raw, parse_constant=_no_constant, parse_float=_finite)
+        value = json.loads(raw, parse_constant=_no_constant, parse_float=_finite, parse_int=_double_sized)
     except RecursionError:  # '[' * 5000: the C decoder recurses per level
         raise ValueError(f"nested deeper than {MAX_NESTING_DEPTH} levels") from None
     if _depth(value) > MAX_NESTING_DEPTH:

@@ -244,6 +244,8 @@ FOREIGN = {  # payloads a foreign publisher sent on the ECU's keys (a tester's r
     "nan": (b'{"schema": 2, "t_s": NaN, "seq": -1}', "NaN is not JSON"),
     "infinity": (b'{"schema": 2, "t_s": Infinity, "seq": 1}', "Infinity is not JSON"),
     "1e400": (b'{"schema": 2, "t_s": 1.0, "compensation_nm": 1e400}', "1e400 is out of the range of a double"),
+    # an integer the view's float() (and any double-based reader) cannot take
+    "10**400": (b'{"schema": 2, "t_s": 1' + b"0" * 400 + b"}", "1" + "0" * 39 + "... is out of the range of a double"),
 }
 
 
