@@ -30,9 +30,10 @@ access control denies is dropped by Zenoh before it reaches the ECU: it gets no 
 ran on the new values; a write is applied at the start of the cycle after it was validated.
 
 Threads: Zenoh's callbacks only put events into a bounded queue (no Zenoh call in a Zenoh
-callback, and no wait but for room among the ``BUSY_ANSWERS_WAITING`` busy answers); one worker thread answers queries, validates writes and publishes
-results and changes; the control task only swaps a validated set in (``CalibrationExchange``)
-and hands the record over.
+callback, and no wait but for room among the ``BUSY_ANSWERS_WAITING`` busy answers); one
+worker thread answers queries, validates writes and publishes results and changes; the
+control task only swaps a validated set in (``CalibrationExchange``) and hands the record
+over.
 """
 
 from __future__ import annotations
