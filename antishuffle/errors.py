@@ -80,10 +80,17 @@ class NamespaceError(BusUnavailableError):
     """``udp_multicast`` asked for in a network namespace that has interfaces other than loopback."""
 
 
+class UnusableFileError(ValueError):
+    """A file a command cannot use: an output path that is one of its inputs (or another of
+    its outputs), or that cannot be written; an input without CAN frames.  The message
+    names the file and the fix."""
+
+
 # (error class, the prefix of each line of its report)
 USER_ERRORS: tuple[tuple[type[Exception], str], ...] = (
     (ConfigError, "configuration error"),
     (FaultSpecError, "error"),
     (BusConfigError, "bus error"),
     (BusUnavailableError, "bus error"),
+    (UnusableFileError, "error"),
 )

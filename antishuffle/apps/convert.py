@@ -19,6 +19,8 @@ from can.io.logger import MESSAGE_WRITERS
 from can.io.player import MESSAGE_READERS
 
 from antishuffle.buslog import MissingExtraError, log_writer, need_asammdf
+from antishuffle.errors import UnusableFileError
+from antishuffle.outputs import check_outputs
 from antishuffle.timing.loading import LogReadError, load_log
 
 
@@ -38,14 +40,20 @@ def _check_extension(path: Path, table, what: str) -> str | None:
 
 
 def run(args: argparse.Namespace) -> int:
+    try:
+        return _convert(args)
+    except UnusableFileError as exc:     # this command's own prefix, as its other errors
+        print(f"antishuffle convert: {exc}", file=sys.stderr)
+        return 2
+
+
+def _convert(args: argparse.Namespace) -> int:
     src, dst = args.input, args.output
     for problem in (_check_extension(src, MESSAGE_READERS, "reader"), _check_extension(dst, MESSAGE_WRITERS, "writer")):
         if problem:
             print(f"antishuffle convert: {problem}", file=sys.stderr)
             return 2
-    if src.resolve() == dst.resolve():
-        print("antishuffle convert: IN and OUT are the same file", file=sys.stderr)
-        return 2
+    check_outputs({"IN": src, "--dbc": args.dbc}, {"OUT": dst})
     if dst.exists() and not args.force:
         print(f"antishuffle convert: {dst} exists (--force overwrites it)", file=sys.stderr)
         return 2

@@ -58,6 +58,7 @@ from antishuffle.bus import FaultFlag, load_database
 from antishuffle.bus.contract import ECU_NODE, STATUS_MESSAGE, TRIGGER_MESSAGE
 from antishuffle.bus.dbc import messages_received_by, messages_sent_by
 from antishuffle.bus.e2e import CRC_SIGNAL
+from antishuffle.outputs import check_outputs
 from antishuffle.resources import config_file
 from antishuffle.service_support import log_path_argument
 from antishuffle.telemetry.sink import RecordingSink
@@ -417,6 +418,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    check_outputs({"FILE": args.file}, {"--out": args.out, "--csv": args.csv, "--json": args.json})
     try:
         log = load_log(args.file)
     except LogReadError as exc:

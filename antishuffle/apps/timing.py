@@ -24,6 +24,7 @@ import can
 import numpy as np
 
 from antishuffle.bus import load_database, open_bus
+from antishuffle.outputs import check_outputs
 from antishuffle.shutdown import stop_on_signals
 from antishuffle.timing.loading import LogReadError, capture, load_log
 from antishuffle.timing.summary import DEFAULT_RESPONSE, DEFAULT_TRIGGER, TimingReport, analyze
@@ -52,6 +53,8 @@ def run(args: argparse.Namespace) -> int:
     if (args.file is None) == (args.interface is None):
         print("error: give a log FILE or --interface/--channel/--duration", file=sys.stderr)
         return 2
+    check_outputs({"FILE": args.file, "--dbc": args.dbc},
+                  {"--save": args.save, "--json": args.json, "--histogram": args.histogram})
     try:
         database = load_database(args.dbc)
     except (OSError, ValueError) as exc:

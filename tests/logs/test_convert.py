@@ -84,7 +84,7 @@ def test_bad_arguments_get_one_line_each(tmp_path, capsys):
     shutil.copy(GOLDEN_LOG, tmp_path / "a.blf")
     assert cli_main(["convert", str(tmp_path / "a.blf"), str(tmp_path / "a.xyz")]) == 2
     assert cli_main(["convert", str(tmp_path / "missing.blf"), str(asc)]) == 2
-    assert cli_main(["convert", str(tmp_path / "a.blf"), str(tmp_path / "a.blf")]) == 2
+    assert cli_main(["convert", str(tmp_path / "a.blf"), str(tmp_path / "a.blf")]) == 2                  # IN is OUT
     asc.write_text("")
     assert cli_main(["convert", str(tmp_path / "a.blf"), str(asc)]) == 2       # exists, no --force
     lines = [line for line in capsys.readouterr().err.splitlines() if line]
