@@ -17,6 +17,7 @@ lives" is generated from these docstrings):
         deferred_mf4.py   asammdf imported by a service only when it is asked for an MF4
         command.py        one command module as a process: parser, BLAS thread, errors
         errors.py         the errors a user can fix (one line, exit code 2)
+        outputs.py        a command's output paths checked before its work (never its input)
         faults.py         fault injection between a service and its bus
         service_support.py  bus, frame log and telemetry set-up of a service process
         shutdown.py       signals become a stop flag
