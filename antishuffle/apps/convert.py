@@ -6,7 +6,8 @@ keeps them (TRC stores no remote, FD or error frames; candump no direction).  An
 gets the bus contract attached (``--dbc``, default the project's DBC), so that asammdf's
 ``extract_bus_logging`` decodes it without another file.  A damaged input (a truncated BLF, a
 garbled line) is reported with file and position; the frames read before it are still
-written, and the command exits 1.
+written, and the command exits 1.  An input without any CAN frame is an error (exit 2),
+and nothing is written.
 """
 
 from __future__ import annotations
@@ -21,7 +22,7 @@ from can.io.player import MESSAGE_READERS
 from antishuffle.buslog import MissingExtraError, log_writer, need_asammdf
 from antishuffle.errors import UnusableFileError
 from antishuffle.outputs import check_outputs
-from antishuffle.timing.loading import LogReadError, load_log
+from antishuffle.timing.loading import LogReadError, load_log, require_frames
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -66,18 +67,20 @@ def _convert(args: argparse.Namespace) -> int:
     except MissingExtraError as exc:
         print(f"antishuffle convert: {exc}", file=sys.stderr)
         return 2
-    status = 0
+    damage = None
     try:
-        frames = load_log(src).messages
+        log = load_log(src)
     except FileNotFoundError as exc:
         print(f"antishuffle convert: {exc}", file=sys.stderr)
         return 2
     except LogReadError as exc:
-        print(f"antishuffle convert: {exc}; writing the {exc.frames_read} frames read before it", file=sys.stderr)
-        frames, status = exc.partial.messages, 1
+        log, damage = exc.partial, exc
     except ValueError as exc:
         print(f"antishuffle convert: {exc}", file=sys.stderr)
         return 2
+    frames = require_frames(log, src, damage).messages
+    if damage is not None:
+        print(f"antishuffle convert: {damage}; writing the {damage.frames_read} frames read before it", file=sys.stderr)
     dst.parent.mkdir(parents=True, exist_ok=True)
     writer = log_writer(dst, args.dbc)
     try:
@@ -87,4 +90,4 @@ def _convert(args: argparse.Namespace) -> int:
         writer.stop()
     extra = " (DBC attached)" if dst.suffix.lower() == ".mf4" else ""
     print(f"antishuffle convert: {len(frames)} frames {src} -> {dst}{extra}")
-    return status
+    return 1 if damage is not None else 0

@@ -33,8 +33,9 @@ A realtime log diverges as soon as the live ECU ran a cycle on its deadline (no 
 at start-up, a trigger later than period + margin): the replay has no such cycle, and the
 alive counters shift. Replaying it still shows what this ECU computes on those inputs.
 
-Exit status: 0 (a match, or nothing to compare), 1 (a difference), 2 (usage error, or a
-file that cannot be read to its end).
+Exit status: 0 (a match, or nothing to compare), 1 (a difference), 2 (usage error, a file
+that cannot be read to its end, or one with no cycle to replay: no CAN frames, none of the
+ECU's inputs, or no ESC_WheelSpeedFront trigger).
 """
 
 from __future__ import annotations
@@ -58,11 +59,12 @@ from antishuffle.bus import FaultFlag, load_database
 from antishuffle.bus.contract import ECU_NODE, STATUS_MESSAGE, TRIGGER_MESSAGE
 from antishuffle.bus.dbc import messages_received_by, messages_sent_by
 from antishuffle.bus.e2e import CRC_SIGNAL
+from antishuffle.errors import UnusableFileError
 from antishuffle.outputs import check_outputs
 from antishuffle.resources import config_file
 from antishuffle.service_support import log_path_argument
 from antishuffle.telemetry.sink import RecordingSink
-from antishuffle.timing.loading import FrameLog, LogReadError, load_log
+from antishuffle.timing.loading import FrameLog, LogReadError, load_log, require_frames
 from ecu.config import load_ecu_settings
 from ecu.controller import available_modes
 from ecu.service import EcuService
@@ -154,6 +156,22 @@ def input_frames(log: Iterable[can.Message], database: Database) -> list[can.Mes
               and (m.arbitration_id, bool(m.is_extended_id)) in ids]
     order = np.argsort(np.array([m.timestamp for m in frames]), kind="stable")
     return [frames[i] for i in order]
+
+
+def require_cycles(log: FrameLog, path: Path) -> None:
+    """``UnusableFileError`` unless ``log`` has the ECU's input frames and a trigger among them:
+    without them no cycle runs (in --fast; in --realtime only deadline cycles on no input),
+    and a replay would compare nothing and report it as a success."""
+    database = load_database()
+    frames = input_frames(log, database)
+    names = ", ".join(m.name for m in messages_received_by(database, ECU_NODE))
+    if not frames:
+        raise UnusableFileError(f"no ECU input frames in {path}: none of its {len(log)} frames is one the ECU "
+                                f"receives ({names}); replay a log of the ECU's bus")
+    trigger_id = database.get_message_by_name(TRIGGER_MESSAGE).frame_id
+    if not any(m.arbitration_id == trigger_id and not m.is_extended_id for m in frames):
+        raise UnusableFileError(f"no ECU cycle to replay in {path}: {len(frames)} input frames but no "
+                                f"{TRIGGER_MESSAGE}, the frame that starts a cycle; nothing replayed")
 
 
 def recorded_outputs(log: Iterable[can.Message], database: Database) -> dict[str, list[can.Message]]:
@@ -427,6 +445,7 @@ def run(args: argparse.Namespace) -> int:
     except (FileNotFoundError, ValueError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
+    require_cycles(require_frames(log, args.file), args.file)
     try:
         result = replay(log, controller=args.controller, realtime=args.realtime,
                         listen_only=args.listen_only, service_config=args.config)

@@ -9,7 +9,7 @@ Damage is reported, once each, in the table and the JSON: a part of the file tha
 not be read (what was read before is still analysed), time stamps that go back, frames of
 one id with the same stamp, answers stamped before their trigger.
 
-Exit status: 0, 1 if the log is damaged, 2 for a usage error.
+Exit status: 0, 1 if the log is damaged, 2 for a usage error or a file without CAN frames.
 """
 
 from __future__ import annotations
@@ -26,7 +26,7 @@ import numpy as np
 from antishuffle.bus import load_database, open_bus
 from antishuffle.outputs import check_outputs
 from antishuffle.shutdown import stop_on_signals
-from antishuffle.timing.loading import LogReadError, capture, load_log
+from antishuffle.timing.loading import LogReadError, capture, load_log, require_frames
 from antishuffle.timing.summary import DEFAULT_RESPONSE, DEFAULT_TRIGGER, TimingReport, analyze
 
 
@@ -72,6 +72,8 @@ def run(args: argparse.Namespace) -> int:
         except (FileNotFoundError, ValueError) as exc:
             print(f"error: {exc}", file=sys.stderr)
             return 2
+        if file_damage is None:      # a damaged file's report says what was read, and exits 1
+            require_frames(frames, args.file)
     else:
         if args.duration is None:
             print("error: a live capture needs --duration S", file=sys.stderr)

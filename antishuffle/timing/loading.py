@@ -46,6 +46,7 @@ from can.io.player import MESSAGE_READERS
 
 from antishuffle.bus import MessageCodec, load_database
 from antishuffle.bus.node import recv_frame
+from antishuffle.errors import UnusableFileError
 
 _BLF_HEADER = struct.Struct("<4sLBBBBBBBBQQLL8H8H")
 """The first fields of a BLF file header (python-can's ``FILE_HEADER_STRUCT``):
@@ -261,6 +262,27 @@ def load_log(path: str | os.PathLike[str]) -> FrameLog:
         more = f" (and {len(found) - 1} more problems)" if len(found) > 1 else ""
         raise damaged(where, reason + more)
     return FrameLog(messages, str(path))
+
+
+def require_frames(log: FrameLog, path: Path, damage: LogReadError | None = None) -> FrameLog:
+    """``log`` (read from ``path``; ``damage`` if reading stopped early), if it holds a frame.
+
+    A reader finds no frame in an empty file, a file of another format under this extension,
+    or an MF4 of signals without a bus-logging group, and says nothing: a command would
+    report "0 frames" as a success.  ``UnusableFileError`` says what the file is instead."""
+    if len(log):
+        return log
+    suffix = Path(path).suffix.lower()
+    if damage is not None:
+        why = f"damaged at {damage.position}, before the first frame: {damage.reason}"
+    elif Path(path).stat().st_size == 0:
+        why = "the file is empty"
+    elif suffix == ".mf4":
+        why = ("it has no CAN bus-logging group (CAN_DataFrame channels): an MF4 of signals is not a "
+               "bus log; convert a bus log to .mf4 instead")
+    else:
+        why = f"it is not a {suffix or 'known'} bus log, or one without frames; check the file and its extension"
+    raise UnusableFileError(f"no CAN frames in {path}: {why}")
 
 
 def _text_file_problems(path: Path, reader_class: type, messages: list[can.Message],

@@ -1,16 +1,22 @@
 """The log commands refuse a file they must not or cannot use, before any work, with one
 line naming the file and the fix: an output that is an input (it would be overwritten) or
-another output."""
+another output; an input without CAN frames, or (replay) without a cycle to run."""
 
 from __future__ import annotations
 
 import os
 import shutil
 
+import asammdf          # in the test extras, as for test_convert.py
+import numpy as np
 import pytest
-from logs_helpers import GOLDEN_LOG
+from logs_helpers import GOLDEN_LOG, write_log
 
 from antishuffle.apps.cli import main as cli_main
+from antishuffle.bus import load_database
+from antishuffle.bus.contract import ECU_NODE, TRIGGER_MESSAGE
+from antishuffle.bus.dbc import messages_sent_by
+from antishuffle.timing import load_log
 
 # each command with every output option; {log} is the input, {out} the clashing path
 OVERWRITING_RUNS = {
@@ -49,3 +55,61 @@ def test_two_outputs_on_one_file_are_refused(tmp_path, capsys):
     assert capsys.readouterr().err.strip() == (f"error: --json {both} is also --csv: one would overwrite "
                                                "the other; give --json another file")
     assert not both.exists()
+
+
+def _signals_mf4(path):
+    """An MF4 of measured signals, without a CAN bus-logging group."""
+    t = np.arange(100) * 0.01
+    with asammdf.MDF() as mdf:
+        mdf.append([asammdf.Signal(np.sin(t), t, name="EngineSpeed", unit="rpm")])
+        mdf.save(str(path), overwrite=True)
+
+
+FRAMELESS = {
+    "empty.log": lambda p: p.write_bytes(b""),
+    "empty.asc": lambda p: p.write_bytes(b""),
+    # its last "line" complete: no damage to report, just no line the ASC reader knows
+    "blf-named.asc": lambda p: p.write_bytes(GOLDEN_LOG.read_bytes() + b"\n"),
+    "header-only.csv": lambda p: p.write_text("timestamp,arbitration_id,extended,remote,error,dlc,data\n"),
+    "signals.mf4": _signals_mf4,
+}
+
+
+@pytest.mark.parametrize("name", sorted(FRAMELESS))
+def test_a_file_without_can_frames_is_an_error_not_an_empty_success(tmp_path, capsys, name):
+    log = tmp_path / name
+    FRAMELESS[name](log)
+    out = tmp_path / "out.blf"
+    for argv in (["convert", str(log), str(out)], ["timing", str(log)], ["replay", str(log), "--out", str(out)]):
+        assert cli_main(argv) == 2, argv
+        err = capsys.readouterr().err.strip()
+        assert len(err.splitlines()) == 1 and f"no CAN frames in {log}: " in err, err
+        assert not out.exists()
+
+
+def test_convert_writes_nothing_when_the_damage_comes_before_the_first_frame(tmp_path, capsys):
+    log = tmp_path / "blf-named.asc"
+    log.write_bytes(GOLDEN_LOG.read_bytes())     # no line end at the end: a truncated last line
+    out = tmp_path / "out.blf"
+    assert cli_main(["convert", str(log), str(out)]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.startswith(f"antishuffle convert: no CAN frames in {log}: damaged at line ") and \
+        "before the first frame: truncated" in err and len(err.splitlines()) == 1, err
+    assert not out.exists()
+
+
+def test_replay_without_a_cycle_to_run_is_an_error(tmp_path, capsys):
+    golden = load_log(GOLDEN_LOG).messages
+    database = load_database()
+    trigger = database.get_message_by_name(TRIGGER_MESSAGE).frame_id
+    ecu_own = {m.frame_id for m in messages_sent_by(database, ECU_NODE)}
+    no_trigger = write_log(tmp_path / "no-trigger.blf", [m for m in golden if m.arbitration_id != trigger])
+    no_inputs = write_log(tmp_path / "ecu-only.blf", [m for m in golden if m.arbitration_id in ecu_own])
+    out = tmp_path / "out.blf"
+    for log, verdict in ((no_trigger, f"no ECU cycle to replay in {no_trigger}: "),
+                         (no_inputs, f"no ECU input frames in {no_inputs}: ")):
+        for pace in ("--fast", "--realtime"):
+            assert cli_main(["replay", str(log), pace, "--out", str(out)]) == 2
+            err = capsys.readouterr().err.strip()
+            assert err.startswith(f"error: {verdict}") and len(err.splitlines()) == 1, err
+            assert not out.exists()
