@@ -24,6 +24,7 @@ import can
 import numpy as np
 
 from antishuffle.bus import load_database, open_bus
+from antishuffle.errors import UnusableFileError
 from antishuffle.outputs import check_outputs
 from antishuffle.shutdown import stop_on_signals
 from antishuffle.timing.loading import LogReadError, capture, load_log, require_frames
@@ -55,6 +56,8 @@ def run(args: argparse.Namespace) -> int:
         return 2
     check_outputs({"FILE": args.file, "--dbc": args.dbc},
                   {"--save": args.save, "--json": args.json, "--histogram": args.histogram})
+    if args.histogram:
+        _check_histogram_format(args.histogram)
     try:
         database = load_database(args.dbc)
     except (OSError, ValueError) as exc:
@@ -116,6 +119,17 @@ def _capture(args: argparse.Namespace):
                 for msg in frames:
                     writer.on_message_received(msg)
     return frames
+
+
+def _check_histogram_format(path: Path) -> None:
+    """Before the analysis: matplotlib takes the image format from the extension, and would
+    fail only when it saves."""
+    from matplotlib.backend_bases import FigureCanvasBase  # matplotlib only for --histogram
+
+    formats = FigureCanvasBase.get_supported_filetypes()
+    if path.suffix.lower().lstrip(".") not in formats:
+        raise UnusableFileError(f"--histogram {path}: no image format '{path.suffix or 'no extension'}'; "
+                                f"use one of {', '.join('.' + f for f in sorted(formats))}")
 
 
 def write_histogram(report: TimingReport, path: Path) -> None:

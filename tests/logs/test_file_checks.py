@@ -1,11 +1,13 @@
 """The log commands refuse a file they must not or cannot use, before any work, with one
 line naming the file and the fix: an output that is an input (it would be overwritten) or
-another output; an input without CAN frames, or (replay) without a cycle to run."""
+another output, or one that cannot be written; an input without CAN frames, or (replay)
+without a cycle to run."""
 
 from __future__ import annotations
 
 import os
 import shutil
+from pathlib import Path
 
 import asammdf          # in the test extras, as for test_convert.py
 import numpy as np
@@ -113,3 +115,39 @@ def test_replay_without_a_cycle_to_run_is_an_error(tmp_path, capsys):
             err = capsys.readouterr().err.strip()
             assert err.startswith(f"error: {verdict}") and len(err.splitlines()) == 1, err
             assert not out.exists()
+
+
+def _directory(path):
+    path.mkdir()
+    return path
+
+
+UNWRITABLE = {
+    "below a file": (lambda tmp: tmp / "in.blf" / "out.blf", "in.blf is a file, not a directory; give "),
+    "a directory": (lambda tmp: _directory(tmp / "out.blf"), "out.blf is a directory; give "),
+    # root may write anywhere by permission; /proc still takes no new file
+    "in /proc": (lambda tmp: Path("/proc/antishuffle-test.blf"), "cannot write it (No such file or directory); give "),
+}
+
+
+@pytest.mark.parametrize("place", sorted(UNWRITABLE))
+@pytest.mark.parametrize("run", sorted(OVERWRITING_RUNS))
+def test_an_output_that_cannot_be_written_is_one_line_before_the_work(tmp_path, capsys, run, place):
+    if place == "in /proc" and not Path("/proc/self").exists():
+        pytest.skip("no /proc here")
+    log = tmp_path / "in.blf"
+    shutil.copy(GOLDEN_LOG, log)
+    where, says = UNWRITABLE[place]
+    out = where(tmp_path)
+    argv = [a.format(log=log, out=out) for a in OVERWRITING_RUNS[run]]
+    assert cli_main(argv) == 2, argv
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and says in err, err
+
+
+def test_a_histogram_needs_an_image_extension(tmp_path, capsys):
+    png = tmp_path / "hist.log"
+    assert cli_main(["timing", str(GOLDEN_LOG), "--histogram", str(png)]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.startswith(f"error: --histogram {png}: no image format '.log'; use one of ") and ".png" in err
+    assert not png.exists()
