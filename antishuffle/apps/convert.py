@@ -7,7 +7,8 @@ gets the bus contract attached (``--dbc``, default the project's DBC), so that a
 ``extract_bus_logging`` decodes it without another file.  A damaged input (a truncated BLF, a
 garbled line) is reported with file and position; the frames read before it are still
 written, and the command exits 1.  An input without any CAN frame is an error (exit 2),
-and nothing is written.
+and nothing is written.  A signal while OUT is written ends the copy there: OUT is closed
+(readable) with the frames written so far, and the command says so (exit 128 + the signal).
 """
 
 from __future__ import annotations
@@ -22,6 +23,7 @@ from can.io.player import MESSAGE_READERS
 from antishuffle.buslog import MissingExtraError, log_writer, need_asammdf
 from antishuffle.errors import UnusableFileError
 from antishuffle.outputs import check_outputs
+from antishuffle.shutdown import stop_on_signals
 from antishuffle.timing.loading import LogReadError, load_log, require_frames
 
 
@@ -82,12 +84,23 @@ def _convert(args: argparse.Namespace) -> int:
     if damage is not None:
         print(f"antishuffle convert: {damage}; writing the {damage.frames_read} frames read before it", file=sys.stderr)
     dst.parent.mkdir(parents=True, exist_ok=True)
-    writer = log_writer(dst, args.dbc)
-    try:
-        for msg in frames:
-            writer.on_message_received(msg)
-    finally:
-        writer.stop()
+    written = 0
+    # from the first byte of OUT on, a signal ends the copy and the writer still finalizes
+    # OUT (a BLF's header, an ASC's trigger block); before it, nothing is lost by the default
+    with stop_on_signals() as stop:
+        writer = log_writer(dst, args.dbc)
+        try:
+            for msg in frames:
+                if stop.is_set():
+                    break
+                writer.on_message_received(msg)
+                written += 1
+        finally:
+            writer.stop()
+    if stop.signal is not None:
+        print(f"antishuffle convert: stopped by {stop.signal.name}: {dst} is partial, {written} of "
+              f"{len(frames)} frames written (closed, readable)", file=sys.stderr)
+        return 128 + stop.signal
     extra = " (DBC attached)" if dst.suffix.lower() == ".mf4" else ""
     print(f"antishuffle convert: {len(frames)} frames {src} -> {dst}{extra}")
     return 1 if damage is not None else 0

@@ -33,6 +33,10 @@ A realtime log diverges as soon as the live ECU ran a cycle on its deadline (no 
 at start-up, a trigger later than period + margin): the replay has no such cycle, and the
 alive counters shift. Replaying it still shows what this ECU computes on those inputs.
 
+A signal (SIGINT, SIGTERM, SIGHUP, SIGQUIT) ends the replay after the cycle under way; the
+outputs are written from what was replayed, not compared, and said to be partial (exit
+status 128 + the signal).
+
 Exit status: 0 (a match, or nothing to compare), 1 (a difference), 2 (usage error, a file
 that cannot be read to its end, or one with no cycle to replay: no CAN frames, none of the
 ECU's inputs, or no ESC_WheelSpeedFront trigger).
@@ -44,6 +48,7 @@ import argparse
 import csv
 import json
 import math
+import signal
 import sys
 import threading
 import time
@@ -63,6 +68,7 @@ from antishuffle.errors import UnusableFileError
 from antishuffle.outputs import check_outputs
 from antishuffle.resources import config_file
 from antishuffle.service_support import log_path_argument
+from antishuffle.shutdown import StopFlag, stop_on_signals
 from antishuffle.telemetry.sink import RecordingSink
 from antishuffle.timing.loading import FrameLog, LogReadError, load_log, require_frames
 from ecu.config import load_ecu_settings
@@ -134,6 +140,11 @@ class ReplayBus:
         msg.is_rx = False
         self.sent.append(SentFrame(msg, self.triggers_fed, final=self._stop.is_set()))
 
+    @property
+    def served(self) -> int:
+        """How many of the frames have been handed to the ECU."""
+        return self._next
+
     def shutdown(self) -> None:
         pass
 
@@ -146,6 +157,10 @@ class ReplayResult:
     cycles: int
     triggers: int
     recorded_outputs: dict[str, list[can.Message]] = field(default_factory=dict)
+    stopped_by: signal.Signals | None = None
+    """The signal that ended the replay early: ``inputs`` are then the frames fed so far,
+    and ``unfed`` counts the rest."""
+    unfed: int = 0
 
 
 def input_frames(log: Iterable[can.Message], database: Database) -> list[can.Message]:
@@ -186,8 +201,11 @@ def recorded_outputs(log: Iterable[can.Message], database: Database) -> dict[str
 
 
 def replay(log: FrameLog | Iterable[can.Message], *, controller: str = "alqt", realtime: bool = False,
-           listen_only: bool = False, service_config: Path | None = None) -> ReplayResult:
-    """Run the ECU service over the input frames of ``log``; see the module doc."""
+           listen_only: bool = False, service_config: Path | None = None,
+           stop: StopFlag | None = None) -> ReplayResult:
+    """Run the ECU service over the input frames of ``log``; see the module doc.  ``stop``
+    (from ``stop_on_signals``), when a signal sets it, ends the replay after the cycle under
+    way: the result holds what was fed and sent so far."""
     database = load_database()
     messages = list(log)
     path = service_config or config_file("services", "ecu-virtual.toml")
@@ -198,7 +216,7 @@ def replay(log: FrameLog | Iterable[can.Message], *, controller: str = "alqt", r
     task = cfg.task.model_copy(update={"trigger": "frame",
                                        "time_base": "monotonic" if realtime else "frames"})
     frames = input_frames(messages, database)
-    stop = threading.Event()
+    stop = stop if stop is not None else StopFlag()
     trigger_id = database.get_message_by_name(TRIGGER_MESSAGE).frame_id
     # realtime: from the file's first frame of any kind, so that a live ECU's cycles
     # before its first input (recorded in its own log) have their time here too
@@ -213,8 +231,9 @@ def replay(log: FrameLog | Iterable[can.Message], *, controller: str = "alqt", r
     service = EcuService(settings=settings, task=task, mode=controller, bus=bus, telemetry=sink,
                          listen_only=listen_only, **extra)
     stats = service.run(stop)
-    return ReplayResult(inputs=frames, sent=bus.sent, telemetry=sink.telemetry, cycles=stats.cycles,
-                        triggers=bus.triggers_fed, recorded_outputs=recorded_outputs(messages, database))
+    return ReplayResult(inputs=frames[:bus.served], sent=bus.sent, telemetry=sink.telemetry, cycles=stats.cycles,
+                        triggers=bus.triggers_fed, recorded_outputs=recorded_outputs(messages, database),
+                        stopped_by=stop.signal, unfed=len(frames) - bus.served)
 
 
 # -- comparison ------------------------------------------------------------------------------
@@ -446,20 +465,33 @@ def run(args: argparse.Namespace) -> int:
         print(f"error: {exc}", file=sys.stderr)
         return 2
     require_cycles(require_frames(log, args.file), args.file)
-    try:
-        result = replay(log, controller=args.controller, realtime=args.realtime,
-                        listen_only=args.listen_only, service_config=args.config)
-    except ValueError as exc:
-        print(f"error: {exc}", file=sys.stderr)
-        return 2
+    # a signal ends the replay after its cycle; the outputs then hold the replay so far
+    with stop_on_signals() as stop:
+        try:
+            result = replay(log, controller=args.controller, realtime=args.realtime,
+                            listen_only=args.listen_only, service_config=args.config, stop=stop)
+        except ValueError as exc:
+            print(f"error: {exc}", file=sys.stderr)
+            return 2
+        return _report(args, result)
+
+
+def _report(args: argparse.Namespace, result: ReplayResult) -> int:
+    """The summary, the comparison and the outputs of ``result``; the exit status."""
     sent = sum(not s.final for s in result.sent)
     print(f"replay {args.file}: {len(result.inputs)} input frames, {result.triggers} triggers, "
           f"{result.cycles} ECU cycles, {sent} frames sent (+{len(result.sent) - sent} final), "
           f"{'realtime' if args.realtime else 'fast'}, controller {args.controller}"
           + (", listen-only" if args.listen_only else ""))
-    comparison = (compare(result, strict_timing=args.strict_timing) if not args.no_compare and not args.listen_only
-                  else {"compared": False, "match": None, "messages": {}, "first_divergence": None,
-                        "note": "not compared (--no-compare or --listen-only)"})
+    stopped = result.stopped_by
+    if stopped is not None:
+        note = f"not compared (stopped by {stopped.name}: a partial replay)"
+    elif args.no_compare or args.listen_only:
+        note = "not compared (--no-compare or --listen-only)"
+    else:
+        note = None
+    comparison = (compare(result, strict_timing=args.strict_timing) if note is None
+                  else {"compared": False, "match": None, "messages": {}, "first_divergence": None, "note": note})
     print(format_comparison(comparison))
     if args.out:
         write_log(args.out, result, outputs_only=args.outputs_only)
@@ -472,10 +504,16 @@ def run(args: argparse.Namespace) -> int:
         payload = {"file": str(args.file), "controller": args.controller,
                    "mode": "realtime" if args.realtime else "fast", "listen_only": args.listen_only,
                    "input_frames": len(result.inputs), "triggers": result.triggers, "cycles": result.cycles,
+                   "stopped_by": None if stopped is None else stopped.name,
                    "outputs": rows,
                    "cycles_detail": [{k: t.get(k) for k in _TELEMETRY_KEYS} for t in result.telemetry],
                    "comparison": comparison}
         args.json.parent.mkdir(parents=True, exist_ok=True)
         args.json.write_text(json.dumps(_json_safe(payload), indent=2) + "\n")
         print(f"json {args.json}")
+    if stopped is not None:
+        total = len(result.inputs) + result.unfed
+        print(f"error: stopped by {stopped.name} after {len(result.inputs)} of {total} input frames: the "
+              f"replay and its outputs are partial (closed, readable)", file=sys.stderr)
+        return 128 + stopped
     return 1 if comparison["match"] is False else 0

@@ -1,0 +1,72 @@
+"""A signal during ``convert`` or ``replay`` ends it early with its outputs holding what was
+done, closed and readable, and one line saying they are partial (exit 128 + the signal)."""
+
+from __future__ import annotations
+
+import csv
+import json
+import signal
+
+from logs_helpers import GOLDEN_LOG
+
+import antishuffle.apps.convert as convert_module
+import antishuffle.apps.replay as replay_module
+from antishuffle.apps.cli import main as cli_main
+from antishuffle.bus import load_database
+from antishuffle.timing import load_log
+
+FRAMES_BEFORE_THE_SIGNAL = 90
+
+
+def test_sigterm_during_convert_leaves_a_finalized_partial_out(tmp_path, capsys, monkeypatch):
+    real_writer = convert_module.log_writer
+
+    def writer_that_signals(path, dbc_path=None):
+        writer = real_writer(path, dbc_path)
+        write = writer.on_message_received
+        written = 0
+
+        def on_message_received(msg):
+            nonlocal written
+            write(msg)
+            written += 1
+            if written == FRAMES_BEFORE_THE_SIGNAL:
+                signal.raise_signal(signal.SIGTERM)   # handled before raise_signal returns
+
+        writer.on_message_received = on_message_received
+        return writer
+
+    monkeypatch.setattr(convert_module, "log_writer", writer_that_signals)
+    out = tmp_path / "out.blf"
+    assert cli_main(["convert", str(GOLDEN_LOG), str(out)]) == 128 + signal.SIGTERM
+    total = len(load_log(GOLDEN_LOG))
+    assert capsys.readouterr().err.strip() == (f"antishuffle convert: stopped by SIGTERM: {out} is partial, "
+                                               f"{FRAMES_BEFORE_THE_SIGNAL} of {total} frames written "
+                                               "(closed, readable)")
+    # load_log raises on a BLF whose header was never finalized
+    assert len(load_log(out)) == FRAMES_BEFORE_THE_SIGNAL
+
+
+def test_sigint_during_replay_writes_the_replay_so_far(tmp_path, capsys, monkeypatch):
+    real_recv = replay_module.ReplayBus.recv
+
+    def recv_that_signals(self, timeout=None):
+        msg = real_recv(self, timeout)
+        if self.served == FRAMES_BEFORE_THE_SIGNAL and msg is not None:
+            signal.raise_signal(signal.SIGINT)      # Ctrl-C
+        return msg
+
+    monkeypatch.setattr(replay_module.ReplayBus, "recv", recv_that_signals)
+    out, rows, figures = tmp_path / "out.blf", tmp_path / "out.csv", tmp_path / "out.json"
+    argv = ["replay", str(GOLDEN_LOG), "--out", str(out), "--csv", str(rows), "--json", str(figures)]
+    assert cli_main(argv) == 128 + signal.SIGINT
+    captured = capsys.readouterr()
+    inputs = len(replay_module.input_frames(load_log(GOLDEN_LOG), load_database()))
+    assert captured.err.strip() == (f"error: stopped by SIGINT after {FRAMES_BEFORE_THE_SIGNAL} of {inputs} input "
+                                    "frames: the replay and its outputs are partial (closed, readable)")
+    assert "not compared (stopped by SIGINT: a partial replay)" in captured.out
+    data = json.loads(figures.read_text())
+    assert data["stopped_by"] == "SIGINT" and data["input_frames"] == FRAMES_BEFORE_THE_SIGNAL
+    with rows.open(newline="") as fh:
+        assert len(list(csv.DictReader(fh))) == len(data["outputs"]) > 0
+    assert len(load_log(out)) == FRAMES_BEFORE_THE_SIGNAL + len(data["outputs"])
