@@ -15,10 +15,13 @@ of the frames read, for a report of what is still there. Not detectable here: py
 ASC and TRC readers pass over lines they do not recognize without a word (an ASC file
 holds many kinds of events), and a text log cut exactly at a line end looks complete.
 
-Timestamps are python-can's: seconds, float. ASC files give times relative to the start of
-the measurement (python-can's default: exact to the microsecond; an ASC written with
-``timestamps relative``, each time since the previous event, is summed up here). Only time
-differences matter to the timing analysis.
+Timestamps are python-can's: seconds, float, since the epoch.  An ASC file's times are
+offsets from its ``date`` header (the trigger block's date, where it has one): they are
+read as that date plus the offset (the date in local time, as python-can writes and reads
+it), so a dated ASC converts to a candump log or BLF with its true times; an ASC without a
+date, or with one python-can cannot parse, gives the offsets alone (from 0 s).  An ASC
+written with ``timestamps relative``, each time since the previous event, is summed up
+here.
 
 ``capture(bus, duration_s=..., count=...)`` collects frames from an open bus, for a test
 that checks a live bus with the same helpers.
@@ -31,6 +34,7 @@ from __future__ import annotations
 
 import logging
 import os
+import re
 import struct
 import threading
 import time
@@ -214,7 +218,9 @@ def load_log(path: str | os.PathLike[str]) -> FrameLog:
             # undecodable bytes reach the parser (and fail on their line) instead of
             # failing the decoder a whole buffer ahead of it
             counter = _CountingLines(path.open("r", encoding="utf-8", errors="surrogateescape"))
-            reader = reader_class(counter)
+            # python-can reads ASC times from 0 s by default, dropping the file's date
+            dated = {"relative_timestamp": not _asc_dated(path)} if reader_class is can.ASCReader else {}
+            reader = reader_class(counter, **dated)
         elif reader_class is not None and issubclass(reader_class, BinaryIOMessageReader) and path.suffix.lower() == ".blf":
             # BLF only: its object headers locate damage (asammdf reads MF4 from a path)
             binary = _ObjectTracking(path.open("rb"), _BLF_OBJECT_HEADER_SIZE)
@@ -256,7 +262,7 @@ def load_log(path: str | os.PathLike[str]) -> FrameLog:
     if not found and reader_class is can.BLFReader:
         found += _blf_header_problems(path)
     if reader_class is can.ASCReader and getattr(reader, "timestamps_format", None) == "relative":
-        _accumulate_relative_times(messages)
+        _accumulate_relative_times(messages, reader.start_time)
     if found:
         where, reason = found[0]
         more = f" (and {len(found) - 1} more problems)" if len(found) > 1 else ""
@@ -313,11 +319,27 @@ def _text_file_problems(path: Path, reader_class: type, messages: list[can.Messa
     return found
 
 
-def _accumulate_relative_times(messages: list[can.Message]) -> None:
-    """ASC ``timestamps relative``: each time is the delta to the previous event."""
-    total = 0.0
+def _asc_dated(path: Path) -> bool:
+    """Whether the header of the ASC file ``path`` (and the trigger blocks in its first
+    64 KiB) carry dates python-can can parse: then its times are read from them."""
+    with path.open("r", encoding="utf-8", errors="replace") as fh:
+        head = fh.read(1 << 16)
+    dates = re.findall(r"^\s*(?:date|begin\s+triggerblock)\s+\w+\s+(.+?)\s*$", head,
+                       re.IGNORECASE | re.MULTILINE)
+    try:
+        for date in dates:
+            can.ASCReader._datetime_to_timestamp(date)
+    except ValueError:
+        return False
+    return bool(dates)
+
+
+def _accumulate_relative_times(messages: list[can.Message], start_s: float) -> None:
+    """ASC ``timestamps relative``: each time is the delta to the previous event (read as
+    ``start_s``, the file's date, plus the delta)."""
+    total = start_s
     for msg in messages:
-        total += msg.timestamp
+        total += msg.timestamp - start_s
         msg.timestamp = total
 
 

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import json
 import shutil
+from datetime import datetime
 
 import can
 import pytest
@@ -85,9 +86,13 @@ ASC_BODY = [  # (time s, id, data): three ESC_WheelSpeedFront frames 20 ms apart
 ]
 
 
-def _asc(header_times: str, times: list[float]) -> str:
-    lines = ["date Thu Jan  1 00:16:40.123 am 1970", f"base hex  timestamps {header_times}",
-             "internal events logged", "// version 9.0.0", "Begin Triggerblock Thu Jan  1 00:16:40.123 am 1970",
+# hour 00 of a 12-hour clock: a date python-can cannot parse, so the times stay offsets
+UNPARSABLE_DATE = "Thu Jan  1 00:16:40.123 am 1970"
+
+
+def _asc(header_times: str, times: list[float], date: str = UNPARSABLE_DATE) -> str:
+    lines = [f"date {date}", f"base hex  timestamps {header_times}",
+             "internal events logged", "// version 9.0.0", f"Begin Triggerblock {date}",
              "   0.000000 Start of measurement"]
     for stamp, (_, frame_id, data) in zip(times, ASC_BODY):
         lines.append(f"{stamp:11.6f} 1  {frame_id:<15} Rx   d 8 {data}")
@@ -105,6 +110,19 @@ def test_asc_with_absolute_and_with_relative_timestamps(tmp_path):
         assert log.timestamps.tolist() == pytest.approx([0.1, 0.12, 0.14])
         s = analyze(log).messages["ESC_WheelSpeedFront"]
         assert s.stats.mean_period_ms == pytest.approx(20.0) and s.bad_crc_positions.size == 0
+
+
+def test_a_dated_asc_keeps_its_true_times_through_convert(tmp_path):
+    # python-can reads and writes an ASC date in local time
+    start_s = datetime(2023, 11, 14, 10, 13, 20, 100000).timestamp()
+    offsets_s = [t for t, _, _ in ASC_BODY]
+    for header_times, times in (("absolute", offsets_s), ("relative", [0.1, 0.02, 0.02])):
+        asc = tmp_path / f"{header_times}.asc"
+        asc.write_text(_asc(header_times, times, date="Tue Nov 14 10:13:20.100 am 2023"))
+        candump = tmp_path / f"{header_times}.log"
+        assert cli_main(["convert", str(asc), str(candump)]) == 0
+        for log in (load_log(asc), load_log(candump)):
+            assert log.timestamps.tolist() == pytest.approx([start_s + t for t in offsets_s], abs=1e-6)
 
 
 def test_an_unknown_extension_is_a_clear_error(tmp_path, capsys):
