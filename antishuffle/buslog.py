@@ -10,6 +10,7 @@ decodes it: asammdf's ``extract_bus_logging`` with ``mf4_dbc`` gives the physica
 from __future__ import annotations
 
 import importlib.util
+from datetime import datetime
 from pathlib import Path
 
 import can
@@ -35,15 +36,51 @@ def need_asammdf(path: Path) -> None:
         raise MissingExtraError(f"{path}: MF4 needs asammdf: pip install 'antishuffle[mf4]'")
 
 
-def log_writer(path: Path, dbc_path: Path | None = None) -> can.Listener:
+def _to_the_ms(t_s: float) -> float:
+    """A start time as ASC and BLF keep it: cut to the millisecond (python-can's BLF writer's own rule)."""
+    return int(t_s * 1000) / 1000
+
+
+class _ASCWriterFrom(can.ASCWriter):
+    """python-can's ASC writer with its trigger block begun at ``start_s`` instead of at the
+    first frame's time.  python-can writes a frame stamped before the first one as its raw
+    epoch (an ASC time is an offset >= 0 from the block's date), and dates the block to the
+    millisecond while counting offsets from the exact first stamp; from ``start_s`` cut to
+    the millisecond, date + offset is every frame's time to the microsecond."""
+
+    def __init__(self, file, start_s: float, **kwargs) -> None:
+        super().__init__(file, **kwargs)
+        self._start_s = _to_the_ms(start_s)
+
+    def log_event(self, message: str, timestamp: float | None = None) -> None:
+        if not self.header_written:
+            # python-can's first log_event, at start_s instead of this event's time
+            self.started = self.last_timestamp = self._start_s
+            begun = self._format_header_datetime(datetime.fromtimestamp(self._start_s))
+            self.file.write(f"Begin Triggerblock {begun}\n")
+            self.header_written = True
+            super().log_event("Start of measurement")
+        super().log_event(message, timestamp)
+
+
+def log_writer(path: Path, dbc_path: Path | None = None, *, start_s: float | None = None) -> can.Listener:
     """The writer for ``path`` (format by extension); an ``.mf4`` gets ``dbc_path`` (default:
     the project's DBC) embedded, referenced by its CAN channels (python-can's MF4Writer does
-    that given the database).  Call ``stop()`` to finish it."""
+    that given the database).  ``start_s``, the earliest stamp of the frames to come, starts
+    an ASC or BLF there: python-can starts them at the first frame, and a frame stamped
+    before it is written wrong (ASC: its raw epoch) or moved to the start (BLF).  Call
+    ``stop()`` to finish it."""
     path = Path(path)
     need_asammdf(path)
-    if path.suffix.lower() == ".mf4":
+    suffix = path.suffix.lower()
+    if suffix == ".mf4":
         return can.Logger(str(path), database=str(Path(dbc_path) if dbc_path else find_dbc_path()))
-    return can.Logger(str(path))
+    if suffix == ".asc" and start_s is not None:
+        return _ASCWriterFrom(str(path), start_s)
+    writer = can.Logger(str(path))
+    if suffix == ".blf" and start_s is not None:
+        writer.start_timestamp = _to_the_ms(start_s)     # python-can sets it at the first frame otherwise
+    return writer
 
 
 def mf4_dbc(path: Path) -> tuple[str, bytes] | None:

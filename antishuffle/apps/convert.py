@@ -88,7 +88,7 @@ def _convert(args: argparse.Namespace) -> int:
     # from the first byte of OUT on, a signal ends the copy and the writer still finalizes
     # OUT (a BLF's header, an ASC's trigger block); before it, nothing is lost by the default
     with stop_on_signals() as stop:
-        writer = log_writer(dst, args.dbc)
+        writer = log_writer(dst, args.dbc, start_s=min(m.timestamp for m in frames))
         try:
             for msg in frames:
                 if stop.is_set():

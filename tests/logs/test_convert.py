@@ -7,10 +7,11 @@ from __future__ import annotations
 import shutil
 
 import asammdf          # in the test extras (pip install -e '.[test]'): CI runs the MF4 round trip
+import can
 import cantools
 import numpy as np
 import pytest
-from logs_helpers import GOLDEN_LOG
+from logs_helpers import GOLDEN_LOG, write_log
 
 from antishuffle.bus import find_dbc_path
 from antishuffle.buslog import mf4_dbc
@@ -90,3 +91,16 @@ def test_bad_arguments_get_one_line_each(tmp_path, capsys):
     lines = [line for line in capsys.readouterr().err.splitlines() if line]
     assert len(lines) == 4 and all(line.startswith("antishuffle convert: ") for line in lines)
     assert "--force" in lines[-1]
+
+
+@pytest.mark.parametrize("suffix", [".asc", ".blf"])
+def test_a_frame_stamped_before_the_first_keeps_its_time(tmp_path, suffix):
+    # ASC and BLF count time from their start, and python-can's writers start at the first frame
+    # (then ASC wrote the earlier frame's raw epoch, BLF moved it to the start); the sub-ms
+    # stamps check that date + offset is each frame's time, not the date cut to the ms
+    stamps_s = [1_700_000_100.0004, 1_700_000_099.5003, 1_700_000_100.5]
+    original = write_log(tmp_path / "early.csv", [can.Message(timestamp=t, arbitration_id=0x111, data=bytes(8),
+                                                              is_extended_id=False) for t in stamps_s])
+    out = tmp_path / f"early{suffix}"
+    assert cli_main(["convert", str(original), str(out)]) == 0
+    assert load_log(out).timestamps.tolist() == pytest.approx(stamps_s, abs=1e-6)

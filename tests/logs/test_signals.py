@@ -21,8 +21,8 @@ FRAMES_BEFORE_THE_SIGNAL = 90
 def test_sigterm_during_convert_leaves_a_finalized_partial_out(tmp_path, capsys, monkeypatch):
     real_writer = convert_module.log_writer
 
-    def writer_that_signals(path, dbc_path=None):
-        writer = real_writer(path, dbc_path)
+    def writer_that_signals(*args, **kwargs):
+        writer = real_writer(*args, **kwargs)
         write = writer.on_message_received
         written = 0
 
