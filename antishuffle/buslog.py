@@ -23,13 +23,14 @@ class MissingExtraError(RuntimeError):
     """An optional package is missing; the message names the install command."""
 
 
-def _log_suffix(path: Path) -> str:
+def log_suffix(path: Path) -> str:
+    """The format's extension of ``path``, lower case: ``.log`` for ``x.log.gz``."""
     suffixes = [s.lower() for s in path.suffixes]
     return suffixes[-2] if len(suffixes) >= 2 and suffixes[-1] == ".gz" else path.suffix.lower()
 
 
 def need_asammdf(path: Path) -> None:
-    if _log_suffix(Path(path)) != ".mf4":
+    if log_suffix(Path(path)) != ".mf4":
         return
     deferred_mf4.load()   # a service defers asammdf until an MF4 is asked for
     if importlib.util.find_spec("asammdf") is None:
@@ -97,4 +98,4 @@ def mf4_dbc(path: Path) -> tuple[str, bytes] | None:
     return None
 
 
-__all__ = ["MissingExtraError", "log_writer", "mf4_dbc", "need_asammdf"]
+__all__ = ["MissingExtraError", "log_suffix", "log_writer", "mf4_dbc", "need_asammdf"]

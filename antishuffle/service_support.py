@@ -26,7 +26,7 @@ from can.io.logger import MESSAGE_WRITERS
 
 from antishuffle.bus import open_bus
 from antishuffle.bus.node import NodeBus, echo_config
-from antishuffle.buslog import MissingExtraError, log_writer, need_asammdf
+from antishuffle.buslog import MissingExtraError, log_suffix, log_writer, need_asammdf
 from antishuffle.config.services import BusSection, TelemetrySection
 from antishuffle.errors import BusConfigError, BusUnavailableError
 from antishuffle.netns import udp_multicast_group_problem
@@ -51,8 +51,7 @@ def log_path_argument(text: str) -> Path:
     """argparse ``type`` of a frame-log path: refuses, at parse time, an extension python-can
     cannot write (and ``.mf4`` without its optional ``asammdf``)."""
     path = Path(text)
-    suffixes = [s.lower() for s in path.suffixes]
-    suffix = suffixes[-2] if len(suffixes) >= 2 and suffixes[-1] == ".gz" else path.suffix.lower()
+    suffix = log_suffix(path)
     if suffix not in MESSAGE_WRITERS:
         raise argparse.ArgumentTypeError(
             f"{text}: no writer for '{suffix or 'no extension'}'; use one of {', '.join(sorted(MESSAGE_WRITERS))}")

@@ -20,7 +20,8 @@ from pathlib import Path
 from can.io.logger import MESSAGE_WRITERS
 from can.io.player import MESSAGE_READERS
 
-from antishuffle.buslog import MissingExtraError, log_writer, need_asammdf
+from antishuffle.bus import load_user_database
+from antishuffle.buslog import MissingExtraError, log_suffix, log_writer, need_asammdf
 from antishuffle.errors import UnusableFileError
 from antishuffle.outputs import check_outputs
 from antishuffle.shutdown import stop_on_signals
@@ -36,9 +37,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def _check_extension(path: Path, table, what: str) -> str | None:
-    if path.suffix.lower() not in table:
+    suffix = log_suffix(path)         # x.log.gz: python-can reads and writes it through gzip
+    if suffix not in table:
         known = ", ".join(sorted(s for s in table if s != ".db"))
-        return f"{path}: no {what} for '{path.suffix or 'no extension'}'; use one of {known}"
+        return f"{path}: no {what} for '{suffix or 'no extension'}'; use one of {known} (optionally .gz)"
     return None
 
 
@@ -60,9 +62,8 @@ def _convert(args: argparse.Namespace) -> int:
     if dst.exists() and not args.force:
         print(f"antishuffle convert: {dst} exists (--force overwrites it)", file=sys.stderr)
         return 2
-    if args.dbc is not None and not args.dbc.is_file():
-        print(f"antishuffle convert: {args.dbc}: no such DBC file", file=sys.stderr)
-        return 2
+    if args.dbc is not None:
+        load_user_database(args.dbc)     # the attachment must be a DBC that decodes the MF4
     try:
         need_asammdf(src)
         need_asammdf(dst)

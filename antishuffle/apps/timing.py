@@ -23,7 +23,7 @@ from pathlib import Path
 import can
 import numpy as np
 
-from antishuffle.bus import load_database, open_bus
+from antishuffle.bus import load_database, load_user_database, open_bus
 from antishuffle.errors import UnusableFileError
 from antishuffle.outputs import check_outputs
 from antishuffle.shutdown import stop_on_signals
@@ -58,11 +58,7 @@ def run(args: argparse.Namespace) -> int:
                   {"--save": args.save, "--json": args.json, "--histogram": args.histogram})
     if args.histogram:
         _check_histogram_format(args.histogram)
-    try:
-        database = load_database(args.dbc)
-    except (OSError, ValueError) as exc:
-        print(f"error: cannot load the DBC: {exc}", file=sys.stderr)
-        return 2
+    database = load_database() if args.dbc is None else load_user_database(args.dbc)
     if args.skip_s < 0.0:
         print("error: --skip-s must be >= 0", file=sys.stderr)
         return 2

@@ -24,7 +24,7 @@ from antishuffle.bus.codec import (
     SignalSetError,
     UnknownMessageError,
 )
-from antishuffle.bus.dbc import find_dbc_path, load_database, markdown_table
+from antishuffle.bus.dbc import find_dbc_path, load_database, load_user_database, markdown_table
 from antishuffle.bus.enums import AscMode, FaultFlag, RoadClass
 from antishuffle.bus.interfaces import (
     BusConfigError,
@@ -55,6 +55,7 @@ __all__ = [
     "exact_id_filters",
     "find_dbc_path",
     "load_database",
+    "load_user_database",
     "markdown_table",
     "open_bus",
     "require_loopback_only_namespace",

@@ -16,6 +16,8 @@ from typing import Any
 import cantools
 from cantools.database.can import Database, Message
 
+from antishuffle.errors import UnusableFileError
+
 DBC_FILE_NAME = "antishuffle.dbc"
 
 
@@ -48,6 +50,19 @@ def load_database(path: str | os.PathLike[str] | None = None) -> Database:
     if not isinstance(database, Database):
         raise TypeError(f"{dbc_path} is not a CAN database")
     return database
+
+
+def load_user_database(path: str | os.PathLike[str]) -> Database:
+    """``load_database(path)`` for a DBC the user named (``--dbc``): a missing or malformed
+    file is an ``UnusableFileError``, one line, instead of cantools' traceback."""
+    try:
+        return load_database(path)
+    except FileNotFoundError:
+        raise UnusableFileError(f"{path}: no such DBC file") from None
+    except (OSError, ValueError, TypeError, cantools.database.UnsupportedDatabaseFormatError) as exc:
+        first = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
+        raise UnusableFileError(f"{path}: not a DBC file cantools can load ({first}); "
+                                "give --dbc a DBC file") from None
 
 
 def message_attribute(database: Database, message: Message, name: str) -> Any:

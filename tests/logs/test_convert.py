@@ -104,3 +104,22 @@ def test_a_frame_stamped_before_the_first_keeps_its_time(tmp_path, suffix):
     out = tmp_path / f"early{suffix}"
     assert cli_main(["convert", str(original), str(out)]) == 0
     assert load_log(out).timestamps.tolist() == pytest.approx(stamps_s, abs=1e-6)
+
+
+def test_gzip_compressed_logs_convert_both_ways(tmp_path):
+    packed, back = tmp_path / "demo.log.gz", tmp_path / "back.blf"
+    assert cli_main(["convert", str(GOLDEN_LOG), str(packed)]) == 0
+    assert cli_main(["convert", str(packed), str(back)]) == 0
+    assert len(_frames(back)) == len(_frames(GOLDEN_LOG))
+
+
+def test_a_dbc_that_cantools_cannot_load_is_one_line(tmp_path, capsys):
+    bad = tmp_path / "bad.dbc"
+    bad.write_text("not a DBC\n")
+    out = tmp_path / "out.mf4"
+    assert cli_main(["convert", str(GOLDEN_LOG), str(out), "--dbc", str(bad)]) == 2
+    assert cli_main(["timing", str(GOLDEN_LOG), "--dbc", str(bad)]) == 2
+    lines = capsys.readouterr().err.splitlines()
+    assert [line.split(f"{bad}: ")[0] for line in lines] == ["antishuffle convert: ", "error: "], lines
+    assert all("not a DBC file cantools can load" in line and "give --dbc a DBC file" in line for line in lines)
+    assert not out.exists()
