@@ -2,7 +2,8 @@
 
 The format of IN and of OUT comes from the extension; every frame is copied in file order
 with its timestamp, identifier, data, direction and channel, as far as the output format
-keeps them (TRC stores no remote, FD or error frames; candump no direction).  An MF4 output
+keeps them (TRC stores no remote, FD or error frames; candump no direction: the summary
+says how many frames were read and written, and why any were left out).  An MF4 output
 gets the bus contract attached (``--dbc``, default the project's DBC), so that asammdf's
 ``extract_bus_logging`` decodes it without another file.  A damaged input (a truncated BLF, a
 garbled line) is reported with file and position; the frames read before it are still
@@ -15,6 +16,7 @@ from __future__ import annotations
 
 import argparse
 import sys
+from collections import Counter
 from pathlib import Path
 
 from can.io.logger import MESSAGE_WRITERS
@@ -25,7 +27,7 @@ from antishuffle.buslog import MissingExtraError, log_suffix, log_writer, need_a
 from antishuffle.errors import UnusableFileError
 from antishuffle.outputs import check_outputs
 from antishuffle.shutdown import stop_on_signals
-from antishuffle.timing.loading import LogReadError, load_log, require_frames
+from antishuffle.timing.loading import LogReadError, load_log, python_can_warnings, require_frames
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -88,14 +90,17 @@ def _convert(args: argparse.Namespace) -> int:
     written = 0
     # from the first byte of OUT on, a signal ends the copy and the writer still finalizes
     # OUT (a BLF's header, an ASC's trigger block); before it, nothing is lost by the default
-    with stop_on_signals() as stop:
+    # python-can's writers drop what their format cannot hold (TRC: remote, FD and error
+    # frames) with a warning per frame: counted here, said once
+    with stop_on_signals() as stop, python_can_warnings(lambda: "") as dropped:
         writer = log_writer(dst, args.dbc, start_s=min(m.timestamp for m in frames))
         try:
             for msg in frames:
                 if stop.is_set():
                     break
+                warned = len(dropped.found)
                 writer.on_message_received(msg)
-                written += 1
+                written += len(dropped.found) == warned
         finally:
             writer.stop()
     if stop.signal is not None:
@@ -103,5 +108,8 @@ def _convert(args: argparse.Namespace) -> int:
               f"{len(frames)} frames written (closed, readable)", file=sys.stderr)
         return 128 + stop.signal
     extra = " (DBC attached)" if dst.suffix.lower() == ".mf4" else ""
-    print(f"antishuffle convert: {len(frames)} frames {src} -> {dst}{extra}")
+    reasons = Counter(text for _, text in dropped.found)
+    left_out = "; ".join(f"{count} x '{text}'" for text, count in reasons.items())
+    print(f"antishuffle convert: {len(frames)} frames read from {src}, {written} written to {dst}{extra}"
+          + (f"; not written: {left_out}" if left_out else ""))
     return 1 if damage is not None else 0

@@ -38,7 +38,8 @@ import re
 import struct
 import threading
 import time
-from collections.abc import Iterable, Iterator
+from collections.abc import Callable, Iterable, Iterator
+from contextlib import contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Union
@@ -170,7 +171,8 @@ class _ObjectTracking:
 
 
 class _Problems(logging.Handler):
-    """Collects what python-can's readers log while they skip a line they cannot parse."""
+    """Collects what python-can logs at WARNING: a reader skipping a line it cannot parse,
+    a writer dropping a frame its format cannot hold."""
 
     def __init__(self, where) -> None:
         super().__init__(logging.WARNING)
@@ -179,6 +181,19 @@ class _Problems(logging.Handler):
 
     def emit(self, record: logging.LogRecord) -> None:
         self.found.append((self._where(), record.getMessage()))
+
+
+@contextmanager
+def python_can_warnings(where: Callable[[], str]) -> Iterator[_Problems]:
+    """While inside, what python-can logs at WARNING is collected as (``where()``, message)
+    in the yielded ``.found``, instead of printed one line each."""
+    problems = _Problems(where)
+    can_logger = logging.getLogger("can")
+    can_logger.addHandler(problems)
+    try:
+        yield problems
+    finally:
+        can_logger.removeHandler(problems)
 
 
 def _reader_class(path: Path) -> type | None:
@@ -237,20 +252,17 @@ def load_log(path: str | os.PathLike[str]) -> FrameLog:
         raise damaged("byte 0" if binary is not None else position(),
                       f"bad header: {type(exc).__name__}: {exc}") from exc
 
-    problems = _Problems(position)
-    can_logger = logging.getLogger("can")
-    can_logger.addHandler(problems)
     failure: tuple[str, str] | None = None
-    try:
-        for msg in reader:
-            messages.append(msg)
-            if counter is not None:
-                lines.append(counter.line)
-    except Exception as exc:  # noqa: BLE001 - any reader failure is damage at this position
-        failure = (position(), f"{type(exc).__name__}: {exc}")
-    finally:
-        can_logger.removeHandler(problems)
-        reader.stop()
+    with python_can_warnings(position) as problems:
+        try:
+            for msg in reader:
+                messages.append(msg)
+                if counter is not None:
+                    lines.append(counter.line)
+        except Exception as exc:  # noqa: BLE001 - any reader failure is damage at this position
+            failure = (position(), f"{type(exc).__name__}: {exc}")
+        finally:
+            reader.stop()
 
     found = list(problems.found)
     if failure is None and counter is not None:

@@ -11,7 +11,7 @@ import can
 import cantools
 import numpy as np
 import pytest
-from logs_helpers import GOLDEN_LOG, write_log
+from logs_helpers import GOLDEN_LOG, odd_frames, write_log
 
 from antishuffle.bus import find_dbc_path
 from antishuffle.buslog import mf4_dbc
@@ -123,3 +123,17 @@ def test_a_dbc_that_cantools_cannot_load_is_one_line(tmp_path, capsys):
     assert [line.split(f"{bad}: ")[0] for line in lines] == ["antishuffle convert: ", "error: "], lines
     assert all("not a DBC file cantools can load" in line and "give --dbc a DBC file" in line for line in lines)
     assert not out.exists()
+
+
+def test_frames_the_output_format_cannot_hold_are_counted_not_claimed(tmp_path, capsys):
+    log = write_log(tmp_path / "odd.blf", odd_frames(t0=1000.0))       # 2 data, error, remote, FD
+    out = tmp_path / "odd.trc"
+    assert cli_main(["convert", str(log), str(out)]) == 0
+    captured = capsys.readouterr()
+    assert captured.out.strip() == (
+        f"antishuffle convert: 5 frames read from {log}, 2 written to {out}; not written: "
+        "1 x 'TRCWriter: Logging error frames is not implemented'; "
+        "1 x 'TRCWriter: Logging remote frames is not implemented'; "
+        "1 x 'TRCWriter: Logging CAN FD is not implemented'")
+    assert captured.err == ""                   # said once above, not once per frame
+    assert len(_frames(out)) == 2
