@@ -120,7 +120,8 @@ def _capture(args: argparse.Namespace):
 def _check_histogram_format(path: Path) -> None:
     """Before the analysis: matplotlib takes the image format from the extension, and would
     fail only when it saves."""
-    from matplotlib.backend_bases import FigureCanvasBase  # matplotlib only for --histogram
+    # matplotlib (0.3-0.6 s of imports) only for --histogram
+    from matplotlib.backend_bases import FigureCanvasBase
 
     formats = FigureCanvasBase.get_supported_filetypes()
     if path.suffix.lower().lstrip(".") not in formats:
