@@ -96,7 +96,7 @@ def run(args: argparse.Namespace) -> int:
     counter = _Counter(sys.stderr, enabled=not args.quiet)
     t0 = time.monotonic()
     with stop_on_signals() as stop, contextlib.ExitStack() as stack:
-        bus = open_bus(cfg)
+        bus = open_bus(cfg, receive_fd=True)   # a logger records CAN FD frames too
         stack.callback(bus.shutdown)
         path.parent.mkdir(parents=True, exist_ok=True)
         writer = log_writer(path)          # an .mf4 gets the DBC attached when it is stopped

@@ -104,7 +104,7 @@ def _capture(args: argparse.Namespace):
     if args.channel:
         cfg["channel"] = args.channel
     with stop_on_signals() as stop, contextlib.ExitStack() as stack:
-        bus = open_bus(cfg)
+        bus = open_bus(cfg, receive_fd=True)   # every frame on the bus, CAN FD ones too
         stack.callback(bus.shutdown)
         print(f"timing: capturing {args.interface}:{args.channel or 'default'} for {args.duration:g} s",
               file=sys.stderr, flush=True)

@@ -88,9 +88,12 @@ def _as_bool(key: str, value: object) -> bool:
     raise BusConfigError(f"{key} must be true or false, got {value!r}")
 
 
-def bus_kwargs(cfg: Mapping[str, Any]) -> dict[str, Any]:
+def bus_kwargs(cfg: Mapping[str, Any], *, receive_fd: bool = False) -> dict[str, Any]:
     """The keyword arguments ``open_bus`` passes to ``can.Bus`` for ``cfg``, validated.
 
+    The nodes speak classic CAN (``fd`` in ``cfg`` is refused); ``receive_fd`` opens a
+    socketcan or udp_multicast bus that also receives CAN FD frames, for a logger that records
+    whatever is on the bus (on a classic bus python-can drops them unseen).
     Pure: it does not look at the network (``open_bus`` checks the namespace).
     """
     options = {key: (can.util.cast_from_string(value)
@@ -112,7 +115,7 @@ def bus_kwargs(cfg: Mapping[str, Any]) -> dict[str, Any]:
     if interface == "socketcan":
         if not channel:
             raise BusConfigError("socketcan needs a channel, e.g. 'vcan0'")
-        options["fd"] = False
+        options["fd"] = receive_fd
     elif interface == "udp_multicast":
         channel = channel or UDP_MULTICAST_DEFAULT_GROUP
         problem = udp_multicast_group_problem(str(channel))
@@ -123,20 +126,20 @@ def bus_kwargs(cfg: Mapping[str, Any]) -> dict[str, Any]:
                 "udp_multicast always delivers a sender's own frames back to it; "
                 "receive_own_messages must be false (filter own ids on receive)")
         options.setdefault("port", UDP_MULTICAST_DEFAULT_PORT)
-        options["fd"] = False
+        options["fd"] = receive_fd
     else:  # virtual: classic CAN is python-can's default protocol
         channel = channel or VIRTUAL_DEFAULT_CHANNEL
     return {"interface": interface, "channel": channel, **options}
 
 
-def open_bus(cfg: Mapping[str, Any]) -> can.BusABC:
+def open_bus(cfg: Mapping[str, Any], *, receive_fd: bool = False) -> can.BusABC:
     """Open the bus ``cfg`` describes (see the module doc). The caller owns it: use it
     as a context manager or call ``shutdown()``.
 
     Raises ``BusConfigError`` for a bad configuration and ``NamespaceError`` for
     ``udp_multicast`` outside a loopback-only namespace.
     """
-    kwargs = bus_kwargs(cfg)
+    kwargs = bus_kwargs(cfg, receive_fd=receive_fd)
     if kwargs["interface"] == "udp_multicast":
         require_loopback_only_namespace()
     return can.Bus(ignore_config=True, **kwargs)

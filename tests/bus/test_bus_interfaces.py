@@ -174,3 +174,12 @@ def test_udp_multicast_round_trip_in_a_private_network_namespace():
                             capture_output=True, text=True, timeout=60, cwd=repository, env=env)
     assert result.returncode == 0, result.stderr
     assert result.stdout.startswith("OK {'WheelSpeedFL': 1.5, 'WheelSpeedFR': 2.5}")
+
+
+def test_only_a_logger_asks_for_can_fd_frames():
+    """The nodes open classic CAN; ``receive_fd`` (record, timing) receives FD frames too."""
+    for cfg in ({"interface": "socketcan", "channel": "vcan0"}, {"interface": "udp_multicast"}):
+        assert bus_kwargs(cfg)["fd"] is False
+        assert bus_kwargs(cfg, receive_fd=True)["fd"] is True
+    with pytest.raises(BusConfigError, match="fd must be false"):
+        bus_kwargs({"interface": "udp_multicast", "fd": True})

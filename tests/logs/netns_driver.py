@@ -6,7 +6,8 @@ Input (stdin): a JSON list of cases, each
      "signal": "SIGINT" | "SIGTERM", "feed": "golden" | N}
 (a socket bound to a port receives every group joined on that port: one port per case)
 "golden" feeds the golden log's input frames (what the ECU answers, 20 then 5 ms per cycle);
-N feeds N frames of an id no process sends. All cases run at once, each on its own group.
+N feeds N frames of an id no process sends; "fd:N" the same, every second one a CAN FD frame
+of 64 bytes with bit-rate switch. All cases run at once, each on its own group.
 Output: {name: {"rc", "frames_fed", "ecu_frames_seen", "stdout", "stderr"}}.
 """
 
@@ -47,6 +48,16 @@ def _drain(stream, lines: list[str], word: str | None, found: threading.Event) -
     return thread
 
 
+def _unknown_id_frames(feed: str) -> list[can.Message]:
+    """N frames of id 0x7A1, the first data byte counting; with "fd:N" every second one is CAN FD."""
+    fd = feed.startswith("fd:")
+    count = int(feed.removeprefix("fd:"))
+    return [can.Message(arbitration_id=0x7A1, is_extended_id=False, is_fd=fd and k % 2 == 1,
+                        bitrate_switch=fd and k % 2 == 1,
+                        data=bytes([k % 256, 1]) + (bytes(62) if fd and k % 2 == 1 else b""))
+            for k in range(count)]
+
+
 def main() -> int:
     cases = json.load(sys.stdin)
     golden = [m for m in can.LogReader(str(GOLDEN_LOG)) if m.arbitration_id in INPUT_IDS]
@@ -54,7 +65,8 @@ def main() -> int:
     try:
         for case in cases:
             name = case["name"]
-            buses[name] = open_bus({"interface": "udp_multicast", "channel": case["group"], "port": case["port"]})
+            buses[name] = open_bus({"interface": "udp_multicast", "channel": case["group"], "port": case["port"]},
+                                   receive_fd=str(case["feed"]).startswith("fd:"))
             out[name], err[name], ready[name] = [], [], threading.Event()
             procs[name] = subprocess.Popen(case["cmd"], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
                                            text=True, env=child_env(), cwd=HERE.parents[1])
@@ -66,16 +78,16 @@ def main() -> int:
                 raise RuntimeError(f"{name}: no '{case['ready']}' line: {''.join(out[name])}{''.join(err[name])}")
         fed = {case["name"]: 0 for case in cases}
         seen = {case["name"]: 0 for case in cases}
-        plans = {case["name"]: (golden if case["feed"] == "golden" else
-                                [can.Message(arbitration_id=0x7A1, data=bytes([k % 256, 1]), is_extended_id=False)
-                                 for k in range(int(case["feed"]))]) for case in cases}
+        plans = {case["name"]: (golden if case["feed"] == "golden" else _unknown_id_frames(str(case["feed"])))
+                 for case in cases}
         longest = max(len(p) for p in plans.values())
         for k in range(longest):
             for name, plan in plans.items():
                 if k < len(plan):
                     msg = plan[k]
                     buses[name].send(can.Message(arbitration_id=msg.arbitration_id, data=msg.data,
-                                                 is_extended_id=False))
+                                                 is_extended_id=False, is_fd=msg.is_fd,
+                                                 bitrate_switch=msg.bitrate_switch))
                     fed[name] += 1
             if k % 3 == 2:
                 # 20 ms per cycle for the first 25 cycles (an ECU's first steps are slow:

@@ -22,8 +22,8 @@ def test_timing_of_a_live_bus(tmp_path, monkeypatch, capsys):
     opened = threading.Event()
     real_open_bus = bus_module.open_bus
 
-    def open_and_tell(cfg):
-        bus = real_open_bus(cfg)
+    def open_and_tell(cfg, **options):
+        bus = real_open_bus(cfg, **options)
         opened.set()
         return bus
 

@@ -220,8 +220,8 @@ def _record_in_process(monkeypatch, channel: str, args: list[str], frames: int, 
     opened = threading.Event()
     real_open_bus = record_module.open_bus
 
-    def open_and_tell(cfg):
-        bus = real_open_bus(cfg)
+    def open_and_tell(cfg, **options):
+        bus = real_open_bus(cfg, **options)
         opened.set()
         return bus
 
@@ -298,3 +298,21 @@ def test_record_is_complete_after_sigint_and_sigterm(tmp_path):
         frames = load_log(tmp_path / f"rec{suffix}")
         assert len(frames) == run["frames_fed"] == 400
         assert [bytes(m.data)[0] for m in frames] == [k % 256 for k in range(400)]
+
+
+@needs_netns
+def test_record_keeps_the_can_fd_frames_of_another_node(tmp_path):
+    """The nodes speak classic CAN; a logger records what is on the bus.  Before, record
+    opened udp_multicast classic and python-can dropped every FD frame unseen (100 of 200
+    recorded, none of the FD ones)."""
+    group, port = "239.74.163.2", 43230
+    cases = [{"name": "fd", "group": group, "port": port, "signal": "SIGINT", "feed": "fd:200", "ready": "recording",
+              "cmd": [PYTHON, "-m", "antishuffle.apps.cli", "record", "--interface", "udp_multicast",
+                      "--channel", group, "--port", str(port), str(tmp_path / "rec.blf")]}]
+    run = _run_in_netns(cases)["fd"]
+    assert run["rc"] == 0, run["stderr"][-2000:]
+    frames = load_log(tmp_path / "rec.blf")
+    assert len(frames) == run["frames_fed"] == 200
+    fd = [m for m in frames if m.is_fd]
+    assert len(fd) == 100 and all(len(m.data) == 64 and m.bitrate_switch for m in fd)
+    assert [bytes(m.data)[0] for m in frames] == [k % 256 for k in range(200)]
