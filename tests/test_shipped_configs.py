@@ -117,7 +117,7 @@ def test_broken_config_names_file_key_and_reason(tmp_path, rel, edit, key, reaso
 
 
 def test_every_schema_is_a_strict_model():
-    """One base for every configuration schema: closed, strict and frozen."""
+    """One base for every configuration schema: closed, strict, frozen, every number finite."""
     import inspect
 
     from pydantic import BaseModel
@@ -136,7 +136,7 @@ def test_every_schema_is_a_strict_model():
                if issubclass(cls, BaseModel) and cls is not StrictModel}
     assert len(schemas) >= 20
     assert all(issubclass(cls, StrictModel) for cls in schemas), sorted(c.__name__ for c in schemas)
-    assert StrictModel.model_config == {"extra": "forbid", "frozen": True, "strict": True}
+    assert StrictModel.model_config == {"extra": "forbid", "frozen": True, "strict": True, "allow_inf_nan": False}
 
 
 def test_a_plant_config_names_its_scenario_relative_to_itself(tmp_path):

@@ -24,9 +24,12 @@ class StrictModel(BaseModel):
     valid; a rule between a section and a sibling key (a road segment against the run's
     ``duration_s``) is a field validator of the section that calls ``raise_key_problems``
     with what it finds (pydantic hands it the keys declared before it that were valid).
+
+    Every number is finite (``allow_inf_nan=False``): TOML spells ``inf`` and ``nan``, and
+    ``gt=0`` lets ``inf`` through -- an infinite torque bound or sigma is never meant.
     """
 
-    model_config = ConfigDict(extra="forbid", frozen=True, strict=True)
+    model_config = ConfigDict(extra="forbid", frozen=True, strict=True, allow_inf_nan=False)
 
     def cross_key_problems(self) -> Iterable[tuple[KeyPath, str]]:
         """(key path inside this section, reason) for each rule across keys this section
