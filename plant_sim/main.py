@@ -24,6 +24,7 @@ from antishuffle.service_support import (add_bus_arguments, bus_mapping, enter_b
 from antishuffle.runtime import apply_cpu_affinity
 from antishuffle.shutdown import stop_on_signals
 from plant_sim.scenario import Scenario, load_scenario
+from plant_sim.sensors import seed_argument
 from plant_sim.service import PlantService
 from plant_sim.service_config import load_plant_service_config, scenario_source
 from plant_sim.trace import Trace
@@ -36,7 +37,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                              "to use)")
     parser.add_argument("--scenario", help="scenario name or path (overrides the config)")
     parser.add_argument("--pacing", choices=("realtime", "lockstep"), help="override [pacing] mode")
-    parser.add_argument("--seed", type=int, default=None)
+    parser.add_argument("--seed", type=seed_argument, default=None)
     parser.add_argument("--no-noise", action="store_true")
     parser.add_argument("--stats-json", type=Path, metavar="FILE", help="write bus statistics on exit")
     parser.add_argument("--loops", type=int, default=1,

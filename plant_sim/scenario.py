@@ -18,8 +18,15 @@ from pydantic import Field, ValidationInfo, field_validator
 from antishuffle.config.loader import ConfigError, ConfigProblem, load_referenced, read_toml, validate_model
 from antishuffle.config.physics import Road, load_roads, load_vehicle
 from antishuffle.config.schema import KeyPath, StrictModel, raise_key_problems
+from antishuffle.errors import raise_problems
 from antishuffle.physics import VehicleParams
+from antishuffle.physics.driveline import quasi_static_torque_range_nm
 from antishuffle.resources import config_file
+
+DEFAULT_PLANT_STEP_S = 0.0005
+# The trace keeps every plant step (11 float columns and a road index, 92 bytes): one hour
+# at the default step is 0.66 GB, more than these machines may hold twice (the metrics copy).
+MAX_PLANT_STEPS = 7_200_000
 
 
 class RoadSegmentEntry(StrictModel):
@@ -68,7 +75,7 @@ class DemandSection(StrictModel):
 
 class NoiseSection(StrictModel):
     enabled: bool = True
-    seed: int = 1
+    seed: int = Field(1, ge=0)    # numpy's generators take no negative seed
     engine_speed_sigma_rad_s: float = Field(0.1, ge=0.0)
     wheel_speed_sigma_rad_s: float = Field(0.02, ge=0.0)
 
@@ -77,7 +84,7 @@ class ScenarioConfig(StrictModel):
     name: str = Field(min_length=1)
     description: str = ""
     duration_s: float = Field(gt=0.0)
-    plant_step_s: float = Field(0.0005, gt=0.0, le=0.005)
+    plant_step_s: float = Field(DEFAULT_PLANT_STEP_S, gt=0.0, le=0.005)
     initial_speed_m_s: float = Field(gt=0.0)
     initial_torque_nm: float
     vehicle_file: str | None = Field(None, description="default: the shipped config/vehicle.toml; "
@@ -90,6 +97,13 @@ class ScenarioConfig(StrictModel):
     road_sequence: list[RoadSegmentEntry] = Field(min_length=1)
     demand: DemandSection
     noise: NoiseSection = NoiseSection()
+
+    def cross_key_problems(self) -> Iterator[tuple[KeyPath, str]]:
+        steps = self.duration_s / self.plant_step_s
+        if steps > MAX_PLANT_STEPS:
+            yield ("duration_s",), (f"{self.duration_s:g} s is {steps:.3g} plant steps of {self.plant_step_s:g} s; "
+                                    f"a run records every step, so at most {MAX_PLANT_STEPS:,} "
+                                    f"({MAX_PLANT_STEPS * self.plant_step_s:g} s at this step): shorten it")
 
     @field_validator("road_sequence")
     @classmethod
@@ -199,14 +213,89 @@ class Scenario:
     demand: DemandProfile
     noise: NoiseSection
 
-    def periods(self, period_s: float) -> tuple[int, int]:
-        """(periods of ``period_s`` in the run, plant steps per period); the period must be a
-        whole number of plant steps."""
+    def periods(self, period_s: float, period_key: tuple[Path, str] | None = None) -> tuple[int, int]:
+        """(periods of ``period_s`` in the run, plant steps per period).
+
+        The run is ``duration_s`` rounded to whole periods.  A ``ConfigError`` when the period
+        is not a whole number of plant steps, when the run is shorter than one period, or when
+        an event or road starts in a tail the rounding drops.  ``period_key`` is the file and
+        key the period comes from (the ECU config's ``controller.period_s``): a period that is
+        not a whole number of default plant steps is blamed there, else ``plant_step_s``.
+        """
         h = self.plant_step_s
         per_period = round(period_s / h)
         if per_period < 1 or abs(per_period * h - period_s) > 1e-12:
-            raise ValueError(f"ECU period {period_s} s is not a multiple of the plant step {h} s")
-        return round(self.duration_s / period_s), per_period
+            raise ConfigError.of([self._step_problem(period_s, period_key)])
+        n_periods = round(self.duration_s / period_s)
+        if n_periods < 1:
+            raise ConfigError(self.source, "duration_s", f"{self.duration_s:g} s is shorter than one ECU period "
+                                                         f"({period_s:g} s): give at least {period_s:g} s")
+        raise_problems(self._dropped_tail_problems(n_periods * period_s, period_s))
+        return n_periods, per_period
+
+    def _step_problem(self, period_s: float, period_key: tuple[Path, str] | None) -> ConfigProblem:
+        h = self.plant_step_s
+        default_steps = period_s / DEFAULT_PLANT_STEP_S
+        if period_key is not None and abs(default_steps - round(default_steps)) * DEFAULT_PLANT_STEP_S > 1e-12:
+            whole = max(1, round(period_s / h)) * h
+            return ConfigProblem(*period_key, f"{period_s:g} s is not a whole number of plant steps "
+                                              f"({h:g} s, plant_step_s of {self.source}): use e.g. {whole:g} s")
+        return ConfigProblem(self.source, "plant_step_s",
+                             f"{h:g} s does not divide the ECU period ({period_s:g} s): the ECU samples the "
+                             f"plant between whole steps; use a divisor of it, e.g. {DEFAULT_PLANT_STEP_S:g} s")
+
+    def _dropped_tail_problems(self, end_s: float, period_s: float) -> Iterator[ConfigProblem]:
+        """Events and (by time) roads that start at or after ``end_s``, where the run, rounded
+        to whole periods, stops before ``duration_s``."""
+        starts = [(f"demand.events[{i}].at_s", event.at_s) for i, event in enumerate(self.demand.events)]
+        if not self.schedule.by_distance:
+            starts += [(f"road_sequence[{i}].from_s", start) for i, start in enumerate(self.schedule.starts)]
+        for key, start_s in starts:
+            if start_s >= end_s:
+                yield ConfigProblem(self.source, key, (
+                    f"{start_s:g} s is after the run's last ECU period ends: duration_s = {self.duration_s:g} s "
+                    f"runs whole periods of {period_s:g} s, to {end_s:g} s; give duration_s of at least "
+                    f"{(math.floor(start_s / period_s + 1e-9) + 1) * period_s:g} s"))
+
+
+def _start_problems(cfg: ScenarioConfig, road: Road, params: VehicleParams, path: Path) -> Iterator[ConfigProblem]:
+    """The plant starts in quasi-static equilibrium (``quasi_static_state``): the first road
+    must carry ``initial_torque_nm`` at ``initial_speed_m_s``.  Near standstill it carries
+    little (the slip's denominator is held), and no road carries more than its peak."""
+    speed, torque = cfg.initial_speed_m_s, cfg.initial_torque_nm
+
+    def carries(speed_m_s: float) -> bool:
+        low_nm, high_nm = quasi_static_torque_range_nm(speed_m_s, road.tyre, params)
+        return low_nm <= torque <= high_nm
+
+    if carries(speed):
+        return
+    low_nm, high_nm = quasi_static_torque_range_nm(speed, road.tyre, params)
+    start = (f"no quasi-static start: the first road ({road.road_id}) carries {low_nm:.1f} to {high_nm:.1f} Nm "
+             f"at {speed:g} m/s, not {torque:g} Nm")
+    # the lowest speed that carries the torque: up a geometric ladder, then bisected
+    ladder = [speed * 1.25 ** k for k in range(1, 80)]
+    above = next((v for v in ladder if carries(v)), None)
+    if above is None or above > _MAX_START_SPEED_M_S:
+        yield ConfigProblem(path, "initial_torque_nm", f"{start} (nor at any speed): give a torque in that range")
+        return
+    below = above / 1.25
+    for _ in range(40):
+        if carries(middle := 0.5 * (below + above)):
+            above = middle
+        else:
+            below = middle
+    yield ConfigProblem(path, "initial_speed_m_s", f"{start}: give at least {_round_up(above):g} m/s for "
+                                                   f"{torque:g} Nm, or initial_torque_nm in that range")
+
+
+_MAX_START_SPEED_M_S = 100.0   # where the ladder stops looking (360 km/h)
+
+
+def _round_up(value: float) -> float:
+    """``value`` rounded up to two significant digits (a suggestion that still holds)."""
+    unit = 10.0 ** (math.floor(math.log10(value)) - 1)
+    return math.ceil(value / unit - 1e-9) * unit
 
 
 def scenario_path(name_or_path: str | Path) -> Path:
@@ -237,6 +326,7 @@ def load_scenario(name_or_path: str | Path) -> Scenario:
                                               f"unknown road '{seg.road}' (known: {', '.join(sorted(roads))})"))
     if problems:
         raise ConfigError.of(problems)
+    raise_problems(_start_problems(cfg, roads[cfg.road_sequence[0].road], params, path))
     by_distance = cfg.road_sequence[0].from_m is not None
     schedule = RoadSchedule(
         road_ids=tuple(seg.road for seg in cfg.road_sequence),

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import argparse
 from dataclasses import dataclass
 
 import numpy as np
@@ -50,3 +51,15 @@ def sensor_model(scenario: Scenario, seed: int | None = None, noise: bool | None
     n = scenario.noise
     return SensorModel(scenario.params, n.engine_speed_sigma_rad_s, n.wheel_speed_sigma_rad_s,
                        seed=n.seed if seed is None else seed, enabled=n.enabled if noise is None else noise)
+
+
+def seed_argument(text: str) -> int:
+    """argparse ``type`` of ``--seed``: a whole number >= 0 (numpy's generators take no
+    negative seed; the scenario's ``noise.seed`` has the same rule)."""
+    try:
+        seed = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a whole number") from None
+    if seed < 0:
+        raise argparse.ArgumentTypeError(f"{seed}: a noise seed is a whole number >= 0")
+    return seed

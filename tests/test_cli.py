@@ -71,6 +71,17 @@ def test_a_missing_or_unknown_command_is_a_usage_error(argv, message, capsys):
     assert message in capsys.readouterr().err
 
 
+@pytest.mark.parametrize("command", ["simulate", "demo"])
+@pytest.mark.parametrize("seed, message", [("-3", "-3: a noise seed is a whole number >= 0"),
+                                           ("1.5", "'1.5' is not a whole number")])
+def test_a_seed_numpy_cannot_take_is_a_usage_error(command, seed, message, capsys):
+    """Refused while parsing (it was numpy's ValueError, a traceback, once the run started)."""
+    with pytest.raises(SystemExit) as exc:
+        cli.main([command, "--seed", seed])
+    assert exc.value.code == 2
+    assert f"argument --seed: {message}" in capsys.readouterr().err
+
+
 def test_version(capsys):
     with pytest.raises(SystemExit) as exc:
         cli.main(["--version"])

@@ -39,7 +39,7 @@ def run_closed_loop(scenario: Scenario, settings: EcuSettings, mode: str, *,
     controller = controller_type(settings, mode, backend=backend)
     plant = Plant(scenario, backend=backend)
     sensors = sensor_model(scenario, seed, noise)
-    n_periods, per_period = scenario.periods(settings.period_s)
+    n_periods, per_period = scenario.periods(settings.period_s, (settings.source, "controller.period_s"))
     recorder = TraceRecorder(plant, regime_names_of(settings), n_periods, per_period)
     for _ in range(n_periods):
         reading = sensors.read(plant.state)

@@ -41,6 +41,7 @@ from antishuffle.timing import LogReadError, analyze, load_log
 from antishuffle.memory import rss_kib
 from antishuffle.resources import config_file
 from ecu.service_config import load_ecu_service_config
+from plant_sim.sensors import seed_argument
 
 
 def _wait_ready(proc: subprocess.Popen, timeout_s: float) -> list[str]:
@@ -96,7 +97,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--pacing", choices=("realtime", "lockstep"), default="realtime")
     parser.add_argument("--scenario", default="paper")
     parser.add_argument("--controller", default="alqt")
-    parser.add_argument("--seed", type=int, default=None)
+    parser.add_argument("--seed", type=seed_argument, default=None)
     parser.add_argument("--ready-timeout", type=float, default=120.0)
     parser.add_argument("--run-timeout", type=float, default=600.0)
     parser.add_argument("--realtime-priority", type=int, default=0, metavar="N",

@@ -23,6 +23,7 @@ from ecu.config import load_ecu_settings
 from ecu.controller import available_modes
 from plant_sim.scenario import load_scenario
 from plant_sim.service import PlantRunStats
+from plant_sim.sensors import seed_argument
 
 DEFAULT_CHANNELS = {"virtual": "antishuffle-demo", "udp_multicast": "239.74.163.2", "socketcan": "vcan0"}
 
@@ -38,7 +39,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--pacing", choices=("lockstep", "realtime"), default="lockstep")
     parser.add_argument("--ecu-config", type=Path, default=None,
                         help="ECU config, e.g. config/tuned/ecu.toml (default: config/ecu.toml, Table I)")
-    parser.add_argument("--seed", type=int, default=None)
+    parser.add_argument("--seed", type=seed_argument, default=None)
     parser.add_argument("--no-noise", action="store_true")
     parser.add_argument("--no-plots", action="store_true")
     parser.add_argument("--fault", action="append", default=[], metavar="KIND:MESSAGE[:PARAM][@START-END]",

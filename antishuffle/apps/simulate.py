@@ -15,6 +15,7 @@ from antishuffle.resources import config_file
 from ecu.config import EcuSettings, load_ecu_settings
 from ecu.controller import MODE_ADAPTIVE, available_modes
 from plant_sim.scenario import Scenario, load_scenario
+from plant_sim.sensors import seed_argument
 from plant_sim.trace import Trace
 
 
@@ -23,7 +24,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--controller", default=MODE_ADAPTIVE,
                         help="none, flqt-<regime> (e.g. flqt-dry), alqt, or all (default: alqt)")
     parser.add_argument("--ecu-config", type=Path, default=None, help="ECU config file (default: config/ecu.toml)")
-    parser.add_argument("--seed", type=int, default=None, help="sensor-noise seed (default: the scenario's)")
+    parser.add_argument("--seed", type=seed_argument, default=None, help="sensor-noise seed (default: the scenario's)")
     parser.add_argument("--no-noise", action="store_true", help="noise-free sensors")
     parser.add_argument("--json", type=Path, default=None, metavar="FILE",
                         help="write the metrics as JSON (one object; a list of them with --controller all)")

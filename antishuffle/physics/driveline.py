@@ -142,6 +142,36 @@ def flexible_from_rigid(
     )
 
 
+def _slip_rate_residual(slip: float, vehicle_speed_m_s: float, engine_torque_nm: float, road: MagicFormula,
+                        p: VehicleParams) -> float:
+    """x2' x4 - x4' x2 of the rigid model at this slip: 0 where the slip stays constant."""
+    w = vehicle_speed_m_s / (p.wheel_radius_m * (1.0 - slip))
+    dw, dv = rigid_derivative(RigidState(w, vehicle_speed_m_s), engine_torque_nm, road, p)
+    return dw * vehicle_speed_m_s - dv * w
+
+
+def _slip_bracket(road: MagicFormula) -> tuple[float, float]:
+    """Where ``quasi_static_state`` looks for the slip: the rising branch, braking and driving."""
+    return -0.5 * road.peak_slip(), road.peak_slip()
+
+
+def quasi_static_torque_range_nm(vehicle_speed_m_s: float, road: MagicFormula, p: VehicleParams) -> tuple[float, float]:
+    """The constant torques that have a quasi-static equilibrium at ``vehicle_speed_m_s``
+    (``quasi_static_state``), as (lowest, highest) [Nm].
+
+    The residual is affine in the torque with the same slope at every slip (the torque enters
+    x2' only, times x4), so its root at each end of the slip bracket is exact: the torques in
+    between are the ones whose slip lies in the bracket.  Below ``MIN_ROLLING_SPEED_M_S`` the
+    held slip denominator shrinks the slip the tyre sees, and with it this range.
+    """
+    ends = []
+    for slip in _slip_bracket(road):
+        at_zero = _slip_rate_residual(slip, vehicle_speed_m_s, 0.0, road, p)
+        per_nm = _slip_rate_residual(slip, vehicle_speed_m_s, 1.0, road, p) - at_zero
+        ends.append(-at_zero / per_nm)
+    return min(ends), max(ends)
+
+
 def quasi_static_state(
     vehicle_speed_m_s: float, engine_torque_nm: float, road: MagicFormula, p: VehicleParams
 ) -> DrivelineState:
@@ -154,15 +184,15 @@ def quasi_static_state(
     r = p.wheel_radius_m
 
     def slip_rate_residual(slip: float) -> float:
-        w = vehicle_speed_m_s / (r * (1.0 - slip))
-        dw, dv = rigid_derivative(RigidState(w, vehicle_speed_m_s), engine_torque_nm, road, p)
-        return dw * vehicle_speed_m_s - dv * w
+        return _slip_rate_residual(slip, vehicle_speed_m_s, engine_torque_nm, road, p)
 
-    lo, hi = -0.5 * road.peak_slip(), road.peak_slip()
+    lo, hi = _slip_bracket(road)
     f_lo, f_hi = slip_rate_residual(lo), slip_rate_residual(hi)
     if f_lo * f_hi > 0.0:
+        low_nm, high_nm = quasi_static_torque_range_nm(vehicle_speed_m_s, road, p)
         raise ValueError(
-            f"no quasi-static slip for {engine_torque_nm} Nm at {vehicle_speed_m_s} m/s on this road"
+            f"no quasi-static slip for {engine_torque_nm} Nm at {vehicle_speed_m_s} m/s on this road "
+            f"(it carries {low_nm:.1f} to {high_nm:.1f} Nm at this speed)"
         )
     for _ in range(80):
         mid = 0.5 * (lo + hi)

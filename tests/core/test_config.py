@@ -188,11 +188,15 @@ SCENARIO_CASES = [
     ("nan demand", r"^initial_nm = 15\.0$", "initial_nm = nan", "demand.initial_nm", "finite number"),
     ("infinite tip-in", r"^to_nm = 90\.0\n(?=\n\[\[demand\.events\]\]\nkind = \"raised_cosine\"\nat_s = 2\.5)",
      "to_nm = inf\n", "demand.events[0].to_nm", "finite number"),
-    ("nan event duration", r"^duration_s = 0\.5\n(?=to_nm = 15\.0\n\n\[\[demand\.events\]\]\nkind = \"step\"\nat_s = 3\.64)",
+    ("nan event duration",
+     r"^duration_s = 0\.5\n(?=to_nm = 15\.0\n\n\[\[demand\.events\]\]\nkind = \"step\"\nat_s = 3\.64)",
      "duration_s = nan\n", "demand.events[1].duration_s", "finite number"),
     ("infinite sensor noise", r"^wheel_speed_sigma_rad_s = 0\.02 ", "wheel_speed_sigma_rad_s = inf ",
      "noise.wheel_speed_sigma_rad_s", "finite number"),
     ("infinite mass", r"\A", "vehicle = { mass_kg = inf }\n", "vehicle.mass_kg", "finite number"),
+    ("negative seed", r"^seed = 1$", "seed = -5", "noise.seed", "greater than or equal to 0"),
+    ("more plant steps than a trace holds", r"^duration_s = 10\.0$", "duration_s = 1e12", "duration_s",
+     r"2e\+15 plant steps of 0\.0005 s; .* at most 7,200,000 \(3600 s at this step\)"),
 ]
 
 
@@ -304,3 +308,64 @@ def test_a_suite_copied_away_from_its_files_names_each_missing_one_at_its_key(tm
     with pytest.raises(ConfigError) as info:
         load_suite(copy)
     assert [(p.key, p.reason.split(" (")[0]) for p in info.value.problems] == [("roads[3]", "unknown road 'ice'")]
+
+
+@pytest.mark.parametrize(("pattern", "replacement", "key", "reason", "fixed"), [
+    # near standstill the held slip denominator leaves the tyre little grip: the speed is the fix
+    (r"^initial_speed_m_s = 5\.0 ", "initial_speed_m_s = 0.01 ", "initial_speed_m_s",
+     r"the first road \(dry\) carries -5\.2 to 10\.1 Nm at 0\.01 m/s, not 15 Nm: give at least 0\.015 m/s",
+     "initial_speed_m_s = 0.015 "),
+    (r"^initial_speed_m_s = 5\.0 ", "initial_speed_m_s = 1e-6 ", "initial_speed_m_s", "give at least 0.015 m/s",
+     "initial_speed_m_s = 0.015 "),
+    # beyond the road's peak at every speed: only the torque can change
+    (r"^initial_torque_nm = 15\.0$", "initial_torque_nm = 600.0", "initial_torque_nm",
+     r"carries -194\.6 to 244\.4 Nm at 5 m/s, not 600 Nm \(nor at any speed\)", "initial_torque_nm = 244.0"),
+], ids=["slow", "standing", "beyond the peak"])
+def test_a_start_the_road_cannot_carry_names_the_key_and_a_value_that_works(config_dir, pattern, replacement, key,
+                                                                            reason, fixed):
+    """Found at load, not as a ValueError of the plant's first step; the suggested value loads."""
+    path = _edit(config_dir / "scenarios" / "paper.toml", pattern, replacement)
+    err = _load_error(load_scenario, path)
+    _assert_names(err, path, key, reason)
+    assert len(err.problems) == 1, str(err)
+    assert load_scenario(_edit(path, "^" + re.escape(replacement), fixed)).initial_torque_nm <= 244.0
+
+
+def _small_scenario(folder: Path, duration_s: float, plant_step_s: float, event_at_s: float) -> Path:
+    """One road and one tip-in: a run only the ECU period can make impossible."""
+    path = folder / "small.toml"
+    path.write_text(f'name = "small"\nduration_s = {duration_s}\nplant_step_s = {plant_step_s}\n'
+                    f'initial_speed_m_s = 5.0\ninitial_torque_nm = 15.0\n'
+                    f'[[road_sequence]]\nroad = "dry"\nfrom_s = 0.0\n'
+                    f'[demand]\ninitial_nm = 15.0\n'
+                    f'[[demand.events]]\nkind = "step"\nat_s = {event_at_s}\nto_nm = 90.0\n')
+    return path
+
+
+@pytest.mark.parametrize(("duration_s", "plant_step_s", "event_at_s", "key", "reason"), [
+    (0.01, 0.0005, 0.0, "duration_s", r"0\.01 s is shorter than one ECU period \(0\.02 s\): give at least 0\.02 s"),
+    (1.0, 0.0007, 0.3, "plant_step_s", r"0\.0007 s does not divide the ECU period \(0\.02 s\).*e\.g\. 0\.0005 s"),
+    # rounded to whole periods (half to even, 25.45 -> 25) the run ends at 0.5 s: the step never happens
+    (0.509, 0.0005, 0.505, "demand.events[0].at_s",
+     r"0\.505 s is after the run's last ECU period ends: duration_s = 0\.509 s .* to 0\.5 s; give duration_s of "
+     r"at least 0\.52 s"),
+], ids=["shorter than a period", "step does not divide", "event in the dropped tail"])
+def test_a_run_the_ecu_period_cannot_cut_names_the_scenario_key(tmp_path, duration_s, plant_step_s, event_at_s, key,
+                                                                reason):
+    path = _small_scenario(tmp_path, duration_s, plant_step_s, event_at_s)
+    scenario = load_scenario(path)          # valid on its own: the period is the ECU's
+    with pytest.raises(ConfigError) as info:
+        scenario.periods(0.02)
+    _assert_names(info.value, path, key, reason)
+    assert len(info.value.problems) == 1, str(info.value)
+    assert load_scenario(_small_scenario(tmp_path, 0.52, 0.0005, event_at_s)).periods(0.02) == (26, 40)
+
+
+def test_an_ecu_period_that_is_no_whole_number_of_plant_steps_names_the_ecu_key(config_dir):
+    scenario = load_scenario(config_dir / "scenarios" / "paper.toml")
+    ecu = config_dir / "ecu.toml"
+    with pytest.raises(ConfigError) as info:
+        scenario.periods(0.0203, (ecu, "controller.period_s"))
+    _assert_names(info.value, ecu, "controller.period_s", r"0\.0203 s is not a whole number of plant steps "
+                                                          r"\(0\.0005 s, plant_step_s of .*paper\.toml\)")
+    assert scenario.periods(0.02, (ecu, "controller.period_s")) == (500, 40)

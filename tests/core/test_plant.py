@@ -13,6 +13,7 @@ from antishuffle.physics.driveline import (
     derivative,
     flexible_from_rigid,
     quasi_static_state,
+    quasi_static_torque_range_nm,
     rigid_derivative,
     slip_ratio,
     traction_force_n,
@@ -130,6 +131,24 @@ def test_quasi_static_state_has_constant_slip_and_no_twist_rate(road_id, speed, 
     assert dx.vehicle_speed_m_s > 0.0                   # it accelerates: no x' = 0 equilibrium
     # twist carries the torque: kr x3 ~ i Te / 2 less the engine inertia's share
     assert 0.0 < p.shaft_stiffness_nm_rad * x.shaft_twist_rad < 0.5 * p.gear_ratio * torque
+
+
+@pytest.mark.parametrize("road_id", ["dry", "wet", "cobble"])
+@pytest.mark.parametrize("speed", [0.01, 5.0])
+def test_the_torque_range_is_where_a_quasi_static_state_exists(road_id, speed, scenario):
+    """Its ends are exact: a hair inside has a state whose slip is the bracket's end, a hair
+    outside has none (the error says the range)."""
+    p, tyre = scenario.params, scenario.roads[road_id].tyre
+    low_nm, high_nm = quasi_static_torque_range_nm(speed, tyre, p)
+    assert low_nm < 0.0 < high_nm
+    peak = tyre.peak_slip()
+    for torque, bracket_end in ((high_nm * (1 - 1e-9), peak), (low_nm * (1 - 1e-9), -0.5 * peak)):
+        x = quasi_static_state(speed, torque, tyre, p)
+        assert x.vehicle_speed_m_s / (p.wheel_radius_m * x.wheel_speed_rad_s) == pytest.approx(1.0 - bracket_end,
+                                                                                                 abs=1e-6)
+    for torque in (high_nm * (1 + 1e-6), low_nm * (1 + 1e-6)):
+        with pytest.raises(ValueError, match=f"carries {low_nm:.1f} to {high_nm:.1f} Nm at this speed"):
+            quasi_static_state(speed, torque, tyre, p)
 
 
 def test_quasi_static_start_stays_quasi_static(scenario):

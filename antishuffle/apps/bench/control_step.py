@@ -62,7 +62,7 @@ def record_paper_inputs(settings, scenario, mode: str = "alqt"):
     plant = Plant(scenario)
     sensors = sensor_model(scenario, None, None)
     ctrl = AntiShuffleController(settings, mode)
-    n_periods, per_period = scenario.periods(settings.period_s)
+    n_periods, per_period = scenario.periods(settings.period_s, (settings.source, "controller.period_s"))
     r = scenario.params.wheel_radius_m
     inputs = []
     for _ in range(n_periods):
