@@ -188,6 +188,18 @@ def window_roads(trace: Trace) -> dict[str, tuple[str, ...]]:
     return out
 
 
+def _t90_s(tip_s: float, t_s: np.ndarray, v_m_s: np.ndarray, v_ref_m_s: np.ndarray) -> float | None:
+    """Time from the tip-in until the car has gained 90 % of the speed the reference
+    gains over the window; None when it never does, or when the reference gains none (drag
+    beyond the tip-in's torque: a speed that falls has no rise time, and ``v - v0 >= 0.9 *
+    gain`` would hold at once)."""
+    gain = v_ref_m_s[-1] - v_ref_m_s[0]
+    if not gain > 0.0:
+        return None
+    reached = np.flatnonzero(v_m_s - v_m_s[0] >= 0.9 * gain)
+    return float(t_s[reached[0]] - tip_s) if reached.size else None
+
+
 def compute_metrics(trace: Trace, regimes: tuple[Regime, ...]) -> dict[str, dict[str, float | None]]:
     """Metrics per segment key; ``regimes`` are the ECU's Table I rows (for ``switch_ok``)."""
     dt = float(trace.t_s[1] - trace.t_s[0])
@@ -208,14 +220,12 @@ def compute_metrics(trace: Trace, regimes: tuple[Regime, ...]) -> dict[str, dict
             m["residual_rms"] = _rms(band[ring])
             m["shuffle_vs_rigid_rms"] = _rms(band_vs_rigid[win])
             m["residual_vs_rigid_rms"] = _rms(band_vs_rigid[ring])
-            m["overshoot"] = float(np.max(trace.accel_m_s2[first]) - np.mean(trace.accel_m_s2[settled]))
+            # a run that ends before the settled span has no settled acceleration to compare
+            m["overshoot"] = (float(np.max(trace.accel_m_s2[first]) - np.mean(trace.accel_m_s2[settled]))
+                              if settled.any() else None)
             m["speed_err_rms"] = _rms(trace.vehicle_speed_m_s[win] - trace.ref_vehicle_speed_m_s[win])
             m["wheel_err_rms"] = _rms(trace.wheel_speed_rad_s[win] - trace.ref_wheel_speed_rad_s[win])
-            v = trace.vehicle_speed_m_s[win]
-            v_ref = trace.ref_vehicle_speed_m_s[win]
-            gain = v_ref[-1] - v_ref[0]
-            reached = np.flatnonzero(v - v[0] >= 0.9 * gain)
-            m["t90"] = float(t[win][reached[0]] - tip) if reached.size else math.nan
+            m["t90"] = _t90_s(tip, t[win], trace.vehicle_speed_m_s[win], trace.ref_vehicle_speed_m_s[win])
             m["ring_frequency_hz"], m["damping_ratio"] = ringing(t[win], band[win])
         ecu_seg = (trace.ecu_t_s >= start) & (trace.ecu_t_s < end)
         est = trace.ecu_slope_estimate[ecu_seg]

@@ -10,9 +10,11 @@ band-pass (the zero-phase filter's gain |H(f)|^2), over the window or from tip-i
 from __future__ import annotations
 
 import math
+import warnings
 
 import numpy as np
 import pytest
+from scipy.optimize import brentq
 from scipy.signal import butter, sosfreqz
 
 from antishuffle.apps.closed_loop import run_closed_loop
@@ -32,21 +34,22 @@ TIP_IN_S = 2.0
 ECU_DT_S = 0.02
 
 
-def _reference(t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """(speed, acceleration) of a smooth tip-in: the acceleration rises from 0.3 to 1.5 m/s^2
-    with a 0.15 s time constant after the tip-in (what a rigid driveline does)."""
+def _reference(t: np.ndarray, before_m_s2: float = 0.3) -> tuple[np.ndarray, np.ndarray]:
+    """(speed, acceleration) of a smooth tip-in: the acceleration rises by 1.2 m/s^2 from
+    ``before_m_s2`` with a 0.15 s time constant after the tip-in (what a rigid driveline does)."""
     tau = 0.15
     after = np.clip(t - TIP_IN_S, 0.0, None)
-    accel = 0.3 + 1.2 * (1.0 - np.exp(-after / tau))
-    speed = 5.0 + 0.3 * t + 1.2 * (after - tau * (1.0 - np.exp(-after / tau)))
+    accel = before_m_s2 + 1.2 * (1.0 - np.exp(-after / tau))
+    speed = 5.0 + before_m_s2 * t + 1.2 * (after - tau * (1.0 - np.exp(-after / tau)))
     return speed, accel
 
 
-def _trace(extra_accel_m_s2: np.ndarray | None = None) -> Trace:
-    t = np.arange(round(DURATION_S / DT_S)) * DT_S
-    v_ref, a_ref = _reference(t)
+def _trace(extra_accel_m_s2: np.ndarray | None = None, *, before_m_s2: float = 0.3,
+           duration_s: float = DURATION_S) -> Trace:
+    t = np.arange(round(duration_s / DT_S)) * DT_S
+    v_ref, a_ref = _reference(t, before_m_s2)
     extra = np.zeros_like(t) if extra_accel_m_s2 is None else extra_accel_m_s2
-    ecu_t = np.arange(round(DURATION_S / ECU_DT_S)) * ECU_DT_S
+    ecu_t = np.arange(round(duration_s / ECU_DT_S)) * ECU_DT_S
     nan_ecu = np.full(ecu_t.shape, np.nan)
     return Trace(
         scenario="synthetic", controller="none", road_ids=("dry",), regime_names=("none", "dry"),
@@ -111,6 +114,35 @@ def test_a_sinusoid_outside_the_band_hardly_counts(settings, freq_hz):
     amplitude = 0.4
     m = compute_metrics(_trace(amplitude * np.sin(2 * math.pi * freq_hz * t)), settings.regimes)["dry"]
     assert m["shuffle_vs_rigid_rms"] < 0.02 * amplitude
+
+
+def test_t90_is_when_the_speed_has_gained_90_percent_of_the_reference_gain(settings):
+    """The car is the reference: t90 is where the reference's own speed curve crosses 90 % of
+    its gain over the window, to one plant step."""
+    t_end = TIP_IN_S + WINDOW_S - DT_S                     # the window's last sample
+    v = lambda t_s: _reference(np.array([t_s]))[0][0]      # noqa: E731
+    expected = brentq(lambda t_s: v(t_s) - v(TIP_IN_S) - 0.9 * (v(t_end) - v(TIP_IN_S)), TIP_IN_S, t_end) - TIP_IN_S
+    t90 = compute_metrics(_trace(), settings.regimes)["dry"]["t90"]
+    assert expected <= t90 < expected + DT_S
+
+
+def test_t90_is_none_when_the_reference_loses_speed(settings):
+    """Drag beyond the tip-in: the reference decelerates, -1.5 m/s^2 easing to -0.3, so the
+    speed has no rise time (it was reported as 0.000: v - v0 >= 0.9 * gain held at once)."""
+    trace = _trace(before_m_s2=-1.5)
+    assert trace.ref_vehicle_speed_m_s[-1] < trace.ref_vehicle_speed_m_s[0]
+    assert compute_metrics(trace, settings.regimes)["dry"]["t90"] is None
+
+
+def test_a_run_ending_before_the_settled_span_has_no_overshoot_and_no_warning(settings):
+    """The window is cut by the end of the run before its last 0.1 s: no settled acceleration,
+    so no overshoot (numpy's 'Mean of empty slice' reached stderr)."""
+    trace = _trace(duration_s=TIP_IN_S + WINDOW_S - 0.2)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        m = compute_metrics(trace, settings.regimes)["dry"]
+    assert m["overshoot"] is None
+    assert m["shuffle_rms"] > 0.05 and m["t90"] is not None       # the rest of the cut window still counts
 
 
 @pytest.mark.slow
