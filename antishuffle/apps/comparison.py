@@ -123,13 +123,11 @@ def format_comparison(result: dict) -> str:
             for mode, m in cfg["modes"].items():
                 for road, f in m["figures"].items():
                     mm, rr = f["means"], f["ratios_vs_none"]
-
-                    def fmt(v, spec):
-                        return "-" if v is None else format(v, spec)
-                    lines.append(f"  {label:{width}s} {mode:12s} {road:7s} {fmt(mm['shuffle_vs_rigid_rms'], '17.3f')} "
-                                 f"{fmt(mm['residual_vs_rigid_rms'], '18.4f')} {fmt(mm['overshoot'], '10.3f')} "
-                                 f"{fmt(mm['speed_err_rms'], '9.4f')} {fmt(mm['switch_ok'], '9.3f')}  "
-                                 + "/".join(fmt(rr[k], '.2f') for k in scoring.DAMPING))
+                    lines.append(f"  {label:{width}s} {mode:12s} {road:7s} "
+                                 f"{_fixed(mm['shuffle_vs_rigid_rms'], '17.3f')} "
+                                 f"{_fixed(mm['residual_vs_rigid_rms'], '18.4f')} {_fixed(mm['overshoot'], '10.3f')} "
+                                 f"{_fixed(mm['speed_err_rms'], '9.4f')} {_fixed(mm['switch_ok'], '9.3f')}  "
+                                 + "/".join(_fixed(rr[k], '.2f') for k in scoring.DAMPING))
             if "switch" in cfg:
                 d = cfg["switch"]["delays"]
                 lines.append(f"  {label}: switch delay after {d['changes']} road changes: mean "
@@ -141,6 +139,12 @@ def format_comparison(result: dict) -> str:
                              + "".join(f"\n      NOT met: {r['target']} on {r['road']}: {_v(r['measured'])} "
                                        f"(bound {_v(r['bound'])})" for r in missed))
     return "\n".join(lines)
+
+
+def _fixed(v, spec: str) -> str:
+    """``v`` formatted by ``spec`` ('17.3f'); None as '-' in the same width, so that the
+    columns stay aligned."""
+    return format("-", f">{spec.partition('.')[0]}") if v is None else format(v, spec)
 
 
 def _s(v) -> str:

@@ -98,3 +98,24 @@ def test_ratios_classes_and_constraints():
     # the same runs against themselves: every ratio 1
     assert all(v == pytest.approx(1.0) for f in scoring.figures(none, none).values() for v in f.ratios.values()
                if v is not None)
+
+
+def test_the_batch_table_keeps_its_columns_when_a_figure_is_missing():
+    """A mean that is none (a road whose window the run never reached; a negative demand
+    with no tip-in) is '-' in its column's width: it was a bare '-' that shifted every
+    column after it to the left."""
+    from antishuffle.apps.comparison import format_comparison
+
+    def figures(value):
+        names = ("shuffle_vs_rigid_rms", "residual_vs_rigid_rms", "overshoot", "speed_err_rms", "switch_ok")
+        return {"means": dict.fromkeys(names, value), "ratios_vs_none": dict.fromkeys(scoring.DAMPING, value)}
+
+    result = {"runs": 2, "workers": 1, "simulated_s": 20.0, "wall_s": 1.0, "sim_s_per_s": 20.0, "seeds": 1,
+              "suites": {"one": {"scenarios": 1, "configs": {"config/ecu": {"modes": {"none": {"figures": {
+                  "dry": figures(0.5), "wet": figures(None)}}}}}}}}
+    header, known, missing = format_comparison(result).splitlines()[2:5]
+    table = "\n".join((header, known, missing))
+    for name in ("shuffle_vs_rigid", "residual_vs_rigid", "overshoot", "speed_err", "switch_ok"):
+        end = header.index(name) + len(name)          # the numbers are right-aligned under their names
+        assert known[end - 1] == "0" and known[end] == " " and missing[end - 1:end + 1] == "- ", (name, table)
+    assert known.index("  0.50/") == missing.index("  -/") == header.index("  ratios vs none"), table
