@@ -27,6 +27,7 @@ DEFAULT_PLANT_STEP_S = 0.0005
 # The trace keeps every plant step (11 float columns and a road index, 92 bytes): one hour
 # at the default step is 0.66 GB, more than these machines may hold twice (the metrics copy).
 MAX_PLANT_STEPS = 7_200_000
+MAX_INITIAL_SPEED_M_S = 100.0    # 360 km/h: beyond any car the vehicle model describes
 
 
 class RoadSegmentEntry(StrictModel):
@@ -85,7 +86,7 @@ class ScenarioConfig(StrictModel):
     description: str = ""
     duration_s: float = Field(gt=0.0)
     plant_step_s: float = Field(DEFAULT_PLANT_STEP_S, gt=0.0, le=0.005)
-    initial_speed_m_s: float = Field(gt=0.0)
+    initial_speed_m_s: float = Field(gt=0.0, le=MAX_INITIAL_SPEED_M_S)
     initial_torque_nm: float
     vehicle_file: str | None = Field(None, description="default: the shipped config/vehicle.toml; "
                                                        "a relative path is read from this file's folder")
@@ -276,7 +277,7 @@ def _start_problems(cfg: ScenarioConfig, road: Road, params: VehicleParams, path
     # the lowest speed that carries the torque: up a geometric ladder, then bisected
     ladder = [speed * 1.25 ** k for k in range(1, 80)]
     above = next((v for v in ladder if carries(v)), None)
-    if above is None or above > _MAX_START_SPEED_M_S:
+    if above is None or above > MAX_INITIAL_SPEED_M_S:
         yield ConfigProblem(path, "initial_torque_nm", f"{start} (nor at any speed): give a torque in that range")
         return
     below = above / 1.25
@@ -287,9 +288,6 @@ def _start_problems(cfg: ScenarioConfig, road: Road, params: VehicleParams, path
             below = middle
     yield ConfigProblem(path, "initial_speed_m_s", f"{start}: give at least {_round_up(above):g} m/s for "
                                                    f"{torque:g} Nm, or initial_torque_nm in that range")
-
-
-_MAX_START_SPEED_M_S = 100.0   # where the ladder stops looking (360 km/h)
 
 
 def _round_up(value: float) -> float:

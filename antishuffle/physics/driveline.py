@@ -160,15 +160,13 @@ def quasi_static_torque_range_nm(vehicle_speed_m_s: float, road: MagicFormula, p
     (``quasi_static_state``), as (lowest, highest) [Nm].
 
     The residual is affine in the torque with the same slope at every slip (the torque enters
-    x2' only, times x4), so its root at each end of the slip bracket is exact: the torques in
-    between are the ones whose slip lies in the bracket.  Below ``MIN_ROLLING_SPEED_M_S`` the
-    held slip denominator shrinks the slip the tyre sees, and with it this range.
+    x2' only, as i / (2 J) times x4), so its root at each end of the slip bracket is exact: the
+    torques in between are the ones whose slip lies in the bracket.  Below
+    ``MIN_ROLLING_SPEED_M_S`` the held slip denominator shrinks the slip the tyre sees, and
+    with it this range.
     """
-    ends = []
-    for slip in _slip_bracket(road):
-        at_zero = _slip_rate_residual(slip, vehicle_speed_m_s, 0.0, road, p)
-        per_nm = _slip_rate_residual(slip, vehicle_speed_m_s, 1.0, road, p) - at_zero
-        ends.append(-at_zero / per_nm)
+    per_nm = 0.5 * p.gear_ratio * vehicle_speed_m_s / p.rigid_wheel_inertia_kg_m2
+    ends = [-_slip_rate_residual(slip, vehicle_speed_m_s, 0.0, road, p) / per_nm for slip in _slip_bracket(road)]
     return min(ends), max(ends)
 
 
