@@ -21,8 +21,12 @@ designed for.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
+import os
+import shutil
 import sys
+from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -32,10 +36,11 @@ from pydantic import Field, model_validator
 
 from antishuffle.config.loader import ConfigError, ConfigProblem, load_model, load_referenced
 from antishuffle.config.physics import load_roads, load_vehicle
-from antishuffle.config.schema import StrictModel
+from antishuffle.config.schema import KeyPath, StrictModel
 from antishuffle.errors import raise_problems
+from antishuffle.physics.driveline import quasi_static_torque_range_nm
 from antishuffle.resources import config_file
-from plant_sim.scenario import load_scenario
+from plant_sim.scenario import MAX_INITIAL_SPEED_M_S, load_scenario
 
 SHAPES = ("step", "ramp", "raised_cosine")
 
@@ -64,13 +69,12 @@ class Shapes(StrictModel):
     raised_cosine: float = Field(ge=0.0)
     duration_s: Uniform
 
-    @model_validator(mode="after")
-    def _some(self) -> "Shapes":
+    def cross_key_problems(self) -> Iterator[tuple[KeyPath, str]]:
         if self.step + self.ramp + self.raised_cosine <= 0.0:
-            raise ValueError("at least one shape needs a positive weight")
+            yield ("step",), "at least one shape needs a positive weight"
         if self.duration_s.min <= 0.0:
-            raise ValueError("duration_s.min must be positive")
-        return self
+            yield ("duration_s", "min"), f"must be positive (a ramp or raised cosine takes time), " \
+                                         f"got {self.duration_s.min:g}"
 
     def draw(self, rng: np.random.Generator) -> tuple[str, float]:
         weights = np.array([self.step, self.ramp, self.raised_cosine])
@@ -103,20 +107,34 @@ class SuiteConfig(StrictModel):
     tail_s: float = Field(0.5, ge=0.0)         # at base torque after the last tip-out
     noise_seed_base: int = Field(1, ge=0)      # scenario k carries noise seed base + k
 
-    @model_validator(mode="after")
-    def _ranges(self) -> "SuiteConfig":
+    def cross_key_problems(self) -> Iterator[tuple[KeyPath, str]]:
+        """The draws' signs and ranges, each at its key: a value outside them would be written
+        into scenario files that do not load (a negative hold puts a tip-out before its tip-in)."""
         lo, hi = self.cycles
         if not 1 <= lo <= hi:
-            raise ValueError(f"cycles must be [min, max] with 1 <= min <= max, got {list(self.cycles)}")
-        if not (0.0 < self.peak_friction.min and self.peak_friction.max < 1.0):
-            raise ValueError("peak_friction must lie in (0, 1)")
+            yield ("cycles",), f"must be [min, max] with 1 <= min <= max, got {list(self.cycles)}"
+        if not 0.0 < self.peak_friction.min:
+            yield ("peak_friction", "min"), f"must be positive, got {self.peak_friction.min:g}"
+        if not self.peak_friction.max < 1.0:
+            yield ("peak_friction", "max"), f"must be below 1 (no road grips more), got {self.peak_friction.max:g}"
         if self.initial_speed_m_s.min <= 1.0:
-            raise ValueError("initial_speed_m_s.min must exceed 1 m/s (the slip ratio is held below 0.5 m/s)")
-        if self.mass_kg.min <= 0.0 or self.base_torque_nm.min < 0.0 or self.gap_s.min <= 0.0:
-            raise ValueError("mass_kg, gap_s must be positive and base_torque_nm non-negative")
+            yield (("initial_speed_m_s", "min"), f"must exceed 1 m/s (the slip ratio is held below 0.5 m/s), "
+                                                 f"got {self.initial_speed_m_s.min:g}")
+        if self.initial_speed_m_s.max > MAX_INITIAL_SPEED_M_S:
+            yield (("initial_speed_m_s", "max"), f"must be at most {MAX_INITIAL_SPEED_M_S:g} m/s (a scenario's "
+                                                 f"limit), got {self.initial_speed_m_s.max:g}")
+        for key in ("mass_kg", "gap_s"):
+            if getattr(self, key).min <= 0.0:
+                yield (key, "min"), f"must be positive, got {getattr(self, key).min:g}"
+        for key in ("base_torque_nm", "hold_s", "change_after_tip_in_s"):
+            if getattr(self, key).min < 0.0:
+                yield (key, "min"), f"must not be negative, got {getattr(self, key).min:g}"
+        if self.change_after_tip_in_s.max > self.hold_s.min >= 0.0:
+            yield (("change_after_tip_in_s", "max"), f"must be at most hold_s.min ({self.hold_s.min:g} s): a "
+                                                     f"change during a tip-in falls before its tip-out, got "
+                                                     f"{self.change_after_tip_in_s.max:g}")
         if len(set(self.roads)) != len(self.roads):
-            raise ValueError(f"roads must be distinct, got {self.roads}")
-        return self
+            yield ("roads",), f"must be distinct, got {self.roads}"
 
 
 @dataclass(frozen=True)
@@ -149,13 +167,30 @@ def load_suite(name_or_path: str | Path) -> Suite:
         raise ConfigError(path, "", f"no such suite (shipped: {', '.join(available) or 'none'})")
     cfg = load_model(SuiteConfig, path)
     problems: list[ConfigProblem] = []   # every problem at once, a missing file at the key naming it
-    load_referenced(path, "vehicle_file", cfg.vehicle_file, load_vehicle, problems)
+    params = load_referenced(path, "vehicle_file", cfg.vehicle_file, load_vehicle, problems)
     roads = load_referenced(path, "roads_file", cfg.roads_file, load_roads, problems)
     if roads is not None:
         problems += [ConfigProblem(path, f"roads[{index}]", f"unknown road '{road}' (known: {', '.join(sorted(roads))})")
                      for index, road in enumerate(cfg.roads) if road not in roads]
     raise_problems(problems)
+    raise_problems(_base_torque_problems(cfg, params, roads, path))
     return Suite(cfg, path)
+
+
+def _base_torque_problems(cfg: SuiteConfig, params, roads: dict, path: Path) -> Iterator[ConfigProblem]:
+    """A scenario starts in quasi-static equilibrium at its base torque on its first road: the
+    largest base torque must have one at every drawn mass and speed on every road (the torque
+    a road carries grows with the mass and falls with the drag: the corners bound it)."""
+    carried = min(
+        (quasi_static_torque_range_nm(speed, roads[road].tyre, dataclasses.replace(params, mass_kg=mass))[1],
+         road, mass, speed)
+        for road in cfg.roads for mass in (cfg.mass_kg.min, cfg.mass_kg.max)
+        for speed in (cfg.initial_speed_m_s.min, cfg.initial_speed_m_s.max))
+    high_nm, road, mass, speed = carried
+    if cfg.base_torque_nm.max > high_nm:
+        yield ConfigProblem(path, "base_torque_nm.max", (
+            f"{cfg.base_torque_nm.max:g} Nm has no quasi-static start on {road} at {speed:g} m/s with {mass:g} kg "
+            f"(it carries at most {high_nm:.1f} Nm there): give at most that"))
 
 
 def _torque_for_friction(mu: float, mass_kg: float, params) -> float:
@@ -235,15 +270,33 @@ def render(suite: Suite, index: int) -> str:
 
 
 def generate(suite: Suite) -> list[Path]:
-    """Write every scenario file of the suite (and remove stale ones); returns the paths."""
+    """Write every scenario file of the suite (and remove stale ones); returns the paths.
+
+    The files are written and loaded in a folder beside the suite's (the same depth, so
+    their relative paths hold) and moved into place only when every one loads: a draw that
+    load_suite's checks let through leaves no invalid file and keeps the old ones."""
     out = suite.directory
-    out.mkdir(parents=True, exist_ok=True)
-    paths = []
-    for index in range(suite.config.count):
-        path = out / f"{suite.config.name}-{index:02d}.toml"
-        path.write_text(render(suite, index))
-        load_scenario(path)   # a generated file must load like any other scenario
-        paths.append(path)
+    staging = out.with_name(f".{out.name}.generating")
+    shutil.rmtree(staging, ignore_errors=True)
+    staging.mkdir(parents=True)
+    try:
+        names = []
+        for index in range(suite.config.count):
+            name = f"{suite.config.name}-{index:02d}.toml"
+            (staging / name).write_text(render(suite, index))
+            try:
+                load_scenario(staging / name)   # a generated file must load like any other scenario
+            except ConfigError as exc:
+                first = exc.problems[0]
+                raise ConfigError(suite.source, "", f"scenario {index} it generates does not load ({first.key}: "
+                                                    f"{first.reason}); narrow the distributions") from None
+            names.append(name)
+        out.mkdir(parents=True, exist_ok=True)
+        for name in names:
+            os.replace(staging / name, out / name)
+    finally:
+        shutil.rmtree(staging, ignore_errors=True)
+    paths = [out / name for name in names]
     for stale in sorted(set(out.glob("*.toml")) - set(paths)):
         stale.unlink()
     return paths

@@ -4,6 +4,8 @@ share nothing with each other or with `paper`."""
 
 from __future__ import annotations
 
+import re
+
 import pytest
 
 from antishuffle.config.loader import ConfigError
@@ -69,3 +71,51 @@ def test_a_bad_description_names_the_key(tmp_path):
     (tmp_path / "bad.toml").write_text(text)
     with pytest.raises(ConfigError, match=r"key 'mass_kg': .*min must not exceed max"):
         load_suite(tmp_path / "bad.toml")
+
+
+def _train_copy(tmp_path, old: str, new: str, count: int = 3):
+    """config/suites/train.toml in tmp_path with its files named absolutely, ``old`` -> ``new``."""
+    text = config_file("suites", "train.toml").read_text().replace(
+        '"../vehicle.toml"', f'"{config_file("vehicle.toml")}"').replace(
+        '"../roads.toml"', f'"{config_file("roads.toml")}"').replace("count = 24", f"count = {count}")
+    assert old in text, old
+    path = tmp_path / "train.toml"
+    path.write_text(text.replace(old, new))
+    return path
+
+
+@pytest.mark.parametrize(("old", "new", "key", "reason"), [
+    # each was written into scenario files that did not load, or a traceback
+    ("hold_s = { min = 2.0,", "hold_s = { min = -3.0,", "hold_s.min", "must not be negative, got -3"),
+    ("change_after_tip_in_s = { min = 0.1,", "change_after_tip_in_s = { min = -5.0,", "change_after_tip_in_s.min",
+     "must not be negative"),
+    ("change_after_tip_in_s = { min = 0.1, max = 0.5 }", "change_after_tip_in_s = { min = 0.1, max = 2.5 }",
+     "change_after_tip_in_s.max", r"must be at most hold_s\.min \(2 s\)"),
+    ("max = 1800.0", "max = inf", "mass_kg.max", "finite number"),          # an OverflowError in Uniform.draw
+    ("initial_speed_m_s = { min = 3.0, max = 12.0 }", "initial_speed_m_s = { min = 3.0, max = 1e9 }",
+     "initial_speed_m_s.max", "at most 100 m/s"),
+    ("base_torque_nm = { min = 8.0, max = 30.0 }", "base_torque_nm = { min = 8.0, max = 1e6 }", "base_torque_nm.max",
+     r"1e\+06 Nm has no quasi-static start on wet at 12 m/s with 1150 kg \(it carries at most 149\.5 Nm"),
+], ids=["negative hold", "change before the tip-in", "change after the tip-out", "infinite mass", "huge speed",
+        "base torque no road carries"])
+def test_a_draw_that_would_write_a_bad_scenario_is_named_at_the_suite_key(tmp_path, old, new, key, reason):
+    path = _train_copy(tmp_path, old, new)
+    with pytest.raises(ConfigError) as info:
+        load_suite(path)
+    assert [(p.path, p.key) for p in info.value.problems] == [(path, key)], str(info.value)
+    assert re.search(reason, info.value.reason), info.value.reason
+    assert not (tmp_path / "train").exists()
+
+
+def test_generate_writes_nothing_unless_every_scenario_loads(tmp_path):
+    """A suite its checks let through but whose scenarios do not load (runs longer than a
+    trace holds) names the suite, leaves the files generated before, and no staging folder."""
+    good = generate(load_suite(_train_copy(tmp_path, "count = 3", "count = 3")))
+    before = [p.read_text() for p in good]
+    path = _train_copy(tmp_path, "gap_s = { min = 0.3, max = 0.8 }", "gap_s = { min = 4000.0, max = 4000.0 }")
+    with pytest.raises(ConfigError) as info:
+        generate(load_suite(path))
+    assert info.value.path == path and info.value.key == ""
+    assert re.search(r"scenario 0 it generates does not load \(duration_s: .* plant steps", info.value.reason)
+    assert [p.read_text() for p in sorted((tmp_path / "train").iterdir())] == before
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["train", "train.toml"]
