@@ -24,6 +24,7 @@ from antishuffle.physics.driveline import quasi_static_torque_range_nm
 from antishuffle.resources import config_file
 
 DEFAULT_PLANT_STEP_S = 0.0005
+MAX_PLANT_STEP_S = 0.001
 # The trace keeps every plant step (11 float columns and a road index, 92 bytes): one hour
 # at the default step is 0.66 GB, more than these machines may hold twice (the metrics copy).
 MAX_PLANT_STEPS = 7_200_000
@@ -85,7 +86,8 @@ class ScenarioConfig(StrictModel):
     name: str = Field(min_length=1)
     description: str = ""
     duration_s: float = Field(gt=0.0)
-    plant_step_s: float = Field(DEFAULT_PLANT_STEP_S, gt=0.0, le=0.005)
+    # RK4 leaves its stability region on dry asphalt beyond ~1.3 ms at 5 m/s (docs/plant-spec.md)
+    plant_step_s: float = Field(DEFAULT_PLANT_STEP_S, gt=0.0, le=MAX_PLANT_STEP_S)
     initial_speed_m_s: float = Field(gt=0.0, le=MAX_INITIAL_SPEED_M_S)
     initial_torque_nm: float
     vehicle_file: str | None = Field(None, description="default: the shipped config/vehicle.toml; "

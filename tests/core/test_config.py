@@ -195,6 +195,8 @@ SCENARIO_CASES = [
      "noise.wheel_speed_sigma_rad_s", "finite number"),
     ("infinite mass", r"\A", "vehicle = { mass_kg = inf }\n", "vehicle.mass_kg", "finite number"),
     ("negative seed", r"^seed = 1$", "seed = -5", "noise.seed", "greater than or equal to 0"),
+    ("plant step beyond RK4's accuracy", r"^plant_step_s = 0\.0005 ", "plant_step_s = 0.002 ", "plant_step_s",
+     "less than or equal to 0.001"),
     ("more plant steps than a trace holds", r"^duration_s = 10\.0$", "duration_s = 1e12", "duration_s",
      r"2e\+15 plant steps of 0\.0005 s; .* at most 7,200,000 \(3600 s at this step\)"),
 ]

@@ -3,6 +3,8 @@ sign conventions, the quasi-static start, and the rigid-driveline twin."""
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 import pytest
 from scipy.integrate import solve_ivp
@@ -18,9 +20,11 @@ from antishuffle.physics.driveline import (
     slip_ratio,
     traction_force_n,
 )
+from antishuffle.apps.closed_loop import run_closed_loop
+from antishuffle.apps.metrics import compute_metrics
 from ecu.linearize import jacobian
 from plant_sim.plant import Plant
-from plant_sim.scenario import DemandEvent, DemandProfile
+from plant_sim.scenario import MAX_PLANT_STEP_S, DemandEvent, DemandProfile
 
 RK4_VS_RADAU_REL_TOL = 1e-6
 
@@ -197,3 +201,19 @@ def test_rigid_twin_stays_locked_to_the_flexible_plant_without_shuffle(scenario)
     for _ in range(300):                                # 0.15 s into the tip-in
         plant.step(0.0)
     assert abs(plant.state.engine_speed_rad_s / (i * plant.reference.wheel_speed_rad_s) - 1.0) > 1e-2
+
+
+@pytest.mark.slow
+def test_the_largest_plant_step_keeps_the_metrics_and_twice_it_does_not(scenario, settings):
+    """Why plant_step_s is at most 1 ms (docs/plant-spec.md): RK4 on dry asphalt's fastest
+    eigenvalue (about -1440 rad/s at 5 m/s) is stable up to 1.9 ms.  At the bound every
+    metric of `paper` is within 0.3 % of a 0.1 ms run; at 2 ms the dry segment's is not."""
+    def metrics(step_s: float) -> dict:
+        trace = run_closed_loop(dataclasses.replace(scenario, plant_step_s=step_s), settings, "none", noise=False)
+        return compute_metrics(trace, settings.regimes)
+
+    reference, at_bound, beyond = metrics(0.0001), metrics(MAX_PLANT_STEP_S), metrics(2 * MAX_PLANT_STEP_S)
+    names = ("shuffle_rms", "shuffle_vs_rigid_rms", "residual_vs_rigid_rms", "speed_err_rms", "t90")
+    for road, m in reference.items():
+        assert all(at_bound[road][k] == pytest.approx(m[k], rel=3e-3) for k in names), (road, at_bound[road], m)
+    assert beyond["dry"]["shuffle_vs_rigid_rms"] > 1.05 * reference["dry"]["shuffle_vs_rigid_rms"]
