@@ -248,13 +248,14 @@ class Scenario:
                              f"plant between whole steps; use a divisor of it, e.g. {DEFAULT_PLANT_STEP_S:g} s")
 
     def _dropped_tail_problems(self, end_s: float, period_s: float) -> Iterator[ConfigProblem]:
-        """Events and (by time) roads that start at or after ``end_s``, where the run, rounded
-        to whole periods, stops before ``duration_s``."""
+        """Events and (by time) roads that start before ``duration_s`` but at or after
+        ``end_s``, where the run, rounded to whole periods, stops.  Those at or after
+        ``duration_s`` are a shortened copy's (warm-up, tests: the run's prefix), not a mistake."""
         starts = [(f"demand.events[{i}].at_s", event.at_s) for i, event in enumerate(self.demand.events)]
         if not self.schedule.by_distance:
             starts += [(f"road_sequence[{i}].from_s", start) for i, start in enumerate(self.schedule.starts)]
         for key, start_s in starts:
-            if start_s >= end_s:
+            if end_s <= start_s < self.duration_s:
                 yield ConfigProblem(self.source, key, (
                     f"{start_s:g} s is after the run's last ECU period ends: duration_s = {self.duration_s:g} s "
                     f"runs whole periods of {period_s:g} s, to {end_s:g} s; give duration_s of at least "

@@ -371,3 +371,12 @@ def test_an_ecu_period_that_is_no_whole_number_of_plant_steps_names_the_ecu_key(
     _assert_names(info.value, ecu, "controller.period_s", r"0\.0203 s is not a whole number of plant steps "
                                                           r"\(0\.0005 s, plant_step_s of .*paper\.toml\)")
     assert scenario.periods(0.02, (ecu, "controller.period_s")) == (500, 40)
+
+
+def test_a_shortened_copy_runs_its_prefix(config_dir):
+    """Warm-up and tests run a prefix of a scenario (dataclasses.replace of duration_s): its
+    later events and roads are cut on purpose, not a tail the rounding drops."""
+    import dataclasses
+
+    prefix = dataclasses.replace(load_scenario(config_dir / "scenarios" / "paper.toml"), duration_s=2.4)
+    assert prefix.periods(0.02) == (120, 40)
