@@ -272,9 +272,9 @@ def _start_problems(cfg: ScenarioConfig, road: Road, params: VehicleParams, path
         low_nm, high_nm = quasi_static_torque_range_nm(speed_m_s, road.tyre, params)
         return low_nm <= torque <= high_nm
 
-    if carries(speed):
-        return
     low_nm, high_nm = quasi_static_torque_range_nm(speed, road.tyre, params)
+    if low_nm <= torque <= high_nm:
+        return
     start = (f"no quasi-static start: the first road ({road.road_id}) carries {low_nm:.1f} to {high_nm:.1f} Nm "
              f"at {speed:g} m/s, not {torque:g} Nm")
     # the lowest speed that carries the torque: up a geometric ladder, then bisected
