@@ -83,6 +83,23 @@ def stale_reason(modules: list[ModuleType]) -> str | None:
     return None
 
 
+def forget_cached_kernels(modules: list[ModuleType]) -> int:
+    """Empty numba's on-disk index of every kernel in ``modules``; returns how many.
+
+    numba keys a kernel's cache on its own module's file only, yet a kernel carries the
+    kernels it calls from other modules compiled into it: after a change to
+    physics/_kernels.py the cached ECU step would still run the old tyre.  The warm-up
+    therefore starts from nothing whenever any kernel module changed since its stamp."""
+    flushed = 0
+    for module in modules:
+        for obj in vars(module).values():
+            cache = getattr(obj, "_cache", None)   # a numba dispatcher's cache (numba.core.caching)
+            if hasattr(obj, "py_func") and hasattr(cache, "flush"):
+                cache.flush()
+                flushed += 1
+    return flushed
+
+
 def use_cached_kernels(modules: list[ModuleType], service: str) -> str:
     """Before a service builds its controller or plant: keep the compiled backend when its
     kernels are cached, else switch this process to the reference backend (unless

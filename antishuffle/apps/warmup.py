@@ -40,6 +40,8 @@ def run(args: argparse.Namespace) -> int:
               "directory (the services must run with the same one)", file=sys.stderr)
         return 2
     t0 = time.perf_counter()
+    if kernel_cache.stale_reason(KERNEL_MODULES) is not None:
+        kernel_cache.forget_cached_kernels(KERNEL_MODULES)   # a kernel embeds its callees
     physics_kernels.ensure_compiled()
     ecu_kernels.ensure_compiled()
     exercise_call_paths()

@@ -83,3 +83,34 @@ def test_an_ecu_on_a_cold_cache_starts_without_compiling(tmp_path):
     summary = json.loads(stats.read_text())
     assert summary["cycles"] == 3 and summary["kernels_compiled_in_loop"] == 0
     assert not any((tmp_path / "cold").rglob("*.nbi"))     # nothing compiled into the cache
+
+
+CALLER = """
+from antishuffle.physics._kernels import jit
+import callee
+
+@jit
+def caller(x):
+    return callee.callee(x)
+"""
+
+
+def test_forgetting_the_cache_drops_a_kernel_compiled_with_an_old_callee(tmp_path):
+    """numba keys a kernel's cache on its own file: a changed callee in another module is not
+    seen (the cached caller still runs the old one), unless the warm-up forgets the cache."""
+    (tmp_path / "caller.py").write_text(CALLER)
+    run = [sys.executable, "-c", "import sys, caller; from antishuffle import kernel_cache; "
+           "print(caller.caller(1.0)); sys.argv[1:] and kernel_cache.forget_cached_kernels([caller])"]
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(tmp_path), *sys.path]),
+           "NUMBA_CACHE_DIR": str(tmp_path / "cache")}
+
+    def result(*args: str) -> str:
+        return subprocess.run(run + list(args), env=env, capture_output=True, text=True, check=True).stdout.strip()
+
+    (tmp_path / "callee.py").write_text("from antishuffle.physics._kernels import jit\n"
+                                        "@jit\ndef callee(x):\n    return x + 1.0\n")
+    assert result() == "2.0"
+    (tmp_path / "callee.py").write_text("from antishuffle.physics._kernels import jit\n"
+                                        "@jit\ndef callee(x):\n    return x + 10.0\n")
+    assert result("forget") == "2.0"      # the stale cached caller, as numba caches it
+    assert result() == "11.0"             # forgotten: compiled anew with the new callee
