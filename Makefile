@@ -14,7 +14,7 @@ $(VENV)/.installed: pyproject.toml
 
 # The numba kernels compiled into their cache once, at install time (10-30 s): no service
 # compiles on its start (antishuffle/kernel_cache.py).  Again whenever a kernel module changes.
-$(VENV)/.warm: $(VENV)/.installed ecu/_kernels.py antishuffle/physics/_kernels.py
+$(VENV)/.warm: $(VENV)/.installed ecu/_kernels.py antishuffle/physics/_kernels.py antishuffle/apps/closed_loop_kernel.py
 	$(VENV)/bin/antishuffle warmup
 	touch $@
 

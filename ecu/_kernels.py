@@ -17,6 +17,8 @@ round-off; ``tests/core/test_kernels.py`` checks it at every step of the paper r
     kalman_measurement   Cholesky gain + Joseph form (kalman.measurement_update)
     kalman_time          prediction about the operating point (kalman.time_update)
     control_numerics     one step from the operating point to the next prior (controller.py)
+    ecu_period           the whole step: friction, RLS, mass and slope estimates, the switch,
+                         control_numerics (for the offline loop, apps/closed_loop_kernel.py)
 """
 
 from __future__ import annotations
@@ -612,3 +614,280 @@ def ensure_compiled() -> float:
     kalman_measurement(np.zeros(4), eye, np.zeros(3), c_meas, np.eye(3), ws.out[:4], ws.s_post, ws.kalman_work)
     _compiled_s = time.perf_counter() - t0
     return _compiled_s
+
+
+# -- the whole period: road estimate, switch and numerics (controller._control_step) ----------
+# For callers that run many periods without Python in between (the offline closed loop,
+# apps/closed_loop_kernel.py).  The same operations, in the same order, as the readable
+# estimator code the per-period controller runs (friction.py, rls.py, slope.py, regimes.py,
+# operating_point.RigidReference.rebase_road), so the two agree to round-off
+# (tests/core/test_closed_loop_kernel.py).
+#
+# est[]: what the controller has learnt (controller.ControllerState, without the mass
+# estimate), as floats; a regime is its index in settings.regimes, NO_COMPENSATION is
+# len(settings.regimes), "no candidate" is -1.
+(EST_PREV_ENGINE, EST_PREV_WHEEL, EST_PREV_VEHICLE, EST_HAS_PREV,
+ EST_SLIP, EST_FORCE, EST_SPEED, EST_ACCEL, EST_HAS_FILTERED,
+ EST_RLS_SLOPE, EST_RLS_COV, EST_MEASURED_SLIP, EST_HAS_MEASURED_SLIP,
+ EST_ACTIVE, EST_CANDIDATE, EST_CANDIDATE_FOR_S, EST_ROAD,
+ EST_COMPENSATION, EST_PREVIOUS_DEMAND, EST_INITIALIZED,
+ EST_MASS_THETA, EST_MASS_COV, EST_MASS_APPLIED_KG, EST_MASS_SETTLING) = range(24)
+EST_SIZE = 24
+NO_CANDIDATE = -1
+# ecfg[]: the estimator's settings
+(ECFG_ALPHA, ECFG_MIN_SLIP, ECFG_MIN_WHEEL, ECFG_FORGETTING, ECFG_MAX_COV, ECFG_SLOPE_LOW, ECFG_SLOPE_HIGH,
+ ECFG_INITIAL_SLOPE, ECFG_INITIAL_COV, ECFG_HYSTERESIS, ECFG_DWELL, ECFG_ALL_ROADS, ECFG_FIXED, ECFG_CONTROLS,
+ ECFG_RAMP_OUT_RATE, ECFG_MASS_ENABLED, ECFG_MASS_FORGETTING, ECFG_MASS_MAX_COV, ECFG_MASS_MIN_SPEED,
+ ECFG_MASS_LOW_KG, ECFG_MASS_HIGH_KG, ECFG_MASS_STEP_REL, ECFG_MASS_SETTLING_PERIODS) = range(23)
+ECFG_SIZE = 23
+_TIME_ROUND_OFF_S = 1e-9    # regimes._TIME_ROUND_OFF_S
+_MIN_TANGENT_SLIP = 1e-4    # slope.MIN_SLIP
+
+
+@jit
+def friction_update(est, engine, wheel, vehicle, applied_nm, p, dt, alpha):
+    """friction.FrictionEstimator.update on est[]; returns (sample?, slip, mu)."""
+    had_previous = est[EST_HAS_PREV] != 0.0
+    x1_prev, x2_prev, v_prev = est[EST_PREV_ENGINE], est[EST_PREV_WHEEL], est[EST_PREV_VEHICLE]
+    est[EST_PREV_ENGINE], est[EST_PREV_WHEEL], est[EST_PREV_VEHICLE] = engine, wheel, vehicle
+    est[EST_HAS_PREV] = 1.0
+    if not had_previous:
+        return False, 0.0, 0.0
+    x1 = 0.5 * (engine + x1_prev)
+    x2 = 0.5 * (wheel + x2_prev)
+    v = 0.5 * (vehicle + v_prev)
+    half_i = 0.5 * p[phys.I]
+    momentum_rate = (half_i * p[phys.J1] * (engine - x1_prev) + p[phys.J2] * (wheel - x2_prev)) / dt
+    wheel_force_torque = half_i * (applied_nm - p[phys.B1] * x1) - p[phys.B2] * x2 - momentum_rate
+    slip = phys.slip_ratio(x2, v, p)
+    force = wheel_force_torque / p[phys.R]
+    speed = v
+    accel = (vehicle - v_prev) / dt
+    if est[EST_HAS_FILTERED] != 0.0:
+        slip = est[EST_SLIP] + alpha * (slip - est[EST_SLIP])
+        force = est[EST_FORCE] + alpha * (force - est[EST_FORCE])
+        speed = est[EST_SPEED] + alpha * (speed - est[EST_SPEED])
+        accel = est[EST_ACCEL] + alpha * (accel - est[EST_ACCEL])
+    est[EST_SLIP], est[EST_FORCE], est[EST_SPEED], est[EST_ACCEL] = slip, force, speed, accel
+    est[EST_HAS_FILTERED] = 1.0
+    return True, slip, force / p[phys.FZ]
+
+
+@jit
+def tangent_ratio(tyre, slip):
+    """slope.ratio_at: tangent over secant of a tyre at ``slip``."""
+    return phys.friction_slope(tyre, slip) * slip / phys.friction(tyre, slip)
+
+
+@jit
+def tangent_active(secant, tyre, slip):
+    """slope.tangent_from_secant."""
+    if slip < _MIN_TANGENT_SLIP:
+        return secant
+    return secant * tangent_ratio(tyre, slip)
+
+
+@jit
+def tangent_all_roads(secant, tyres, slip):
+    """slope.tangent_from_secant_all_roads (``tyres``: one row per road model)."""
+    if slip < _MIN_TANGENT_SLIP or secant <= 0.0:
+        return secant
+    n = tyres.shape[0]
+    xs = np.empty(n)
+    rs = np.empty(n)
+    for k in range(n):
+        x = math.log(phys.friction(tyres[k], slip) / slip)
+        r = tangent_ratio(tyres[k], slip)
+        j = k   # insertion sort on (x, r), as Python sorts the tuples
+        while j > 0 and (xs[j - 1] > x or (xs[j - 1] == x and rs[j - 1] > r)):
+            xs[j], rs[j] = xs[j - 1], rs[j - 1]
+            j -= 1
+        xs[j], rs[j] = x, r
+    x = math.log(secant)
+    if x <= xs[0]:
+        return secant * rs[0]
+    for k in range(n - 1):
+        if x <= xs[k + 1]:
+            w = (x - xs[k]) / (xs[k + 1] - xs[k]) if xs[k + 1] > xs[k] else 0.0
+            return secant * (rs[k] + w * (rs[k + 1] - rs[k]))
+    return secant * rs[n - 1]
+
+
+@jit
+def switch_update(est, slope, dt, min_slopes, hysteresis, dwell_s):
+    """regimes.next_regime on est[] (min_slopes: Table I's thresholds, falling)."""
+    n = min_slopes.shape[0]
+    active = int(est[EST_ACTIVE])
+    if active == n:
+        low, high = -math.inf, min_slopes[n - 1]
+    else:
+        low = min_slopes[active]
+        high = math.inf if active == 0 else min_slopes[active - 1]
+    if low * (1.0 - hysteresis) <= slope < high * (1.0 + hysteresis):
+        est[EST_CANDIDATE], est[EST_CANDIDATE_FOR_S] = NO_CANDIDATE, 0.0
+        return
+    target = n
+    for k in range(n):
+        if slope >= min_slopes[k]:
+            target = k
+            break
+    held_for = est[EST_CANDIDATE_FOR_S] + dt if target == int(est[EST_CANDIDATE]) else dt
+    if held_for >= dwell_s - _TIME_ROUND_OFF_S:
+        est[EST_ACTIVE], est[EST_CANDIDATE], est[EST_CANDIDATE_FOR_S] = target, NO_CANDIDATE, 0.0
+    else:
+        est[EST_CANDIDATE], est[EST_CANDIDATE_FOR_S] = target, held_for
+
+
+@jit
+def peak_slip(tyre):
+    """tyre.MagicFormula.peak_slip."""
+    lo, hi = 0.0, 1.0
+    if phys.friction_slope(tyre, hi) > 0.0:
+        return hi
+    for _ in range(60):
+        mid = 0.5 * (lo + hi)
+        if phys.friction_slope(tyre, mid) > 0.0:
+            lo = mid
+        else:
+            hi = mid
+    return 0.5 * (lo + hi)
+
+
+@jit
+def rebase_reference(ref, old_tyre, new_tyre, p):
+    """operating_point.RigidReference.rebase_road on ref[0:2]; False where the readable code
+    raises (a friction outside the new curve's 0..peak: only NaN gets there)."""
+    w, v = ref[0], ref[1]
+    mu = phys.friction(old_tyre, phys.slip_ratio(w, v, p))
+    s_peak = peak_slip(new_tyre)
+    peak = phys.friction(new_tyre, s_peak)
+    target = min(abs(mu), peak)
+    if not 0.0 <= target <= peak:
+        return False
+    lo, hi = 0.0, s_peak
+    for _ in range(60):
+        mid = 0.5 * (lo + hi)
+        if phys.friction(new_tyre, mid) < target:
+            lo = mid
+        else:
+            hi = mid
+    slip = math.copysign(0.5 * (lo + hi), mu)
+    ref[0] = v / (p[phys.R] * (1.0 - slip))
+    return True
+
+
+@jit
+def mass_update(est, ecfg, p):
+    """controller._estimate_mass on est[] with the filtered sample in it (ecu/mass.py): the
+    RLS of 1 / M, and the model's mass (p[M], p[FZ], in place) following it in steps."""
+    v = est[EST_SPEED]
+    net_force_n = 2.0 * est[EST_FORCE] - 0.5 * p[phys.CD] * p[phys.AREA] * p[phys.RHO] * v * abs(v)
+    specific_accel = est[EST_ACCEL] + p[phys.CR1] + p[phys.CR2] * v
+    covariance = est[EST_MASS_COV]
+    forgetting = ecfg[ECFG_MASS_FORGETTING]
+    gain = covariance * net_force_n / (forgetting + net_force_n * covariance * net_force_n)
+    theta = est[EST_MASS_THETA] + gain * (specific_accel - net_force_n * est[EST_MASS_THETA])
+    covariance = min((1.0 - gain * net_force_n) * covariance / forgetting, ecfg[ECFG_MASS_MAX_COV])
+    est[EST_MASS_THETA], est[EST_MASS_COV] = theta, covariance
+    estimate = min(max(1.0 / theta, ecfg[ECFG_MASS_LOW_KG]), ecfg[ECFG_MASS_HIGH_KG])
+    applied = est[EST_MASS_APPLIED_KG]
+    if abs(estimate - applied) > ecfg[ECFG_MASS_STEP_REL] * applied:
+        applied = estimate
+    est[EST_MASS_APPLIED_KG] = applied
+    if applied != p[phys.M]:       # controller._use_mass: M, and Fz = M g / 4 (VehicleParams)
+        p[phys.M] = applied
+        p[phys.FZ] = applied * p[phys.G] / 4.0
+
+
+@jit
+def _safe_output(est, dt, ecfg):
+    """controller._safe_output: the compensation ramps toward 0 at the ramp-out rate."""
+    step = ecfg[ECFG_RAMP_OUT_RATE] * dt
+    previous = est[EST_COMPENSATION]
+    est[EST_COMPENSATION] = min(max(0.0, previous - step), previous + step)
+    return est[EST_COMPENSATION], math.nan, int(est[EST_ACTIVE])
+
+
+@jit
+def ecu_period(est, state, x_prior, s_prior, engine, wheel, vehicle, u0, ecfg, min_slopes, regime_roads,
+               tyres, weights, input_weights, initial_cov, consts, cfg, n_steps, ws, out):
+    """controller.AntiShuffleController.step for inputs without a torque report: returns (compensation, slope estimate, active regime).  ``state`` holds the
+    reference (w, v) and the measurement, as for control_numerics; the mass estimate moves
+    the model's mass in ``consts`` (the caller's copy); a fault leaves the estimator to
+    re-initialize, as the readable step does on its exception."""
+    n = N_STATES
+    p = consts[:_N_PARAMS]
+    dt = cfg[2]
+    if not (math.isfinite(engine) and math.isfinite(wheel) and math.isfinite(vehicle) and math.isfinite(u0)):
+        est[EST_INITIALIZED] = 0.0
+        return _safe_output(est, dt, ecfg)
+    ref = state[STATE_REF:STATE_REF + 2]
+    road = int(est[EST_ROAD])
+    if est[EST_INITIALIZED] == 0.0:          # controller._initialize
+        ref[0], ref[1] = wheel, vehicle
+        twist = phys.flexible_from_rigid(wheel, vehicle, u0, tyres[road], p)[2]
+        x_prior[0], x_prior[1], x_prior[2], x_prior[3] = engine, wheel, twist, vehicle
+        for i in range(n):
+            for j in range(n):
+                s_prior[i, j] = initial_cov[i, j]
+        est[EST_PREVIOUS_DEMAND] = u0
+        est[EST_HAS_PREV], est[EST_HAS_FILTERED] = 0.0, 0.0
+        est[EST_MASS_SETTLING] = ecfg[ECFG_MASS_SETTLING_PERIODS]
+        est[EST_INITIALIZED] = 1.0
+
+    # road estimate (eq. 17-19)
+    applied_nm = est[EST_PREVIOUS_DEMAND] + est[EST_COMPENSATION]
+    sampled, slip, mu = friction_update(est, engine, wheel, vehicle, applied_nm, p, dt, ecfg[ECFG_ALPHA])
+    if sampled and slip > ecfg[ECFG_MIN_SLIP] and wheel > ecfg[ECFG_MIN_WHEEL]:
+        covariance = est[EST_RLS_COV]
+        forgetting = ecfg[ECFG_FORGETTING]
+        gain = covariance * 1.0 / (forgetting + 1.0 * covariance * 1.0)
+        slope = est[EST_RLS_SLOPE] + gain * (mu / slip - 1.0 * est[EST_RLS_SLOPE])
+        covariance = min((1.0 - gain * 1.0) * covariance / forgetting, ecfg[ECFG_MAX_COV])
+        if not ecfg[ECFG_SLOPE_LOW] <= slope <= ecfg[ECFG_SLOPE_HIGH]:
+            est[EST_RLS_SLOPE], est[EST_RLS_COV] = ecfg[ECFG_INITIAL_SLOPE], ecfg[ECFG_INITIAL_COV]
+            est[EST_INITIALIZED] = 0.0
+            return _safe_output(est, dt, ecfg)
+        est[EST_RLS_SLOPE], est[EST_RLS_COV] = slope, covariance
+    if sampled and ecfg[ECFG_MASS_ENABLED] != 0.0:
+        if est[EST_MASS_SETTLING] > 0.0:
+            est[EST_MASS_SETTLING] -= 1.0
+        elif vehicle > ecfg[ECFG_MASS_MIN_SPEED]:
+            mass_update(est, ecfg, p)
+    operating_slip = phys.slip_ratio(ref[0], ref[1], p)
+    secant = est[EST_RLS_SLOPE]
+    if ecfg[ECFG_ALL_ROADS] != 0.0:
+        if sampled:
+            est[EST_MEASURED_SLIP], est[EST_HAS_MEASURED_SLIP] = slip, 1.0
+        tangent_slip = est[EST_MEASURED_SLIP] if est[EST_HAS_MEASURED_SLIP] != 0.0 else operating_slip
+        slope_estimate = tangent_all_roads(secant, tyres, tangent_slip)
+    else:
+        slope_estimate = tangent_active(secant, tyres[road], operating_slip)
+
+    # the switch (Table I); a fixed controller keeps its regime and road model
+    fixed = ecfg[ECFG_FIXED] >= 0.0
+    n_regimes = min_slopes.shape[0]
+    if not fixed:
+        switch_update(est, slope_estimate, dt, min_slopes, ecfg[ECFG_HYSTERESIS], ecfg[ECFG_DWELL])
+        active = int(est[EST_ACTIVE])
+        if active != n_regimes and regime_roads[active] != road:
+            if not rebase_reference(ref, tyres[road], tyres[regime_roads[active]], p):
+                est[EST_INITIALIZED] = 0.0
+                return _safe_output(est, dt, ecfg)
+            road = regime_roads[active]
+            est[EST_ROAD] = road
+    active = int(est[EST_ACTIVE])
+    model_slope = phys.friction_slope(tyres[road], operating_slip) if fixed else slope_estimate
+
+    # the numerics from the operating point on
+    controlling = ecfg[ECFG_CONTROLS] != 0.0 and active != n_regimes
+    k = active if controlling else n_regimes    # row n_regimes: no weights
+    state[STATE_Y], state[STATE_Y + 1], state[STATE_Y + 2] = engine, wheel, vehicle
+    status = control_numerics(state, x_prior, s_prior, u0, model_slope, tyres[road], consts, cfg, controlling,
+                              weights[k], input_weights[k], n_steps, est[EST_COMPENSATION], ws, out)
+    if status != OK:
+        est[EST_INITIALIZED] = 0.0
+        return _safe_output(est, dt, ecfg)
+    est[EST_COMPENSATION] = out[OUT_COMPENSATION]
+    est[EST_PREVIOUS_DEMAND] = u0
+    return out[OUT_COMPENSATION], slope_estimate, active

@@ -13,7 +13,10 @@ numpy/scipy functions of linearize.py, kalman.py, rhlqt.py, operating_point.py) 
 (the same equations compiled with numba in ecu/_kernels.py, no allocation per step).  The
 road estimate, the switch and the envelope's state are the same Python code for both.
 ``auto`` picks ``fast`` when numba is installed.  They agree to round-off at every step
-(tests/core/test_kernels.py).
+(tests/core/test_kernels.py).  For the offline loop, which runs many periods without Python
+in between, ``compiled_periods`` hands the whole step to ``ecu._kernels.ecu_period`` (the
+estimators and the switch compiled too; the same trace bit for bit) and ``resume`` takes the
+state back.
 """
 
 from __future__ import annotations
@@ -110,6 +113,36 @@ class EcuOutput:
     numeric_fault: bool          # a non-finite value was caught this cycle; estimator reset
     applied_compensation_nm: float = math.nan   # what the estimator took as applied over the last period
     torque_measured: bool = False               # ... as the engine reported it (else: the own command)
+
+
+@dataclass(frozen=True)
+class CompiledPeriods:
+    """A controller as ``ecu._kernels.ecu_period`` takes it (AntiShuffleController.compiled_periods):
+    its state (est, state, x_prior, s_prior: updated in place by the kernel) and constants."""
+
+    est: np.ndarray
+    state: np.ndarray
+    x_prior: np.ndarray
+    s_prior: np.ndarray
+    ecfg: np.ndarray
+    min_slopes: np.ndarray
+    regime_roads: np.ndarray
+    tyres: np.ndarray
+    weights: np.ndarray
+    input_weights: np.ndarray
+    initial_cov: np.ndarray
+    consts: np.ndarray
+    cfg: np.ndarray
+    horizon_steps: int
+    workspace: np.ndarray
+    out: np.ndarray
+    road_ids: tuple[str, ...]
+    regime_names: tuple[str, ...]    # by index in est[EST_ACTIVE]; the last is NO_COMPENSATION
+
+    def kernel_arguments(self) -> tuple:
+        """ecu_period's arguments after the inputs (engine, wheel, vehicle speed, u0)."""
+        return (self.ecfg, self.min_slopes, self.regime_roads, self.tyres, self.weights, self.input_weights,
+                self.initial_cov, self.consts, self.cfg, self.horizon_steps, self.workspace, self.out)
 
 
 class AntiShuffleController:
@@ -231,6 +264,116 @@ class AntiShuffleController:
         compiled backend).  Tests: ``test_recalibrated_controller_matches_a_fresh_one``
         (nothing stale) and ``test_recalibrating_to_the_same_settings_changes_nothing``."""
         return type(self)(settings, self.mode, backend=self.backend).with_state(self.export_state())
+
+    # -- many periods in one compiled call (the offline closed loop) -------------------------
+    @property
+    def runs_compiled_periods(self) -> bool:
+        """Whether ``compiled_periods`` can run this controller (the fast backend)."""
+        return self.backend == "fast"
+
+    def compiled_periods(self) -> CompiledPeriods:
+        """This controller's state and constants as the arrays ``ecu._kernels.ecu_period``
+        runs on; ``resume`` takes the state back when the caller is done."""
+        if not self.runs_compiled_periods:
+            raise ValueError("compiled periods need the fast backend")
+        s = self.settings
+        if self._mass.applied_kg != self._params.mass_kg:   # a mass estimate carried over (with_state)
+            self._use_mass(self._mass.applied_kg)
+        nan4 = np.full(4, math.nan)
+        regime_index = {r.name: k for k, r in enumerate(s.regimes)}
+        regime_index[NO_COMPENSATION] = len(s.regimes)
+        road_ids = list(self._tyres)
+        est = np.zeros(kernels.EST_SIZE)
+        friction = self._friction.state
+        if friction.previous is not None:
+            est[kernels.EST_PREV_ENGINE:kernels.EST_HAS_PREV] = friction.previous
+            est[kernels.EST_HAS_PREV] = 1.0
+        if friction.filtered is not None:
+            est[kernels.EST_SLIP:kernels.EST_HAS_FILTERED] = friction.filtered
+            est[kernels.EST_HAS_FILTERED] = 1.0
+        est[kernels.EST_RLS_SLOPE], est[kernels.EST_RLS_COV] = self._rls.slope, self._rls.covariance
+        if self._measured_slip is not None:
+            est[kernels.EST_MEASURED_SLIP], est[kernels.EST_HAS_MEASURED_SLIP] = self._measured_slip, 1.0
+        est[kernels.EST_ACTIVE] = regime_index[self._switch.active]
+        est[kernels.EST_CANDIDATE] = (kernels.NO_CANDIDATE if self._switch.candidate is None
+                                      else regime_index[self._switch.candidate])
+        est[kernels.EST_CANDIDATE_FOR_S] = self._switch.candidate_for_s
+        est[kernels.EST_ROAD] = road_ids.index(self._road_model_id)
+        est[kernels.EST_COMPENSATION] = self._compensation_nm
+        est[kernels.EST_PREVIOUS_DEMAND] = self._previous_demand_nm
+        est[kernels.EST_INITIALIZED] = float(self._initialized)
+        est[kernels.EST_MASS_THETA] = self._mass.state.slope
+        est[kernels.EST_MASS_COV] = self._mass.state.covariance
+        est[kernels.EST_MASS_APPLIED_KG] = self._mass.applied_kg
+        est[kernels.EST_MASS_SETTLING] = self._mass_settling
+        ecfg = np.zeros(kernels.ECFG_SIZE)
+        ecfg[kernels.ECFG_ALPHA] = self._dt_s / (s.friction_filter_time_constant_s + self._dt_s)
+        ecfg[kernels.ECFG_MIN_SLIP], ecfg[kernels.ECFG_MIN_WHEEL] = s.rls.min_slip, s.rls.min_wheel_speed_rad_s
+        ecfg[kernels.ECFG_FORGETTING], ecfg[kernels.ECFG_MAX_COV] = s.rls.forgetting, s.rls.max_covariance
+        ecfg[kernels.ECFG_SLOPE_LOW], ecfg[kernels.ECFG_SLOPE_HIGH] = s.rls.slope_bounds
+        ecfg[kernels.ECFG_INITIAL_SLOPE], ecfg[kernels.ECFG_INITIAL_COV] = s.rls.initial_slope, s.rls.initial_covariance
+        ecfg[kernels.ECFG_HYSTERESIS], ecfg[kernels.ECFG_DWELL] = s.switch.hysteresis, s.switch.dwell_s
+        ecfg[kernels.ECFG_ALL_ROADS] = float(s.switch.tangent_model == "all_roads")
+        ecfg[kernels.ECFG_FIXED] = -1.0 if self._fixed_regime is None else regime_index[self._fixed_regime.name]
+        ecfg[kernels.ECFG_CONTROLS] = float(self.mode != MODE_NONE)
+        ecfg[kernels.ECFG_RAMP_OUT_RATE] = self._envelope.ramp_out_rate_nm_s
+        m = s.mass_estimator
+        nominal_kg = s.params.mass_kg
+        low, high = m.bounds_rel
+        ecfg[kernels.ECFG_MASS_ENABLED], ecfg[kernels.ECFG_MASS_FORGETTING] = float(m.enabled), m.forgetting
+        ecfg[kernels.ECFG_MASS_MAX_COV] = max_covariance(nominal_kg, m.max_sigma_rel)
+        ecfg[kernels.ECFG_MASS_MIN_SPEED] = m.min_speed_m_s
+        ecfg[kernels.ECFG_MASS_LOW_KG], ecfg[kernels.ECFG_MASS_HIGH_KG] = low * nominal_kg, high * nominal_kg
+        ecfg[kernels.ECFG_MASS_STEP_REL] = m.step_rel
+        ecfg[kernels.ECFG_MASS_SETTLING_PERIODS] = 1 + math.ceil(3.0 * s.friction_filter_time_constant_s / self._dt_s)
+        weights = np.zeros((len(s.regimes) + 1, 32))
+        input_weights = np.ones(len(s.regimes) + 1)
+        for k, regime in enumerate(s.regimes):
+            weights[k], input_weights[k] = self._regime_vecs[regime.name]
+        state = np.zeros(kernels.STATE_SIZE)
+        state[:2] = (math.nan, math.nan) if self._reference.state is None else self._reference.state
+        return CompiledPeriods(
+            est=est, state=state,
+            x_prior=nan4.copy() if self._x_prior is None else self._x_prior.copy(),
+            s_prior=np.full((4, 4), math.nan) if self._s_prior is None else self._s_prior.copy(),
+            ecfg=ecfg, min_slopes=np.array([r.min_slope for r in s.regimes]),
+            regime_roads=np.array([road_ids.index(r.road_model) for r in s.regimes], dtype=np.int64),
+            tyres=np.array([self._tyre_vecs[road_id] for road_id in road_ids]), weights=weights,
+            input_weights=input_weights, initial_cov=np.array(s.initial_cov, dtype=np.float64, order="C"),
+            consts=self._consts.copy(), cfg=self._cfg, horizon_steps=s.horizon_steps, workspace=self._ws.buf,
+            out=self._ws.out, road_ids=tuple(road_ids), regime_names=tuple(regime_index))
+
+    def resume(self, periods: CompiledPeriods) -> None:
+        """Carry on from the state ``periods`` left (after ``compiled_periods`` and kernel calls)."""
+        est = periods.est
+        names = periods.regime_names
+        candidate = int(est[kernels.EST_CANDIDATE])
+        reference = None if math.isnan(periods.state[0]) else RigidState._make(periods.state[:2].tolist())
+        initialized = bool(est[kernels.EST_INITIALIZED])
+        self.with_state(ControllerState(
+            rls=RlsState(slope=float(est[kernels.EST_RLS_SLOPE]), covariance=float(est[kernels.EST_RLS_COV])),
+            switch=SwitchState(active=names[int(est[kernels.EST_ACTIVE])],
+                               candidate=None if candidate == kernels.NO_CANDIDATE else names[candidate],
+                               candidate_for_s=float(est[kernels.EST_CANDIDATE_FOR_S])),
+            road_model_id=periods.road_ids[int(est[kernels.EST_ROAD])],
+            compensation_nm=float(est[kernels.EST_COMPENSATION]),
+            previous_demand_nm=float(est[kernels.EST_PREVIOUS_DEMAND]),
+            initialized=initialized,
+            friction=FrictionState(
+                tuple(est[kernels.EST_PREV_ENGINE:kernels.EST_HAS_PREV].tolist()) if est[kernels.EST_HAS_PREV] else None,
+                tuple(est[kernels.EST_SLIP:kernels.EST_HAS_FILTERED].tolist()) if est[kernels.EST_HAS_FILTERED] else None),
+            reference=reference,
+            x_prior=None if reference is None else periods.x_prior,
+            s_prior=None if reference is None else periods.s_prior,
+            mass=MassTracking(RlsState(slope=float(est[kernels.EST_MASS_THETA]),
+                                       covariance=float(est[kernels.EST_MASS_COV])),
+                              float(est[kernels.EST_MASS_APPLIED_KG])),
+            input_gain=self._ws.bd.copy() if initialized else None))
+        if est[kernels.EST_HAS_MEASURED_SLIP]:
+            self._measured_slip = float(est[kernels.EST_MEASURED_SLIP])
+        self._mass_settling = int(est[kernels.EST_MASS_SETTLING])
+        if self._mass.applied_kg != self._params.mass_kg:
+            self._use_mass(self._mass.applied_kg)
 
     def _regime_road(self, name: str) -> str:
         if name == NO_COMPENSATION:

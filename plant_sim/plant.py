@@ -112,6 +112,18 @@ class Plant:
                                              self._consts, record, road_record, row)
         self.road_index = self.scenario.schedule.index_at(self.time_s, float(self._x[6]))
 
+    def kernel_view(self) -> tuple[np.ndarray, np.ndarray]:
+        """The state vector and the packed scenario that a compiled caller advances with
+        ``antishuffle.physics._kernels.plant_advance`` (fast backend); ``advanced_to`` after it."""
+        if self.backend != "fast":
+            raise ValueError("the plant's kernel view needs the fast backend")
+        return self._x, self._consts
+
+    def advanced_to(self, step_index: int) -> None:
+        """A compiled caller has advanced the state vector of ``kernel_view`` to ``step_index``."""
+        self.step_index = step_index
+        self.road_index = self.scenario.schedule.index_at(self.time_s, float(self._x[6]))
+
     def record_row(self, compensation_nm: float, record: np.ndarray, road_record: np.ndarray, row: int) -> None:
         """Write the state now (what ``advance`` records before a step) to column ``row``."""
         if self.backend != "fast":

@@ -45,6 +45,11 @@ class SensorModel:
         return SensorReadings(state.engine_speed_rad_s + noise[0], w + noise[1], w + noise[2],
                               rolling + noise[3], rolling + noise[4])
 
+    def noise_block(self, n_readings: int) -> np.ndarray:
+        """The noise of the next ``n_readings`` readings in one draw, one row each (columns:
+        engine, FL, FR, RL, RR): the same numbers ``read`` would add, for a compiled loop."""
+        return self._rng.standard_normal((n_readings, 5)) * self._sigmas
+
 
 def sensor_model(scenario: Scenario, seed: int | None = None, noise: bool | None = None) -> SensorModel:
     """The scenario's sensors, with ``seed`` and ``noise`` overriding its noise section."""

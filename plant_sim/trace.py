@@ -87,6 +87,16 @@ class TraceRecorder:
                             row=self._row)
         self._row += n_steps
 
+    def buffers(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """The plant block and its road indices, the ECU's compensation, slope estimate and
+        regime index per period: what a compiled loop writes itself (then ``filled``)."""
+        return self._plant_block, self._road_index, self._ecu_compensation, self._ecu_slope, self._ecu_regime
+
+    def filled(self, periods: int) -> None:
+        """A compiled loop has written the next ``periods`` periods into ``buffers``."""
+        self._period += periods
+        self._row += periods * self._per_period
+
     def finish(self, controller: str) -> Trace:
         sc = self._plant.scenario
         rows = self._row

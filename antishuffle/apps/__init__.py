@@ -15,6 +15,7 @@
     bench/           ``antishuffle bench`` and the benchmarks, each also runnable alone
     warmup.py        ``antishuffle warmup``: the kernels into numba's cache, at install time
     closed_loop.py   the offline loop: plant and ECU core in one process, no bus
+    closed_loop_kernel.py  the same loop in compiled calls (no Python per period)
     bus_loop.py      the bus loop: both services in one process over a python-can bus
     crossprocess.py  ECU and plant as two OS processes on udp_multicast
     batch.py         ``antishuffle batch``: configurations x controllers x scenarios x seeds, compared

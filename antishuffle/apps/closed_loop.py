@@ -3,21 +3,30 @@
 The ECU is sampled every ``settings.period_s`` (20 ms) and its compensation is held
 (zero-order hold) over the plant's 0.5 ms steps in between.  Sensor readings at t_k are
 what the ECU sees at t_k; its command acts from t_k on (no transport delay offline).
+
+With the compiled backends the periods run in compiled calls (closed_loop_kernel.py), with
+the readable one, or a controller subclass, period by period from Python below.
 """
 
 from __future__ import annotations
 
+import dataclasses
 from collections.abc import Callable
 
-from ecu.config import EcuSettings
+from antishuffle.apps.closed_loop_kernel import run_compiled_periods
+from antishuffle.physics._kernels import AVAILABLE
+from antishuffle.resources import config_file
+from ecu.config import EcuSettings, load_ecu_settings
 from ecu.controller import AntiShuffleController, EcuInputs
 from ecu.regimes import NO_COMPENSATION
 from plant_sim.plant import Plant
-from plant_sim.scenario import Scenario
+from plant_sim.scenario import Scenario, load_scenario
 from plant_sim.sensors import sensor_model
 from plant_sim.trace import Trace, TraceRecorder
 
-__all__ = ["regime_names_of", "run_closed_loop"]
+__all__ = ["LOOPS", "load_compiled_loop", "regime_names_of", "run_closed_loop"]
+
+LOOPS = ("auto", "compiled", "per_period")
 
 
 def regime_names_of(settings: EcuSettings) -> tuple[str, ...]:
@@ -27,13 +36,19 @@ def regime_names_of(settings: EcuSettings) -> tuple[str, ...]:
 def run_closed_loop(scenario: Scenario, settings: EcuSettings, mode: str, *,
                     seed: int | None = None, noise: bool | None = None,
                     progress: Callable[[float], None] | None = None, backend: str = "auto",
-                    controller_type: type[AntiShuffleController] = AntiShuffleController) -> Trace:
+                    controller_type: type[AntiShuffleController] = AntiShuffleController,
+                    loop: str = "auto") -> Trace:
     """Run ``scenario`` with the controller ``mode`` and return the trace.
 
     ``progress`` is called with the simulated time after every ECU period.  ``backend``
     ("auto", "fast" or "reference") selects the compiled or the readable implementation of
     both the ECU numerics and the plant (they agree to round-off: tests/core/test_kernels.py).
     ``controller_type`` may be a subclass (a study's faulty controller, for one).
+
+    ``loop``: ``per_period`` calls the controller and the plant from Python every period;
+    ``compiled`` runs the periods in compiled calls (apps.closed_loop_kernel, the same
+    results to round-off); ``auto`` takes ``compiled`` where it can (the fast backend and
+    this class's own step).
     """
     p = scenario.params
     controller = controller_type(settings, mode, backend=backend)
@@ -41,6 +56,14 @@ def run_closed_loop(scenario: Scenario, settings: EcuSettings, mode: str, *,
     sensors = sensor_model(scenario, seed, noise)
     n_periods, per_period = scenario.periods(settings.period_s, (settings.source, "controller.period_s"))
     recorder = TraceRecorder(plant, regime_names_of(settings), n_periods, per_period)
+    if loop not in LOOPS:
+        raise ValueError(f"unknown loop {loop!r} (known: {', '.join(LOOPS)})")
+    compiled = controller.runs_compiled_periods and plant.backend == "fast"
+    if loop == "compiled" and not (compiled and controller_type is AntiShuffleController):
+        raise ValueError("the compiled loop needs the fast backend and the controller's own step")
+    if loop != "per_period" and compiled and controller_type is AntiShuffleController:
+        run_compiled_periods(controller, plant, sensors, recorder, n_periods, per_period, progress)
+        return recorder.finish(mode)
     for _ in range(n_periods):
         reading = sensors.read(plant.state)
         out = controller.step(EcuInputs(
@@ -53,3 +76,12 @@ def run_closed_loop(scenario: Scenario, settings: EcuSettings, mode: str, *,
         if progress is not None:
             progress(plant.time_s)
     return recorder.finish(mode)
+
+
+def load_compiled_loop() -> None:
+    """Load the compiled loop (from numba's cache, else compile it) now rather than in the
+    first run that needs it (a batch worker's first job): two periods of ``paper``."""
+    if AVAILABLE:
+        settings = load_ecu_settings(config_file("ecu.toml"))
+        short = dataclasses.replace(load_scenario("paper"), duration_s=2 * settings.period_s)
+        run_closed_loop(short, settings, "alqt", loop="compiled")

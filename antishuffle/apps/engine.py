@@ -32,7 +32,7 @@ import numpy as np
 from distributed import Client, LocalCluster, as_completed
 from distributed.diagnostics.plugin import WorkerPlugin
 
-from antishuffle.apps.closed_loop import run_closed_loop
+from antishuffle.apps.closed_loop import load_compiled_loop, run_closed_loop
 from antishuffle.apps.metrics import (WINDOW_S, compute_metrics, correct_regime_fraction, segment_bounds,
                                       segment_road, window_roads)
 from antishuffle.physics import _kernels as phys_kernels
@@ -142,6 +142,7 @@ def _setup_process() -> None:
     if phys_kernels.AVAILABLE:
         ecu_kernels.ensure_compiled()
         phys_kernels.ensure_compiled()
+        load_compiled_loop()
 
 
 class _SetUp(WorkerPlugin):

@@ -16,6 +16,7 @@ import sys
 import time
 
 from antishuffle import kernel_cache
+from antishuffle.apps import closed_loop_kernel
 from antishuffle.apps.bus_loop import run_over_bus
 from antishuffle.apps.closed_loop import run_closed_loop
 from antishuffle.physics import _kernels as physics_kernels
@@ -24,7 +25,8 @@ from ecu import _kernels as ecu_kernels
 from ecu.config import load_ecu_settings
 from plant_sim.scenario import load_scenario
 
-KERNEL_MODULES = [ecu_kernels, physics_kernels]   # what the ECU and the plant load
+# what the ECU and the plant load, and the offline closed loop
+KERNEL_MODULES = [ecu_kernels, physics_kernels, closed_loop_kernel]
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:

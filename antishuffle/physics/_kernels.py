@@ -349,6 +349,14 @@ def _plant_views(c):
 
 
 @jit
+def plant_demand(consts, step_index):
+    """The demand u0 at the start of step ``step_index`` (DemandProfile.torque_nm(t), what the
+    ECU reads at that instant)."""
+    h, by_distance, d_initial, p, tyres, starts, kinds, at_s, to_nm, duration_s, tables = _plant_views(consts)
+    return demand_torque(step_index * h, False, d_initial, kinds, at_s, to_nm, duration_s)
+
+
+@jit
 def plant_record_row(x, step_index, compensation, consts, record, road_record, row):
     """What TraceRecorder.plant_row writes: the state now and what acts on it."""
     h, by_distance, d_initial, p, tyres, starts, kinds, at_s, to_nm, duration_s, tables = _plant_views(consts)
