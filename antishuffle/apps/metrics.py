@@ -183,7 +183,7 @@ def window_roads(trace: Trace) -> dict[str, tuple[str, ...]]:
             continue
         win = (t >= tips[0]) & (t < tips[0] + WINDOW_S)
         seen = trace.road_index[win]
-        order = [int(seen[0])] + [int(b) for a, b in zip(seen, seen[1:]) if b != a] if seen.size else []
+        order = seen[np.r_[0, np.flatnonzero(seen[1:] != seen[:-1]) + 1]] if seen.size else ()
         out[key] = tuple(trace.road_ids[i] for i in order)
     return out
 
