@@ -242,8 +242,10 @@ def riccati_first_gain(a, b, ctqc, ctfc, r, n_steps, gain, k, kn, closed):
     """First feedback gain L_FB_0 of the N-step problem with dr = 0 (rhlqt.first_move for
     one input): from K_N = C'FC backwards,
         s = R + b'K b,  L = b'K A / s,  K <- A'K (A - b L) + C'QC,  K <- (K + K') / 2.
-    ``gain`` (n) receives L; ``k`` the cost to go K_0."""
-    n = a.shape[0]
+    ``gain`` (n) receives L; ``k`` the cost to go K_0.  n is the constant N_STATES: numba
+    unrolls the loops over it (a quarter of the step's time at N = 25; the same
+    operations in the same order as with a run-time n)."""
+    n = N_STATES
     for i in range(n):
         for j in range(n):
             k[i, j] = ctfc[i, j]
