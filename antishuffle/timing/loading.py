@@ -8,7 +8,10 @@ chosen by the file's extension (python-can's readers: ``.blf .asc .log .trc .csv
 Damage is not silent. ``LogReadError`` is raised for: a reader that fails part-way (reading
 stops there), a line a reader skipped with a warning, an incomplete last line (a text log
 cut off), an ASC trigger block without its ``End TriggerBlock``, a BLF shorter than its
-header says or whose header was never written (the writer was not stopped). Its message
+header says or whose header was never written (the writer was not stopped), an MF4 whose
+blocks link past its end or whose CAN channels' attachment (the DBC) is lost: its frames
+are all read, but the file no longer decodes itself. asammdf's own output on such a file
+(tracebacks on stdout, log lines, a failing ``__del__``) is kept off the screen. Its message
 names the file and the position (line for text formats, byte offset of the BLF object for
 binary ones) and how many frames were read before; ``error.partial`` is the ``FrameLog``
 of the frames read, for a report of what is still there. Not detectable here: python-can's
@@ -32,12 +35,17 @@ codec, so a frame that fails its length, E2E CRC or range check is left out.
 
 from __future__ import annotations
 
+import contextlib
+import gc
+import io
 import logging
 import os
 import re
 import struct
+import sys
 import threading
 import time
+import traceback
 from collections.abc import Callable, Iterable, Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass, field
@@ -51,6 +59,7 @@ from can.io.player import MESSAGE_READERS
 
 from antishuffle.bus import MessageCodec, load_database
 from antishuffle.bus.node import recv_frame
+from antishuffle.buslog import log_suffix
 from antishuffle.errors import UnusableFileError
 
 _BLF_HEADER = struct.Struct("<4sLBBBBBBBBQQLL8H8H")
@@ -196,6 +205,83 @@ def python_can_warnings(where: Callable[[], str]) -> Iterator[_Problems]:
         can_logger.removeHandler(problems)
 
 
+@contextmanager
+def _asammdf_quiet(path: Path) -> Iterator[list[str]]:
+    """While inside, asammdf reading the MF4 ``path`` prints nothing: on a damaged file it
+    prints the traceback of what it skips (a lost attachment) to stdout, logs others, and a
+    half-opened file's ``__del__`` fails.  What it logs at WARNING is in the yielded list,
+    for the damage report; a failure's half-opened file is dropped inside, so that its
+    ``__del__`` fails here and not at the program's exit."""
+    said: list[str] = []
+    if log_suffix(path) != ".mf4":
+        yield said
+        return
+    logger = logging.getLogger("asammdf")
+    collector = _Problems(lambda: "")
+    previous_hook, propagate = sys.unraisablehook, logger.propagate
+    logger.addHandler(collector)
+    logger.propagate = False
+    sys.unraisablehook = lambda unraisable: _unless_asammdf(unraisable, previous_hook)
+    try:
+        with contextlib.redirect_stdout(io.StringIO()):
+            yield said
+            said += [text for _, text in collector.found]
+    except BaseException as exc:
+        _drop_frames(exc)
+        raise
+    finally:
+        gc.collect()                 # a half-opened MDF in a reference cycle dies here too
+        sys.unraisablehook, logger.propagate = previous_hook, propagate
+        logger.removeHandler(collector)
+
+
+def _unless_asammdf(unraisable, hook) -> None:
+    """``hook(unraisable)`` unless asammdf raised it (the ``__del__`` of a file it could not open)."""
+    if not getattr(unraisable.object, "__module__", "").startswith("asammdf"):
+        hook(unraisable)
+
+
+def _drop_frames(exc: BaseException | None) -> None:
+    """Free the locals of the finished frames of ``exc`` and of its causes (a half-opened
+    MDF among them)."""
+    while exc is not None:
+        traceback.clear_frames(exc.__traceback__)
+        exc = exc.__cause__ or exc.__context__
+
+
+# asammdf's words for a block or link past the end of the file
+_PAST_THE_END = ("seek out of range", "unpack requires a buffer", "exceeds the file size")
+
+
+def _open_failure(path: Path, where: str, reason: str) -> tuple[str, str]:
+    """(position, reason) of a reader that could not open ``path``: an MF4 whose blocks
+    link past its end is cut short (asammdf says only where it failed to seek)."""
+    if log_suffix(path) == ".mf4" and any(words in reason for words in _PAST_THE_END):
+        return f"byte {path.stat().st_size}", f"truncated: its blocks link past its end ({reason})"
+    return where, reason
+
+
+def _mf4_attachment_problems(path: Path) -> list[tuple[str, str]]:
+    """An MF4 whose CAN channels reference an attachment (the DBC ``convert`` and ``record``
+    attach) that is not there: asammdf drops an attachment it cannot read, and the frames
+    read as if nothing were missing."""
+    from asammdf import MDF      # only here: the MF4 reader has imported it already
+
+    with MDF(str(path)) as mdf:
+        referenced = {ch.attachment for group in mdf.groups for ch in group.channels
+                      if ch.name.startswith("CAN_") and ch.attachment is not None}
+        missing = sorted(i for i in referenced if i >= len(mdf.attachments))
+        first_block_byte = mdf.header.first_attachment_addr
+    if not missing:
+        return []
+    size = path.stat().st_size
+    if first_block_byte > 0:             # the header links it: it was written, and is cut off
+        return [(f"byte {min(first_block_byte, size)}", f"truncated: the attachment its CAN channels "
+                 f"reference (the DBC) is cut off at byte {size}; the frames are intact")]
+    return [(f"byte {size}", "the attachment its CAN channels reference (the DBC) is missing; the frames "
+                             "are intact")]
+
+
 def _reader_class(path: Path) -> type | None:
     return MESSAGE_READERS.get(path.suffix.lower())
 
@@ -228,41 +314,46 @@ def load_log(path: str | os.PathLike[str]) -> FrameLog:
     def damaged(where: str, reason: str) -> LogReadError:
         return LogReadError(path, where, reason, FrameLog(messages, str(path)))
 
-    try:
-        if reader_class is not None and issubclass(reader_class, TextIOMessageReader):
-            # undecodable bytes reach the parser (and fail on their line) instead of
-            # failing the decoder a whole buffer ahead of it
-            counter = _CountingLines(path.open("r", encoding="utf-8", errors="surrogateescape"))
-            # python-can reads ASC times from 0 s by default, dropping the file's date
-            dated = {"relative_timestamp": not _asc_dated(path)} if reader_class is can.ASCReader else {}
-            reader = reader_class(counter, **dated)
-        elif reader_class is not None and issubclass(reader_class, BinaryIOMessageReader) and path.suffix.lower() == ".blf":
-            # BLF only: its object headers locate damage (asammdf reads MF4 from a path)
-            binary = _ObjectTracking(path.open("rb"), _BLF_OBJECT_HEADER_SIZE)
-            reader = reader_class(binary)
-        else:  # sqlite, mf4, .gz, plug-ins: python-can opens the file itself
-            reader = can.LogReader(str(path))
-    except (ImportError, NotImplementedError) as exc:
-        raise ValueError(f"{path}: cannot read this format here: {exc}") from exc
-    except ValueError as exc:
-        if "No read support" in str(exc):
-            raise ValueError(f"{path}: {exc}") from None
-        raise damaged(position(), f"bad header: {exc}") from exc
-    except Exception as exc:  # noqa: BLE001 - an unreadable header is damage at the start
-        raise damaged("byte 0" if binary is not None else position(),
-                      f"bad header: {type(exc).__name__}: {exc}") from exc
-
-    failure: tuple[str, str] | None = None
-    with python_can_warnings(position) as problems:
+    # asammdf's own output on a damaged MF4 is kept off the screen: what it logged is a problem
+    with _asammdf_quiet(path) as asammdf_said:
         try:
-            for msg in reader:
-                messages.append(msg)
-                if counter is not None:
-                    lines.append(counter.line)
-        except Exception as exc:  # noqa: BLE001 - any reader failure is damage at this position
-            failure = (position(), f"{type(exc).__name__}: {exc}")
-        finally:
-            reader.stop()
+            if reader_class is not None and issubclass(reader_class, TextIOMessageReader):
+                # undecodable bytes reach the parser (and fail on their line) instead of
+                # failing the decoder a whole buffer ahead of it
+                counter = _CountingLines(path.open("r", encoding="utf-8", errors="surrogateescape"))
+                # python-can reads ASC times from 0 s by default, dropping the file's date
+                dated = {"relative_timestamp": not _asc_dated(path)} if reader_class is can.ASCReader else {}
+                reader = reader_class(counter, **dated)
+            elif reader_class is not None and issubclass(reader_class, BinaryIOMessageReader) and path.suffix.lower() == ".blf":
+                # BLF only: its object headers locate damage (asammdf reads MF4 from a path)
+                binary = _ObjectTracking(path.open("rb"), _BLF_OBJECT_HEADER_SIZE)
+                reader = reader_class(binary)
+            else:  # sqlite, mf4, .gz, plug-ins: python-can opens the file itself
+                reader = can.LogReader(str(path))
+        except (ImportError, NotImplementedError) as exc:
+            raise ValueError(f"{path}: cannot read this format here: {exc}") from exc
+        except ValueError as exc:
+            if "No read support" in str(exc):
+                raise ValueError(f"{path}: {exc}") from None
+            raise damaged(*_open_failure(path, position(), f"bad header: {exc}")) from exc
+        except Exception as exc:  # noqa: BLE001 - an unreadable header is damage at the start
+            raise damaged(*_open_failure(path, "byte 0" if binary is not None else position(),
+                                         f"bad header: {type(exc).__name__}: {exc}")) from exc
+
+        failure: tuple[str, str] | None = None
+        with python_can_warnings(position) as problems:
+            try:
+                for msg in reader:
+                    messages.append(msg)
+                    if counter is not None:
+                        lines.append(counter.line)
+            except Exception as exc:  # noqa: BLE001 - any reader failure is damage at this position
+                failure = (position(), f"{type(exc).__name__}: {exc}")
+            finally:
+                reader.stop()
+        if log_suffix(path) == ".mf4" and failure is None:
+            problems.found += _mf4_attachment_problems(path)
+        problems.found += [(position(), said) for said in asammdf_said]
 
     found = list(problems.found)
     if failure is None and counter is not None:

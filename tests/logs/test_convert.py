@@ -11,7 +11,7 @@ import can
 import cantools
 import numpy as np
 import pytest
-from logs_helpers import GOLDEN_LOG, odd_frames, write_log
+from logs_helpers import GOLDEN_LOG, odd_frames, run_cli, write_log
 
 from antishuffle.bus import find_dbc_path
 from antishuffle.buslog import mf4_dbc
@@ -78,6 +78,44 @@ def test_a_damaged_input_is_reported_and_what_was_read_is_kept(tmp_path, capsys)
     err = capsys.readouterr().err
     assert "cut.blf" in err and "frames read before" in err
     assert 0 < len(_frames(out)) < len(_frames(GOLDEN_LOG))
+
+
+def _cut_mf4(tmp_path, *, keep):
+    """The golden log converted to MF4 and cut after ``keep(mf4)`` bytes."""
+    whole = tmp_path / "whole.mf4"
+    assert cli_main(["convert", str(GOLDEN_LOG), str(whole)]) == 0
+    with asammdf.MDF(str(whole)) as mdf:
+        attachment_byte = mdf.header.first_attachment_addr   # the DBC, behind the frames' blocks
+    cut = tmp_path / "cut.mf4"
+    cut.write_bytes(whole.read_bytes()[: keep(attachment_byte)])
+    return cut
+
+
+def test_an_mf4_cut_in_its_blocks_is_one_line_without_asammdfs_tracebacks(tmp_path):
+    # was: asammdf's "Exception ignored in: MDF4.__del__ ... AttributeError" traceback after the line
+    cut = _cut_mf4(tmp_path, keep=lambda attachment_byte: attachment_byte // 2)
+    out = tmp_path / "out.blf"
+    result = run_cli(["convert", str(cut), str(out)])
+    assert result.returncode == 2 and result.stdout == ""
+    assert result.stderr == (f"antishuffle convert: no CAN frames in {cut}: damaged at byte {cut.stat().st_size}, "
+                             "before the first frame: truncated: its blocks link past its end (bad header: seek "
+                             "out of range)\n")
+    assert not out.exists()
+
+
+def test_an_mf4_cut_in_its_attachment_keeps_its_frames_and_says_the_dbc_is_lost(tmp_path):
+    # was: asammdf's two IndexError tracebacks on stdout, then success (exit 0), the DBC lost unsaid
+    cut = _cut_mf4(tmp_path, keep=lambda attachment_byte: attachment_byte + 100)
+    out = tmp_path / "out.blf"
+    result = run_cli(["convert", str(cut), str(out)])
+    total = len(_frames(GOLDEN_LOG))
+    assert result.returncode == 1
+    assert result.stdout == f"antishuffle convert: {total} frames read from {cut}, {total} written to {out}\n"
+    [line] = result.stderr.splitlines()
+    assert line.startswith(f"antishuffle convert: {cut}: damaged at byte ")
+    assert (f"truncated: the attachment its CAN channels reference (the DBC) is cut off at byte "
+            f"{cut.stat().st_size}; the frames are intact" in line)
+    assert [m.data for m in _frames(out)] == [m.data for m in _frames(GOLDEN_LOG)]
 
 
 def test_bad_arguments_get_one_line_each(tmp_path, capsys):
