@@ -8,7 +8,8 @@ gets the bus contract attached (``--dbc``, default the project's DBC), so that a
 ``extract_bus_logging`` decodes it without another file.  A damaged input (a truncated BLF, a
 garbled line) is reported with file and position; the frames read before it are still
 written, and the command exits 1.  An input without any CAN frame is an error (exit 2),
-and nothing is written.  A signal while OUT is written ends the copy there: OUT is closed
+and nothing is written; so is an input whose content is of another format than its
+extension says (a BLF named .asc: rename it), or a CSV of another layout than python-can's.  A signal while OUT is written ends the copy there: OUT is closed
 (readable) with the frames written so far, and the command says so (exit 128 + the signal).
 """
 

@@ -3,6 +3,8 @@
     loading.py     ``load_log(path)`` / ``capture(bus, ...)`` -> ``FrameLog``; damaged files
                    raise ``LogReadError`` naming file and position, with what was read;
                    ``decoded_frames(log, message)``: its signals, E2E-checked
+    formats.py     a log whose content is another format than its extension's (a BLF
+                   named .asc, a foreign CSV layout), told by its first bytes
     analysis.py    pure functions on timestamp arrays: periods, deviations, gaps, counter
                    jumps, trigger -> response matching, latency percentiles, stamps that
                    go back or repeat

@@ -61,6 +61,7 @@ from antishuffle.bus import MessageCodec, load_database
 from antishuffle.bus.node import recv_frame
 from antishuffle.buslog import log_suffix
 from antishuffle.errors import UnusableFileError
+from antishuffle.timing.formats import binary_data, wrong_format
 
 _BLF_HEADER = struct.Struct("<4sLBBBBBBBBQQLL8H8H")
 """The first fields of a BLF file header (python-can's ``FILE_HEADER_STRUCT``):
@@ -298,6 +299,7 @@ def load_log(path: str | os.PathLike[str]) -> FrameLog:
     path = Path(path)
     if not path.is_file():
         raise FileNotFoundError(f"{path}: no such log file")
+    _refuse(path, wrong_format)          # a file of another format fails its reader in its words
     reader_class = _reader_class(path)
     messages: list[can.Message] = []
     lines: list[int] = []                # text formats: the line each frame came from
@@ -366,11 +368,21 @@ def load_log(path: str | os.PathLike[str]) -> FrameLog:
         found += _blf_header_problems(path)
     if reader_class is can.ASCReader and getattr(reader, "timestamps_format", None) == "relative":
         _accumulate_relative_times(messages, reader.start_time)
+    if found and not messages:
+        _refuse(path, binary_data)
     if found:
         where, reason = found[0]
         more = f" (and {len(found) - 1} more problems)" if len(found) > 1 else ""
         raise damaged(where, reason + more)
     return FrameLog(messages, str(path))
+
+
+def _refuse(path: Path, check: Callable[[Path, str], str | None]) -> None:
+    """``UnusableFileError`` if ``check`` (of antishuffle.timing.formats) says the log
+    ``path`` is not of its extension's format."""
+    problem = check(path, log_suffix(path))
+    if problem is not None:
+        raise UnusableFileError(f"no CAN frames in {path}: {problem}")
 
 
 def require_frames(log: FrameLog, path: Path, damage: LogReadError | None = None) -> FrameLog:

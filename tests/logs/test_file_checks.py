@@ -5,6 +5,7 @@ without a cycle to run."""
 
 from __future__ import annotations
 
+import gzip
 import os
 import shutil
 from pathlib import Path
@@ -90,14 +91,72 @@ def test_a_file_without_can_frames_is_an_error_not_an_empty_success(tmp_path, ca
 
 
 def test_convert_writes_nothing_when_the_damage_comes_before_the_first_frame(tmp_path, capsys):
-    log = tmp_path / "blf-named.asc"
-    log.write_bytes(GOLDEN_LOG.read_bytes())     # no line end at the end: a truncated last line
+    whole = write_log(tmp_path / "whole.asc", load_log(GOLDEN_LOG).messages)
+    text = whole.read_bytes()
+    log = tmp_path / "cut.asc"                   # cut inside its first frame's line: a truncated last line
+    log.write_bytes(text[: text.index(b" Tx ") + 10])
     out = tmp_path / "out.blf"
     assert cli_main(["convert", str(log), str(out)]) == 2
     err = capsys.readouterr().err.strip()
     assert err.startswith(f"antishuffle convert: no CAN frames in {log}: damaged at line ") and \
         "before the first frame: truncated" in err and len(err.splitlines()) == 1, err
     assert not out.exists()
+
+
+def _foreign_csv(path):
+    path.write_text("time,id,data\n1.000,100,0102030405060708\n1.020,100,0102030405060708\n")
+
+
+def _random_bytes(path):
+    path.write_bytes(np.random.default_rng(7).integers(0, 256, 3000, dtype=np.uint8).tobytes())
+
+
+def _as(source_suffix):
+    """The golden log converted to ``source_suffix``, its bytes under the test's own name."""
+    def make(path):
+        source = path.with_name("source" + source_suffix)
+        assert cli_main(["convert", str(GOLDEN_LOG), str(source)]) == 0
+        path.write_bytes(source.read_bytes())
+    return make
+
+
+def _gzipped_asc(path):
+    _as(".asc")(path)
+    path.write_bytes(gzip.compress(path.read_bytes()))
+
+
+# a log of one format under another's extension, and what it is told: it was (python-can's own
+# words) "truncated: the last line is incomplete", "too many values to unpack (expected 3)",
+# "bad header: BLFParseError: Unexpected file format", "not enough values to unpack (expected 7, got 1)"
+WRONG_FORMATS = {
+    "blf.asc": (lambda p: p.write_bytes(GOLDEN_LOG.read_bytes()),
+                "it looks like a BLF file, not ASC text: rename it to blf.blf"),
+    "mf4.log": (_as(".mf4"), "it looks like an MF4 file, not a candump log: rename it to mf4.mf4"),
+    "asc.log": (_as(".asc"), "it looks like ASC text, not a candump log: rename it to asc.asc"),
+    "candump.blf": (_as(".log"), "it looks like a candump log, not a BLF file: rename it to candump.log"),
+    "db.csv": (_as(".db"), "it looks like an SQLite database, not python-can CSV: rename it to db.db"),
+    "gzipped.asc": (_gzipped_asc, "it looks gzip-compressed, not ASC text: rename it to gzipped.asc.gz"),
+    "foreign.csv": (_foreign_csv, "its header is 'time,id,data', not python-can's CSV header "
+                                  "'timestamp,arbitration_id,extended,remote,error,dlc,data': python-can "
+                                  "reads only its own CSV layout"),
+    "text.mf4": (lambda p: p.write_text("not a log\n"),
+                 "it is not an MF4 file (it does not begin with 'MDF     '): check the file and its extension"),
+    "random.trc": (_random_bytes, "it holds binary data, not a PEAK TRC file: check the file and its "
+                                  "extension (the binary logs are .blf, .mf4, .db)"),
+}
+
+
+@pytest.mark.parametrize("name", sorted(WRONG_FORMATS))
+def test_a_log_of_another_format_is_told_by_its_content(tmp_path, capsys, name):
+    log = tmp_path / name
+    make, says = WRONG_FORMATS[name]
+    make(log)
+    out = tmp_path / "out.blf"
+    for argv, prefix in ((["convert", str(log), str(out)], "antishuffle convert"), (["timing", str(log)], "error"),
+                         (["replay", str(log), "--out", str(out)], "error")):
+        assert cli_main(argv) == 2, argv
+        assert capsys.readouterr().err == f"{prefix}: no CAN frames in {log}: {says}\n", argv
+        assert not out.exists()
 
 
 def test_replay_without_a_cycle_to_run_is_an_error(tmp_path, capsys):
