@@ -9,7 +9,8 @@ Damage is reported, once each, in the table and the JSON: a part of the file tha
 not be read (what was read before is still analysed), time stamps that go back, frames of
 one id with the same stamp, answers stamped before their trigger.
 
-Exit status: 0, 1 if the log is damaged, 2 for a usage error or a file without CAN frames.
+Exit status: 0, 1 if the log is damaged, 2 for a usage error, a file without CAN frames or
+a live capture that saw none (is the plant or the ECU running, on that interface and channel?).
 """
 
 from __future__ import annotations
@@ -18,16 +19,18 @@ import argparse
 import contextlib
 import json
 import sys
+import time
 from pathlib import Path
 
 import can
 import numpy as np
 
 from antishuffle.bus import load_database, load_user_database, open_bus
+from antishuffle.bus.interfaces import bus_kwargs
 from antishuffle.errors import UnusableFileError
 from antishuffle.outputs import check_outputs
 from antishuffle.shutdown import stop_on_signals
-from antishuffle.timing.loading import LogReadError, capture, load_log, require_frames
+from antishuffle.timing.loading import FrameLog, LogReadError, capture, load_log, require_frames
 from antishuffle.timing.summary import DEFAULT_RESPONSE, DEFAULT_TRIGGER, TimingReport, analyze
 
 
@@ -77,7 +80,10 @@ def run(args: argparse.Namespace) -> int:
         if args.duration is None:
             print("error: a live capture needs --duration S", file=sys.stderr)
             return 2
-        frames = _capture(args)
+        frames, nothing = _capture(args)
+        if nothing is not None:             # a zero-frame table would pass for a timing
+            print(f"error: {nothing}", file=sys.stderr)
+            return 2
     trigger, response = (None, None) if args.no_latency else (args.trigger, args.response)
     try:
         report = analyze(frames, database=database, trigger=trigger, response=response,
@@ -99,22 +105,34 @@ def run(args: argparse.Namespace) -> int:
     return 0
 
 
-def _capture(args: argparse.Namespace):
+def _capture(args: argparse.Namespace) -> tuple[FrameLog, str | None]:
+    """The frames on the bus of ``--interface``/``--channel`` for ``--duration`` s (less
+    after a signal), and why there are none (None if there are)."""
     cfg = {"interface": args.interface}
     if args.channel:
         cfg["channel"] = args.channel
+    where = f"{args.interface}:{bus_kwargs(cfg)['channel']}"
     with stop_on_signals() as stop, contextlib.ExitStack() as stack:
         bus = open_bus(cfg, receive_fd=True)   # every frame on the bus, CAN FD ones too
         stack.callback(bus.shutdown)
-        print(f"timing: capturing {args.interface}:{args.channel or 'default'} for {args.duration:g} s",
-              file=sys.stderr, flush=True)
+        print(f"timing: capturing {where} for {args.duration:g} s", file=sys.stderr, flush=True)
+        started_s = time.monotonic()
         frames = capture(bus, duration_s=args.duration, stop=stop)
-        if args.save:
-            args.save.parent.mkdir(parents=True, exist_ok=True)
-            with can.Logger(str(args.save)) as writer:
-                for msg in frames:
-                    writer.on_message_received(msg)
-    return frames
+        listened_s = time.monotonic() - started_s
+        if len(frames) and args.save:       # a signal while it is written waits for its end
+            _save(frames, args.save)
+    if len(frames):
+        return frames, None
+    stopped = f" (stopped by {stop.signal.name})" if stop.signal is not None else ""
+    return frames, (f"no frames seen on {where} in {listened_s:.1f} s{stopped}: is the plant or the ECU "
+                    "running, on this interface and channel?")
+
+
+def _save(frames: FrameLog, path: Path) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    with can.Logger(str(path)) as writer:
+        for msg in frames:
+            writer.on_message_received(msg)
 
 
 def _check_histogram_format(path: Path) -> None:

@@ -4,16 +4,20 @@ realtime replay, the entry point."""
 from __future__ import annotations
 
 import json
+import re
+import subprocess
 import threading
 import time
 
 import can
 import pytest
-from logs_helpers import GOLDEN_LOG, periodic_frames, run_cli, write_log
+from logs_helpers import GOLDEN_LOG, PYTHON, REPO, child_env, periodic_frames, run_cli, write_log
+from netns_probe import NETNS_COMMAND, private_netns_problem
 
 import antishuffle.bus as bus_module
 from antishuffle.apps.cli import main as cli_main
 from antishuffle.apps.replay import replay
+from antishuffle.netns import UDP_MULTICAST_DEFAULT_GROUP
 from antishuffle.timing import load_log
 
 
@@ -54,6 +58,33 @@ def test_timing_of_a_live_bus(tmp_path, monkeypatch, capsys):
     assert data["latency"]["unanswered"] == 0
     assert len(load_log(saved)) == len(frames)
     assert "capturing virtual:timing-live-test for 0.8 s" in capsys.readouterr().err
+
+
+NOTHING_SEEN = (r"error: no frames seen on {where} in 0\.[56] s: is the plant or the ECU running, on this "
+                r"interface and channel\?")
+
+
+def test_a_live_capture_of_no_frame_is_an_error_not_an_empty_table(tmp_path, capsys):
+    # was: a table of 0 frames and exit 0
+    saved = tmp_path / "live.blf"
+    assert cli_main(["timing", "--interface", "virtual", "--channel", "timing-silent-test", "--duration", "0.5",
+                     "--save", str(saved)]) == 2
+    captured = capsys.readouterr()
+    assert captured.out == "" and not saved.exists()
+    progress, verdict = captured.err.splitlines()
+    assert progress == "timing: capturing virtual:timing-silent-test for 0.5 s"
+    assert re.fullmatch(NOTHING_SEEN.format(where="virtual:timing-silent-test"), verdict), verdict
+
+
+@pytest.mark.skipif(private_netns_problem() is not None, reason="no private network namespace")
+def test_a_live_udp_multicast_capture_of_no_frame_names_the_group():
+    proc = subprocess.run([*NETNS_COMMAND, PYTHON, "-m", "antishuffle.apps.cli", "timing", "--interface",
+                           "udp_multicast", "--duration", "0.5"], capture_output=True, text=True, timeout=120,
+                          cwd=REPO, env=child_env())
+    assert proc.returncode == 2 and proc.stdout == "", proc.stdout
+    verdict = proc.stderr.splitlines()[-1]
+    assert re.fullmatch(NOTHING_SEEN.format(where=re.escape(f"udp_multicast:{UDP_MULTICAST_DEFAULT_GROUP}")),
+                        verdict), proc.stderr
 
 
 def test_timing_needs_a_file_or_a_bus(capsys):
