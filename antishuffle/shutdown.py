@@ -14,6 +14,10 @@ The service pattern (the ECU service and ``antishuffle telemetry`` follow it)::
 A handler that only sets a flag never interrupts the loop half-way (no half-written log
 line, no frame sent twice); the loop must wait with a timeout (``stop.wait(dt)``,
 ``queue.get(timeout=...)``) so that it notices the flag within one period.
+
+Work that cannot check a flag and has nothing to finish (``convert`` reading its input
+before it writes a byte) runs under ``raise_on_signals`` instead: the signal raises
+``StoppedBySignal`` there, and the command says it was stopped (exit 128 + the signal).
 """
 
 from __future__ import annotations
@@ -53,14 +57,43 @@ def stop_on_signals(signals: tuple[signal.Signals, ...] = DEFAULT_STOP_SIGNALS) 
         stop.signal = signal.Signals(signum)
         stop.set()
 
+    with _handling(signals, handler):
+        yield stop
+
+
+class StoppedBySignal(BaseException):
+    """A signal ended work that checks no flag (``raise_on_signals``).  Not an ``Exception``:
+    a reader's ``except Exception`` (damage at this position) must not take it for one."""
+
+    def __init__(self, sig: signal.Signals) -> None:
+        super().__init__(f"stopped by {sig.name}")
+        self.signal = sig
+
+
+@contextmanager
+def raise_on_signals(signals: tuple[signal.Signals, ...] = DEFAULT_STOP_SIGNALS) -> Iterator[None]:
+    """Raise ``StoppedBySignal`` where the work is on any of ``signals``: for a step that
+    cannot wait with a timeout (reading a whole log file) and has nothing to finish, so
+    that the command says it was stopped instead of dying without a word."""
+
+    def handler(signum: int, _frame: object) -> None:
+        raise StoppedBySignal(signal.Signals(signum))
+
+    with _handling(signals, handler):
+        yield
+
+
+@contextmanager
+def _handling(signals: tuple[signal.Signals, ...], handler) -> Iterator[None]:
+    """``handler`` for ``signals`` while inside (main thread only), the previous ones after."""
     previous: dict[signal.Signals, object] = {}
     if threading.current_thread() is threading.main_thread():
         for sig in signals:
             previous[sig] = signal.signal(sig, handler)
     else:
-        log.debug("stop_on_signals outside the main thread: no handlers installed")
+        log.debug("signal handlers outside the main thread: none installed")
     try:
-        yield stop
+        yield
     finally:
         for sig, old in previous.items():
             # None: the old handler was not installed from Python; the default is the best guess.

@@ -10,7 +10,8 @@ garbled line) is reported with file and position; the frames read before it are 
 written, and the command exits 1.  An input without any CAN frame is an error (exit 2),
 and nothing is written; so is an input whose content is of another format than its
 extension says (a BLF named .asc: rename it), or a CSV of another layout than python-can's.  A signal while OUT is written ends the copy there: OUT is closed
-(readable) with the frames written so far, and the command says so (exit 128 + the signal).
+(readable) with the frames written so far, and the command says so (exit 128 + the signal);
+a signal while IN is still read ends it with nothing written, and says that.
 """
 
 from __future__ import annotations
@@ -27,8 +28,8 @@ from antishuffle.bus import load_user_database
 from antishuffle.buslog import MissingExtraError, log_suffix, log_writer, need_asammdf
 from antishuffle.errors import UnusableFileError
 from antishuffle.outputs import check_outputs
-from antishuffle.shutdown import stop_on_signals
-from antishuffle.timing.loading import LogReadError, load_log, python_can_warnings, require_frames
+from antishuffle.shutdown import StoppedBySignal, raise_on_signals, stop_on_signals
+from antishuffle.timing.loading import FrameLog, LogReadError, load_log, python_can_warnings, require_frames
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -55,6 +56,16 @@ def run(args: argparse.Namespace) -> int:
         return 2
 
 
+def _read(src: Path) -> tuple[FrameLog, LogReadError | None]:
+    """IN's frames and its damage (None if whole).  Its reader checks no stop flag, and
+    nothing is written yet: a signal ends the command here (``StoppedBySignal``)."""
+    with raise_on_signals():
+        try:
+            return load_log(src), None
+        except LogReadError as exc:
+            return exc.partial, exc
+
+
 def _convert(args: argparse.Namespace) -> int:
     src, dst = args.input, args.output
     for problem in (_check_extension(src, MESSAGE_READERS, "reader"), _check_extension(dst, MESSAGE_WRITERS, "writer")):
@@ -73,17 +84,14 @@ def _convert(args: argparse.Namespace) -> int:
     except MissingExtraError as exc:
         print(f"antishuffle convert: {exc}", file=sys.stderr)
         return 2
-    damage = None
     try:
-        log = load_log(src)
-    except FileNotFoundError as exc:
+        log, damage = _read(src)
+    except (FileNotFoundError, ValueError) as exc:
         print(f"antishuffle convert: {exc}", file=sys.stderr)
         return 2
-    except LogReadError as exc:
-        log, damage = exc.partial, exc
-    except ValueError as exc:
-        print(f"antishuffle convert: {exc}", file=sys.stderr)
-        return 2
+    except StoppedBySignal as stopped:
+        print(f"antishuffle convert: {stopped} while reading {src}: nothing written to {dst}", file=sys.stderr)
+        return 128 + stopped.signal
     frames = require_frames(log, src, damage).messages
     if damage is not None:
         print(f"antishuffle convert: {damage}; writing the {damage.frames_read} frames read before it", file=sys.stderr)

@@ -1,5 +1,6 @@
 """A signal during ``convert`` or ``replay`` ends it early with its outputs holding what was
-done, closed and readable, and one line saying they are partial (exit 128 + the signal)."""
+done, closed and readable, and one line saying they are partial (exit 128 + the signal); one
+while ``convert`` still reads its input writes nothing and says so."""
 
 from __future__ import annotations
 
@@ -7,10 +8,12 @@ import csv
 import json
 import signal
 
-from logs_helpers import GOLDEN_LOG
+import pytest
+from logs_helpers import GOLDEN_LOG, write_log
 
 import antishuffle.apps.convert as convert_module
 import antishuffle.apps.replay as replay_module
+import antishuffle.timing.loading as loading
 from antishuffle.apps.cli import main as cli_main
 from antishuffle.bus import load_database
 from antishuffle.timing import load_log
@@ -45,6 +48,35 @@ def test_sigterm_during_convert_leaves_a_finalized_partial_out(tmp_path, capsys,
                                                "(closed, readable)")
     # load_log raises on a BLF whose header was never finalized
     assert len(load_log(out)) == FRAMES_BEFORE_THE_SIGNAL
+
+
+LINES_BEFORE_THE_SIGNAL = 100
+
+
+@pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGINT])
+def test_a_signal_while_convert_reads_its_input_writes_nothing_and_says_so(tmp_path, capsys, monkeypatch, sig):
+    # was: SIGTERM's default while IN was read: the process ended without a word
+    asc = write_log(tmp_path / "in.asc", load_log(GOLDEN_LOG).messages)
+    real_next = loading._CountingLines.__next__
+
+    def next_that_signals(self):
+        line = real_next(self)
+        if self.line == LINES_BEFORE_THE_SIGNAL:
+            signal.raise_signal(sig)                  # handled before raise_signal returns
+        return line
+
+    monkeypatch.setattr(loading._CountingLines, "__next__", next_that_signals)
+    unhandled = []           # stands in for the default (which would end pytest) where convert set none
+    previous = signal.signal(sig, lambda signum, _frame: unhandled.append(signum))
+    out = tmp_path / "out.blf"
+    try:
+        rc = cli_main(["convert", str(asc), str(out)])
+    finally:
+        signal.signal(sig, previous)
+    assert unhandled == [] and rc == 128 + sig
+    assert capsys.readouterr().err == (f"antishuffle convert: stopped by {sig.name} while reading {asc}: "
+                                       f"nothing written to {out}\n")
+    assert not out.exists()
 
 
 def test_sigint_during_replay_writes_the_replay_so_far(tmp_path, capsys, monkeypatch):
