@@ -24,7 +24,9 @@ read as that date plus the offset (the date in local time, as python-can writes 
 it), so a dated ASC converts to a candump log or BLF with its true times; an ASC without a
 date, or with one python-can cannot parse, gives the offsets alone (from 0 s).  An ASC
 written with ``timestamps relative``, each time since the previous event, is summed up
-here.
+here.  A candump line with a classic frame's raw DLC (``123#<8 bytes>_C``, ``candump -8``),
+which python-can's reader fails on, reads as 8 bytes with DLC 8, as can-utils' own
+``log2asc`` and a SocketCAN receiver without the raw-DLC option see it.
 
 ``capture(bus, duration_s=..., count=...)`` collects frames from an open bus, for a test
 that checks a live bus with the same helpers.
@@ -160,6 +162,18 @@ class _CountingLines:
 
     def close(self) -> None:
         self._file.close()
+
+
+class _CandumpLines(_CountingLines):
+    """The lines of a candump log, a classic frame's raw DLC suffix taken off: ``candump
+    -L -8`` writes a DLC of 9..15 (8 data bytes) as ``123#1122334455667788_C``, which
+    python-can's reader fails on.  Read as SocketCAN delivers it without the raw-DLC
+    option: 8 bytes, DLC 8."""
+
+    _RAW_DLC = re.compile(r"^(\(\S+\)\s+\S+\s+[0-9A-Fa-f]+#(?:R[0-9]?|[0-9A-Fa-f]*))_[0-9A-Fa-f](?=\s|$)")
+
+    def __next__(self) -> str:
+        return self._RAW_DLC.sub(r"\1", super().__next__().lstrip(), count=1)
 
 
 class _ObjectTracking:
@@ -322,7 +336,8 @@ def load_log(path: str | os.PathLike[str]) -> FrameLog:
             if reader_class is not None and issubclass(reader_class, TextIOMessageReader):
                 # undecodable bytes reach the parser (and fail on their line) instead of
                 # failing the decoder a whole buffer ahead of it
-                counter = _CountingLines(path.open("r", encoding="utf-8", errors="surrogateescape"))
+                lines_of = _CandumpLines if reader_class is can.CanutilsLogReader else _CountingLines
+                counter = lines_of(path.open("r", encoding="utf-8", errors="surrogateescape"))
                 # python-can reads ASC times from 0 s by default, dropping the file's date
                 dated = {"relative_timestamp": not _asc_dated(path)} if reader_class is can.ASCReader else {}
                 reader = reader_class(counter, **dated)

@@ -125,6 +125,24 @@ def test_a_dated_asc_keeps_its_true_times_through_convert(tmp_path):
             assert log.timestamps.tolist() == pytest.approx([start_s + t for t in offsets_s], abs=1e-6)
 
 
+@pytest.mark.parametrize("suffix", ["_C", "_9 T", "_f R"])
+def test_a_candump_line_with_a_raw_classic_dlc_reads_as_8_bytes(tmp_path, suffix):
+    # candump -L -8 writes a classic frame's DLC of 9..15 (8 bytes) as "#<data>_<dlc>"; can-utils'
+    # log2asc reads it as 8 bytes.  Was: "damaged at line 21: ValueError: invalid literal for int()
+    # with base 16: '_C'", reading stopped there
+    frames = periodic_frames(cycles=10)
+    good = write_log(tmp_path / "bus.log", frames)
+    lines = good.read_text().splitlines()
+    stamp, channel, frame = lines[20].split()[:3]
+    lines[20] = f"{stamp} {channel} {frame}{suffix}"
+    raw = tmp_path / "raw-dlc.log"
+    raw.write_text("\n".join(lines) + "\n")
+    read = load_log(raw).messages
+    assert [(m.arbitration_id, bytes(m.data), m.dlc) for m in read] == \
+        [(m.arbitration_id, bytes(m.data), 8) for m in frames]
+    assert read[20].is_rx == (suffix[-1] != "T")
+
+
 def test_an_unknown_extension_is_a_clear_error(tmp_path, capsys):
     path = tmp_path / "bus.xyz"
     path.write_text("nothing")
