@@ -280,7 +280,8 @@ def _mf4_attachment_problems(path: Path) -> list[tuple[str, str]]:
     """An MF4 whose CAN channels reference an attachment (the DBC ``convert`` and ``record``
     attach) that is not there: asammdf drops an attachment it cannot read, and the frames
     read as if nothing were missing."""
-    from asammdf import MDF      # only here: the MF4 reader has imported it already
+    # asammdf only here, where an MF4 is read: the MF4 reader has imported it already
+    from asammdf import MDF
 
     with MDF(str(path)) as mdf:
         referenced = {ch.attachment for group in mdf.groups for ch in group.channels
