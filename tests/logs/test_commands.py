@@ -14,7 +14,7 @@ import pytest
 from logs_helpers import GOLDEN_LOG, PYTHON, REPO, child_env, periodic_frames, run_cli, write_log
 from netns_probe import NETNS_COMMAND, private_netns_problem
 
-import antishuffle.bus as bus_module
+import antishuffle.apps.timing as timing_module
 from antishuffle.apps.cli import main as cli_main
 from antishuffle.apps.replay import replay
 from antishuffle.netns import UDP_MULTICAST_DEFAULT_GROUP
@@ -24,14 +24,16 @@ from antishuffle.timing import load_log
 def test_timing_of_a_live_bus(tmp_path, monkeypatch, capsys):
     channel = "timing-live-test"
     opened = threading.Event()
-    real_open_bus = bus_module.open_bus
+    real_open_bus = timing_module.open_bus
 
     def open_and_tell(cfg, **options):
         bus = real_open_bus(cfg, **options)
         opened.set()
         return bus
 
-    monkeypatch.setattr(bus_module, "open_bus", open_and_tell)
+    # where timing looks it up: patched in antishuffle.bus alone, it was missed once an earlier
+    # test had imported antishuffle.apps.timing (the sender then waited, the capture saw nothing)
+    monkeypatch.setattr(timing_module, "open_bus", open_and_tell)
     frames = periodic_frames(cycles=20)
 
     def send() -> None:
