@@ -108,9 +108,9 @@ class Plant:
             return
         if record is None:
             record, road_record, row = kern._EMPTY_RECORD, kern._EMPTY_ROADS, 0
-        self.step_index = kern.plant_advance(self._x, self.step_index, n_steps, float(compensation_nm),
-                                             self._consts, record, road_record, row)
-        self.road_index = self.scenario.schedule.index_at(self.time_s, float(self._x[6]))
+        self.step_index, self.road_index = kern.plant_advance(self._x, self.step_index, n_steps,
+                                                              float(compensation_nm), self._consts, record,
+                                                              road_record, row)
 
     def kernel_view(self) -> tuple[np.ndarray, np.ndarray]:
         """The state vector and the packed scenario that a compiled caller advances with

@@ -49,8 +49,8 @@ def closed_loop_periods(first, count, per_period, noise, wheel_radius_m, plant_x
         ecu_compensation[k] = compensation
         ecu_slope[k] = slope_estimate
         ecu_regime[k] = 0 if active == n_regimes else active + 1   # closed_loop.regime_names_of
-        step = phys.plant_advance(plant_x, step, per_period, compensation, plant_consts, record, road_record,
-                                  k * per_period)
+        step, _ = phys.plant_advance(plant_x, step, per_period, compensation, plant_consts, record, road_record,
+                                     k * per_period)
     return step
 
 

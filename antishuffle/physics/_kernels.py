@@ -383,7 +383,7 @@ def plant_record_row(x, step_index, compensation, consts, record, road_record, r
 @jit
 def plant_advance(x, step_index, n_steps, compensation, consts, record, road_record, row):
     """Advance the plant ``n_steps`` RK4 steps with the compensation held; returns the new
-    step index.  With a non-empty ``record`` the state at the start of every step is written
+    step index and the road segment then under the car (RoadSchedule.index_at).  With a non-empty ``record`` the state at the start of every step is written
     to columns ``row``, ``row + 1``, ... (as TraceRecorder.plant_row before each Plant.step).
 
     The arithmetic of driveline.rk4_step on both models (plant_derivative: the tyre from its
@@ -447,7 +447,8 @@ def plant_advance(x, step_index, n_steps, compensation, consts, record, road_rec
         x[4] = w + h / 6.0 * (ra1 + 2.0 * rb1 + 2.0 * rc1 + rd1)
         x[5] = v + h / 6.0 * (ra2 + 2.0 * rb2 + 2.0 * rc2 + rd2)
         x[6] += 0.5 * h * (x4 + x4_next)
-    return step_index + n_steps
+    end = step_index + n_steps
+    return end, road_index_at(end * h, x[6], starts, by_distance)
 
 
 _EMPTY_RECORD = np.zeros((RECORD_ROWS, 0))

@@ -210,6 +210,22 @@ def test_fast_plant_agrees_with_the_reference_plant(scenario):
         assert abs(a - b) <= AGREE_REL * max(abs(b), 1.0)
 
 
+@pytest.mark.parametrize("by", ["time", "distance"])
+def test_the_fast_plant_knows_its_road_after_every_advance(scenario, by):
+    """plant_advance returns the road under the car at its end: the schedule's answer at the
+    plant's time and distance after every period (roads by time, and by distance)."""
+    if by == "distance":
+        schedule = dataclasses.replace(scenario.schedule, starts=(0.0, 30.0, 70.0), by_distance=True)
+        scenario = dataclasses.replace(scenario, schedule=schedule)
+    plant = Plant(scenario, backend="fast")
+    seen = set()
+    for _ in range(round(scenario.duration_s / 0.02)):
+        plant.advance(40, 5.0)
+        assert plant.road_index == scenario.schedule.index_at(plant.time_s, plant.distance_m)
+        seen.add(plant.road_index)
+    assert seen == {0, 1, 2}
+
+
 @pytest.mark.parametrize("road_id", ROADS)
 def test_the_plant_tyre_table_is_the_magic_formula(road_id, settings):
     """The plant's friction table: within 5e-11 of the peak friction D over its slips (the
