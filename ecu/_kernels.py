@@ -57,6 +57,19 @@ def _matmul(a, b, out):
 
 
 @jit
+def _matmul_states(a, b, out):
+    """_matmul of two N_STATES x N_STATES matrices: constant trip counts, which numba unrolls
+    (the same operations in the same order)."""
+    n = N_STATES
+    for i in range(n):
+        for j in range(n):
+            acc = 0.0
+            for k in range(n):
+                acc += a[i, k] * b[k, j]
+            out[i, j] = acc
+
+
+@jit
 def _lu_solve_inplace(a, b):
     """Solve a x = b for a square ``a`` (overwritten by its LU factors, partial pivoting);
     ``b`` (n x m) becomes x.  Returns False if a pivot is zero or not finite."""
@@ -162,8 +175,9 @@ def zoh_into(a, dt, ad, gamma, work):
     (V - U) R = V + U gives R = [[P^-1 (Vm + Um), P^-1 2 Un], [0, I]] with P = Vm - Um;
     a squaring is [[E, F], [0, I]]^2 = [[E^2, E F + F], [0, I]].  The same approximant and
     scaling (the 1-norm of X) as the 8x8 computation at a quarter of its work.  ``work``:
-    16 slots of at least n x 2n.  Returns False when A is not finite."""
-    n = a.shape[0]
+    16 slots of at least n x 2n.  Returns False when A is not finite.  n is the constant
+    N_STATES (see riccati_first_gain)."""
+    n = N_STATES
     norm = dt    # the identity block's columns
     for j in range(n):
         col = 0.0
@@ -186,11 +200,11 @@ def zoh_into(a, dt, ad, gamma, work):
     for i in range(n):
         for j in range(n):
             m1[i, j] = a[i, j] * dt * scale
-    _matmul(m1, m1, m2)
-    _matmul(m2, m1, m3)
-    _matmul(m2, m2, m4)
-    _matmul(m4, m1, m5)
-    _matmul(m4, m2, m6)
+    _matmul_states(m1, m1, m2)
+    _matmul_states(m2, m1, m3)
+    _matmul_states(m2, m2, m4)
+    _matmul_states(m4, m1, m5)
+    _matmul_states(m4, m2, m6)
     # blocks of X^2 = (M^2, nu M), X^4 = (M^4, nu M^3), X^6 = (M^6, nu M^5)
     for i in range(n):
         for j in range(n):
@@ -199,10 +213,10 @@ def zoh_into(a, dt, ad, gamma, work):
             t2m[i, j] = b[12] * m6[i, j] + b[10] * m4[i, j] + b[8] * m2[i, j]
             t2n[i, j] = nu * (b[12] * m5[i, j] + b[10] * m3[i, j] + b[8] * m1[i, j])
     # X^6 T = (M^6 Tm, M^6 Tn), then + b7 X^6 + b5 X^4 + b3 X^2 + b1 I  (V: b6, b4, b2, b0)
-    _matmul(m6, t1m, um)
-    _matmul(m6, t1n, un)
-    _matmul(m6, t2m, vm)
-    _matmul(m6, t2n, vn)
+    _matmul_states(m6, t1m, um)
+    _matmul_states(m6, t1n, un)
+    _matmul_states(m6, t2m, vm)
+    _matmul_states(m6, t2n, vn)
     for i in range(n):
         for j in range(n):
             um[i, j] += b[7] * m6[i, j] + b[5] * m4[i, j] + b[3] * m2[i, j]
@@ -212,8 +226,8 @@ def zoh_into(a, dt, ad, gamma, work):
         um[i, i] += b[1]
         vm[i, i] += b[0]
     # U = X W = (M Wm, M Wn + nu b1 I), into t1m, t1n
-    _matmul(m1, um, t1m)
-    _matmul(m1, un, t1n)
+    _matmul_states(m1, um, t1m)
+    _matmul_states(m1, un, t1n)
     for i in range(n):
         t1n[i, i] += nu * b[1]
     for i in range(n):
@@ -228,8 +242,8 @@ def zoh_into(a, dt, ad, gamma, work):
             ad[i, j] = rhs[i, j]
             gamma[i, j] = rhs[i, n + j]
     for _ in range(s):
-        _matmul(ad, ad, m2)
-        _matmul(ad, gamma, m3)
+        _matmul_states(ad, ad, m2)
+        _matmul_states(ad, gamma, m3)
         for i in range(n):
             for j in range(n):
                 ad[i, j] = m2[i, j]
@@ -292,9 +306,10 @@ def kalman_measurement(x_prior, s_prior, y, c, v, x_post, s_post, w):
     """x_post, s_post of kalman.measurement_update: M = S C' (C S C' + V)^-1 by Cholesky,
     x+ = x + M (y - C x), Joseph form S+ = (I - MC) S (I - MC)' + M V M'.
     ``w`` is scratch of at least 4 rows of n columns (n >= measurements).  Returns False if
-    C S C' + V is not positive definite."""
-    n = x_prior.shape[0]
-    nm = y.shape[0]
+    C S C' + V is not positive definite.  n and the measurements are the constants N_STATES
+    and N_MEASURED (see riccati_first_gain)."""
+    n = N_STATES
+    nm = N_MEASURED
     cs, inn, gain, imc = w[0], w[1], w[2], w[3]
     # cs = C S (nm x n);  inn = C S C' + V (nm x nm)
     for i in range(nm):
@@ -380,8 +395,9 @@ def kalman_measurement(x_prior, s_prior, y, c, v, x_post, s_post, w):
 
 @jit
 def kalman_time(x_post, s_post, x0, ad, bd, gamma, drift, du, w_cov, x_next, s_next, tmp):
-    """kalman.time_update: x+ = x0 + Ad (x - x0) + Bd du + Gamma f0, S+ = Ad S Ad' + W, symmetrized."""
-    n = x_post.shape[0]
+    """kalman.time_update: x+ = x0 + Ad (x - x0) + Bd du + Gamma f0, S+ = Ad S Ad' + W, symmetrized
+    (n: N_STATES, see riccati_first_gain)."""
+    n = N_STATES
     for i in range(n):
         acc = 0.0
         for j in range(n):
