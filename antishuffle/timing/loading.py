@@ -410,10 +410,10 @@ def require_frames(log: FrameLog, path: Path, damage: LogReadError | None = None
     if len(log):
         return log
     suffix = Path(path).suffix.lower()
-    if damage is not None:
-        why = f"damaged at {damage.position}, before the first frame: {damage.reason}"
-    elif Path(path).stat().st_size == 0:
+    if Path(path).stat().st_size == 0:   # before the damage: a binary reader fails on 0 bytes
         why = "the file is empty"
+    elif damage is not None:
+        why = f"damaged at {damage.position}, before the first frame: {damage.reason}"
     elif suffix == ".mf4":
         why = ("it has no CAN bus-logging group (CAN_DataFrame channels): an MF4 of signals is not a "
                "bus log; convert a bus log to .mf4 instead")

@@ -78,6 +78,16 @@ FRAMELESS = {
 }
 
 
+@pytest.mark.parametrize("suffix", [".blf", ".mf4", ".asc", ".log", ".trc", ".csv"])
+def test_an_empty_log_says_so_in_every_format(tmp_path, capsys, suffix):
+    """Not a reader's words for 0 bytes ("unpack requires a buffer of 72 bytes", "magic
+    header is b''"): the same line for every format."""
+    log = tmp_path / f"empty{suffix}"
+    log.write_bytes(b"")
+    assert cli_main(["convert", str(log), str(tmp_path / "out.asc")]) == 2
+    assert capsys.readouterr().err == f"antishuffle convert: no CAN frames in {log}: the file is empty\n"
+
+
 @pytest.mark.parametrize("name", sorted(FRAMELESS))
 def test_a_file_without_can_frames_is_an_error_not_an_empty_success(tmp_path, capsys, name):
     log = tmp_path / name
