@@ -18,6 +18,7 @@ import numpy as np
 
 from antishuffle.physics import _kernels as kern
 from antishuffle.physics.driveline import (
+    MIN_ROLLING_SPEED_M_S,
     DrivelineState,
     RigidState,
     derivative,
@@ -35,6 +36,19 @@ BACKENDS = kern.BACKENDS
 def resolve_backend(backend: str) -> str:
     """See ``antishuffle.physics._kernels.resolve_backend``."""
     return kern.resolve_backend(backend, "plant")
+
+
+RK4_STABILITY_LIMIT = 2.785   # |lambda| h of classic RK4 on the negative real axis
+
+
+def slip_pole_rad_s(trace, params) -> np.ndarray:
+    """|lambda| of the tyre-slip pole at every recorded plant step of a ``plant_sim.trace.Trace``:
+    the tyre term of the wheel row of eq. 3's Jacobian, Fz mu'(s) x4 / (J2 x2^2), the fastest
+    eigenvalue of eq. 1 (docs/plant-spec.md: about -7200/v rad/s on dry asphalt).  Where
+    ``plant_step_s`` times it exceeds RK4_STABILITY_LIMIT the plant's integration is wrong."""
+    wheel = np.maximum(trace.wheel_speed_rad_s, MIN_ROLLING_SPEED_M_S / params.wheel_radius_m)
+    return (params.normal_load_n * np.maximum(trace.true_slope, 0.0) * np.abs(trace.vehicle_speed_m_s)
+            / (params.wheel_inertia_kg_m2 * wheel * wheel))
 
 
 class Plant:

@@ -20,6 +20,7 @@ import math
 import numpy as np
 from scipy.signal import butter, find_peaks, sosfiltfilt
 
+from plant_sim.plant import RK4_STABILITY_LIMIT, slip_pole_rad_s
 from plant_sim.trace import Trace
 from ecu.regimes import Regime, classify
 
@@ -144,6 +145,34 @@ def coverage_notes(trace: Trace) -> list[str]:
             notes.append(f"{key}: the tip-in at {tip:g} s leaves {end_s - tip:.2f} s of its {WINDOW_S:g} s window "
                          f"before the end of the run: its row covers the shorter window")
     return notes
+
+
+# plant steps that divide every ECU period of the shipped configurations (20 ms), largest first
+_PLANT_STEPS_S = (1e-3, 5e-4, 4e-4, 2.5e-4, 2e-4, 1e-4, 5e-5, 2.5e-5)
+
+
+def plant_step_problem(trace: Trace, params, plant_step_s: float) -> str | None:
+    """Why the run's plant integration cannot be trusted, or None: RK4 at ``plant_step_s``
+    beyond its stability limit against the tyre-slip pole somewhere in the run (a slow car on
+    a grippy road: the pole scales as 1/v), with the step that would be stable."""
+    pole = slip_pole_rad_s(trace, params)
+    over = pole * plant_step_s > RK4_STABILITY_LIMIT
+    if not over.any():
+        return None
+    first = int(np.argmax(over))
+    worst = float(pole.max())
+    stable = next((h for h in _PLANT_STEPS_S if h * worst <= 0.8 * RK4_STABILITY_LIMIT), _PLANT_STEPS_S[-1])
+    return (f"the plant's {plant_step_s * 1e3:g} ms RK4 step is beyond its stability limit for "
+            f"{int(over.sum()) * plant_step_s:.2f} s of the run, from t = {trace.t_s[first]:.2f} s on "
+            f"{trace.road_ids[trace.road_index[first]]} at {trace.vehicle_speed_m_s[first]:.2f} m/s "
+            f"(h |lambda| up to {worst * plant_step_s:.2f} > {RK4_STABILITY_LIMIT}): its metrics are not "
+            f"trustworthy; set plant_step_s = {stable:g} in the scenario (docs/plant-spec.md)")
+
+
+def run_notes(trace: Trace, params, plant_step_s: float) -> list[str]:
+    """coverage_notes and the plant_step_problem of a run: what a command prints below its table."""
+    problem = plant_step_problem(trace, params, plant_step_s)
+    return coverage_notes(trace) + ([problem] if problem else [])
 
 
 def _correct_regime(road: str, true_slope: np.ndarray, trace: Trace,

@@ -9,7 +9,7 @@ from pathlib import Path
 from tqdm import tqdm
 
 from antishuffle.apps.closed_loop import run_closed_loop
-from antishuffle.apps.metrics import compute_metrics, coverage_notes
+from antishuffle.apps.metrics import compute_metrics, plant_step_problem, run_notes
 from antishuffle.apps.report import coverage_lines, format_table, run_result, write_json
 from antishuffle.resources import config_file
 from ecu.config import EcuSettings, load_ecu_settings
@@ -74,7 +74,8 @@ def run(args: argparse.Namespace) -> int:
     results = [result for _, result in runs]
     print(f"scenario {scenario.name}: {scenario.description}")
     print(format_table(results))
-    for line in coverage_lines({trace.controller: coverage_notes(trace) for trace, _ in runs}):
+    h = scenario.plant_step_s
+    for line in coverage_lines({trace.controller: run_notes(trace, scenario.params, h) for trace, _ in runs}):
         print(line)
     if args.json:
         write_json(args.json, results if args.controller == "all" else results[0])
@@ -82,4 +83,5 @@ def run(args: argparse.Namespace) -> int:
     if args.plot:
         for path in write_figures(runs, scenario, settings, args.plot):
             print(f"figure {path}")
-    return 0
+    # results of an integration that left its stability region are printed, not passed as good
+    return 1 if any(plant_step_problem(trace, scenario.params, h) for trace, _ in runs) else 0

@@ -9,7 +9,9 @@ band-pass (the zero-phase filter's gain |H(f)|^2), over the window or from tip-i
 
 from __future__ import annotations
 
+import dataclasses
 import math
+import re
 import warnings
 
 import numpy as np
@@ -17,6 +19,7 @@ import pytest
 from scipy.optimize import brentq
 from scipy.signal import butter, sosfreqz
 
+from antishuffle.apps.cli import main as cli_main
 from antishuffle.apps.closed_loop import run_closed_loop
 from antishuffle.apps.metrics import (
     RINGING_FROM_S,
@@ -24,8 +27,10 @@ from antishuffle.apps.metrics import (
     WINDOW_S,
     accel_vs_rigid_m_s2,
     compute_metrics,
+    plant_step_problem,
     shuffle_band,
 )
+from antishuffle.resources import config_file
 from plant_sim.trace import Trace
 
 DT_S = 0.0005
@@ -159,3 +164,38 @@ def test_on_wet_asphalt_the_wind_up_is_most_of_the_shuffle(scenario, settings):
     share = np.sum(band[first] ** 2) / np.sum(band[window] ** 2)
     assert share > 0.5
     assert math.sqrt(np.sum(band[first] ** 2) / np.count_nonzero(window)) > 0.7 * math.sqrt(np.mean(band[window] ** 2))
+
+
+def test_a_plant_step_beyond_rk4_stability_is_told_with_a_step_that_works(scenario, settings):
+    """A car starting at 1 m/s on dry asphalt: the tyre-slip pole (~ -7200/v rad/s) takes the
+    default 0.5 ms step out of RK4's stability region for the first few tenths of a second,
+    and the metrics come out wrong without a word (dry shuffle_rms 11 % off).  The run says
+    so and names a step; with that step the metrics are those of a 0.1 ms run."""
+    slow = dataclasses.replace(scenario, initial_speed_m_s=1.0)
+
+    def dry_shuffle(step_s: float) -> tuple[float, str | None]:
+        sc = dataclasses.replace(slow, plant_step_s=step_s)
+        trace = run_closed_loop(sc, settings, "none", noise=False)
+        return compute_metrics(trace, settings.regimes)["dry"]["shuffle_rms"], \
+            plant_step_problem(trace, sc.params, step_s)
+
+    coarse, problem = dry_shuffle(5e-4)
+    assert problem is not None and "0.5 ms RK4 step is beyond its stability limit" in problem
+    suggested = float(problem.split("set plant_step_s = ")[1].split()[0])
+    fine, fine_problem = dry_shuffle(1e-4)
+    good, good_problem = dry_shuffle(suggested)
+    assert fine_problem is None and good_problem is None
+    assert abs(coarse - fine) > 0.05 * fine          # what the note is for
+    assert good == pytest.approx(fine, rel=2e-3)
+    paper = run_closed_loop(scenario, settings, "none", noise=False)
+    assert plant_step_problem(paper, scenario.params, scenario.plant_step_s) is None
+
+
+def test_simulate_exits_1_with_the_note_when_the_plant_step_was_unstable(tmp_path, capsys):
+    text = config_file("scenarios/paper.toml").read_text()
+    slow = tmp_path / "slow.toml"
+    slow.write_text(re.sub(r"(?m)^initial_speed_m_s = .*$", "initial_speed_m_s = 1.0", text))
+    assert cli_main(["simulate", "--scenario", str(slow), "--controller", "none"]) == 1
+    out = capsys.readouterr().out
+    assert "note: the plant's 0.5 ms RK4 step is beyond its stability limit" in out and "set plant_step_s = " in out
+    assert cli_main(["simulate", "--scenario", "paper", "--controller", "none"]) == 0
