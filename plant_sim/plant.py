@@ -133,10 +133,10 @@ class Plant:
             raise ValueError("the plant's kernel view needs the fast backend")
         return self._x, self._consts
 
-    def advanced_to(self, step_index: int) -> None:
-        """A compiled caller has advanced the state vector of ``kernel_view`` to ``step_index``."""
-        self.step_index = step_index
-        self.road_index = self.scenario.schedule.index_at(self.time_s, float(self._x[6]))
+    def advanced_to(self, step_index: int, road_index: int) -> None:
+        """A compiled caller has advanced the state vector of ``kernel_view`` to ``step_index``,
+        with ``road_index`` under the car (what plant_advance returns)."""
+        self.step_index, self.road_index = step_index, road_index
 
     def record_row(self, compensation_nm: float, record: np.ndarray, road_record: np.ndarray, row: int) -> None:
         """Write the state now (what ``advance`` records before a step) to column ``row``."""

@@ -58,10 +58,11 @@ def run_closed_loop(scenario: Scenario, settings: EcuSettings, mode: str, *,
     recorder = TraceRecorder(plant, regime_names_of(settings), n_periods, per_period)
     if loop not in LOOPS:
         raise ValueError(f"unknown loop {loop!r} (known: {', '.join(LOOPS)})")
-    compiled = controller.runs_compiled_periods and plant.backend == "fast"
-    if loop == "compiled" and not (compiled and controller_type is AntiShuffleController):
+    compilable = (controller_type is AntiShuffleController and controller.runs_compiled_periods
+                  and plant.backend == "fast")
+    if loop == "compiled" and not compilable:
         raise ValueError("the compiled loop needs the fast backend and the controller's own step")
-    if loop != "per_period" and compiled and controller_type is AntiShuffleController:
+    if loop != "per_period" and compilable:
         run_compiled_periods(controller, plant, sensors, recorder, n_periods, per_period, progress)
         return recorder.finish(mode)
     for _ in range(n_periods):
@@ -84,4 +85,4 @@ def load_compiled_loop() -> None:
     if AVAILABLE:
         settings = load_ecu_settings(config_file("ecu.toml"))
         short = dataclasses.replace(load_scenario("paper"), duration_s=2 * settings.period_s)
-        run_closed_loop(short, settings, "alqt", loop="compiled")
+        run_closed_loop(short, settings, "alqt", backend="fast", loop="compiled")

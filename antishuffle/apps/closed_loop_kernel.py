@@ -29,9 +29,11 @@ def closed_loop_periods(first, count, per_period, noise, wheel_radius_m, plant_x
                         record, road_record, ecu_compensation, ecu_slope, ecu_regime,
                         est, state, x_prior, s_prior, ecfg, min_slopes, regime_roads, tyres, weights,
                         input_weights, initial_cov, consts, cfg, horizon_steps, workspace, out):
-    """Periods ``first`` .. ``first + count - 1``; returns the plant's step index after them."""
+    """Periods ``first`` .. ``first + count - 1`` (count >= 1); returns the plant's step index
+    after them and the road then under the car (plant_advance's)."""
     n_regimes = min_slopes.shape[0]
     step = plant_step
+    road = 0
     for k in range(first, first + count):
         u0 = phys.plant_demand(plant_consts, step)
         # plant_sim.sensors: SensorModel.read, SensorReadings' driven-wheel and vehicle speed
@@ -49,9 +51,9 @@ def closed_loop_periods(first, count, per_period, noise, wheel_radius_m, plant_x
         ecu_compensation[k] = compensation
         ecu_slope[k] = slope_estimate
         ecu_regime[k] = 0 if active == n_regimes else active + 1   # closed_loop.regime_names_of
-        step, _ = phys.plant_advance(plant_x, step, per_period, compensation, plant_consts, record, road_record,
-                                     k * per_period)
-    return step
+        step, road = phys.plant_advance(plant_x, step, per_period, compensation, plant_consts, record,
+                                        road_record, k * per_period)
+    return step, road
 
 
 def run_compiled_periods(controller: AntiShuffleController, plant: Plant, sensors: SensorModel,
@@ -68,11 +70,11 @@ def run_compiled_periods(controller: AntiShuffleController, plant: Plant, sensor
     first = 0
     while first < n_periods:
         count = min(chunk, n_periods - first)
-        step = closed_loop_periods(first, count, per_period, noise, radius_m, plant_x, plant.step_index,
+        step, road = closed_loop_periods(first, count, per_period, noise, radius_m, plant_x, plant.step_index,
                                    plant_consts, record, road_record, ecu_compensation, ecu_slope, ecu_regime,
                                    periods.est, periods.state, periods.x_prior, periods.s_prior,
                                    *periods.kernel_arguments())
-        plant.advanced_to(step)
+        plant.advanced_to(step, road)
         recorder.filled(count)
         first += count
         if progress is not None:

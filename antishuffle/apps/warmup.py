@@ -18,7 +18,7 @@ import time
 from antishuffle import kernel_cache
 from antishuffle.apps import closed_loop_kernel
 from antishuffle.apps.bus_loop import run_over_bus
-from antishuffle.apps.closed_loop import run_closed_loop
+from antishuffle.apps.closed_loop import load_compiled_loop
 from antishuffle.physics import _kernels as physics_kernels
 from antishuffle.resources import config_file
 from ecu import _kernels as ecu_kernels
@@ -58,5 +58,5 @@ def exercise_call_paths() -> None:
     settings = load_ecu_settings(config_file("ecu.toml"))
     scenario = load_scenario("paper")
     short = scenario.__class__(**{**scenario.__dict__, "duration_s": 0.1})
-    run_closed_loop(short, settings, "alqt", backend="fast")
+    load_compiled_loop()
     run_over_bus(short, settings, "alqt", {"interface": "virtual", "channel": "antishuffle-warmup"})
