@@ -14,7 +14,7 @@ from tqdm import tqdm
 
 from antishuffle.apps.bus_loop import run_over_bus
 from antishuffle.faults import FaultSpec, explains_missing_answer, parse_fault
-from antishuffle.apps.metrics import compute_metrics, plant_step_problem, run_notes
+from antishuffle.apps.metrics import compute_metrics, run_notes
 from antishuffle.apps.report import bus_run_note, coverage_lines, format_table, run_result, write_json
 from antishuffle.resources import config_file
 from antishuffle.service_support import start_time_argument
@@ -98,10 +98,10 @@ def run(args: argparse.Namespace) -> int:
         results.append(result)
     print(f"scenario {scenario.name} over the bus ({args.interface}, {args.pacing}): {scenario.description}")
     print(format_table(results, note=bus_run_note(settings.period_s)))
-    h = scenario.plant_step_s
-    for line in coverage_lines({trace.controller: run_notes(trace, scenario.params, h) for trace, _ in runs}):
+    notes = {trace.controller: run_notes(trace, scenario.params, scenario.plant_step_s) for trace, _ in runs}
+    for line in coverage_lines({controller: lines for controller, (lines, _) in notes.items()}):
         print(line)
-    ok &= not any(plant_step_problem(trace, scenario.params, h) for trace, _ in runs)
+    ok &= all(trusted for _, trusted in notes.values())
     if not args.no_plots:
         for path in write_figures(runs, scenario, settings, args.out):
             print(f"figure {path}")

@@ -169,10 +169,11 @@ def plant_step_problem(trace: Trace, params, plant_step_s: float) -> str | None:
             f"trustworthy; set plant_step_s = {stable:g} in the scenario (docs/plant-spec.md)")
 
 
-def run_notes(trace: Trace, params, plant_step_s: float) -> list[str]:
-    """coverage_notes and the plant_step_problem of a run: what a command prints below its table."""
+def run_notes(trace: Trace, params, plant_step_s: float) -> tuple[list[str], bool]:
+    """What a command prints below a run's table (coverage_notes and the plant_step_problem),
+    and whether the run's plant can be trusted (no such problem)."""
     problem = plant_step_problem(trace, params, plant_step_s)
-    return coverage_notes(trace) + ([problem] if problem else [])
+    return coverage_notes(trace) + ([problem] if problem else []), problem is None
 
 
 def _correct_regime(road: str, true_slope: np.ndarray, trace: Trace,

@@ -11,7 +11,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from antishuffle.apps.metrics import compute_metrics, plant_step_problem, run_notes
+from antishuffle.apps.metrics import compute_metrics, run_notes
 from antishuffle.apps.report import bus_run_note, coverage_lines, format_table, run_result, write_json
 from antishuffle.resources import config_file
 from ecu.config import load_ecu_settings
@@ -29,15 +29,15 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 def run(args: argparse.Namespace) -> int:
     settings = load_ecu_settings(args.ecu_config or config_file("ecu.toml"))  # a bad file stops us before the run
     plant = plant_main.run_plant(args)
+    trusted = True
     if plant.trace is not None:
         result = run_result(args.label, plant.scenario.name, compute_metrics(plant.trace, settings.regimes))
         print(format_table([result], note=bus_run_note(settings.period_s)))
         sc = plant.scenario
-        for line in coverage_lines({args.label: run_notes(plant.trace, sc.params, sc.plant_step_s)}):
+        lines, trusted = run_notes(plant.trace, sc.params, sc.plant_step_s)
+        for line in coverage_lines({args.label: lines}):
             print(line)
         if args.json:
             write_json(args.json, result)
     plant_main.print_summary(plant)
-    trusted = plant.trace is None or plant_step_problem(plant.trace, plant.scenario.params,
-                                                        plant.scenario.plant_step_s) is None
     return 0 if plant.complete and trusted else 1

@@ -9,7 +9,7 @@ from pathlib import Path
 from tqdm import tqdm
 
 from antishuffle.apps.closed_loop import run_closed_loop
-from antishuffle.apps.metrics import compute_metrics, plant_step_problem, run_notes
+from antishuffle.apps.metrics import compute_metrics, run_notes
 from antishuffle.apps.report import coverage_lines, format_table, run_result, write_json
 from antishuffle.resources import config_file
 from ecu.config import EcuSettings, load_ecu_settings
@@ -74,8 +74,8 @@ def run(args: argparse.Namespace) -> int:
     results = [result for _, result in runs]
     print(f"scenario {scenario.name}: {scenario.description}")
     print(format_table(results))
-    h = scenario.plant_step_s
-    for line in coverage_lines({trace.controller: run_notes(trace, scenario.params, h) for trace, _ in runs}):
+    notes = {trace.controller: run_notes(trace, scenario.params, scenario.plant_step_s) for trace, _ in runs}
+    for line in coverage_lines({controller: lines for controller, (lines, _) in notes.items()}):
         print(line)
     if args.json:
         write_json(args.json, results if args.controller == "all" else results[0])
@@ -84,4 +84,4 @@ def run(args: argparse.Namespace) -> int:
         for path in write_figures(runs, scenario, settings, args.plot):
             print(f"figure {path}")
     # results of an integration that left its stability region are printed, not passed as good
-    return 1 if any(plant_step_problem(trace, scenario.params, h) for trace, _ in runs) else 0
+    return 0 if all(trusted for _, trusted in notes.values()) else 1
